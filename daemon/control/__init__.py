@@ -1,0 +1,1 @@
+"""Control: fixation geometry, planning, servoing, estimation of the plane, resolved-rate arm control."""

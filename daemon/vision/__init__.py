@@ -1,0 +1,1 @@
+"""Contour vision: affine fit and invariants, the affine active-contour tracker, initialization."""

@@ -1,0 +1,1 @@
+"""The hardware-abstraction layer: interfaces, backends and the edge-search kernel."""

@@ -1,0 +1,137 @@
+"""The edge-search kernel: brightness-gradient maxima along contour normals.
+
+The same function runs on the (emulated) frame-grabber board and on the host for grabbers that only
+deliver frames, so that the daemon never cares where edges were found. All ``K`` normals are searched
+at once with numpy.
+
+For each sample point ``x_k`` with unit normal ``n_k`` the image is sampled bilinearly at
+``x_k + o n_k`` for integer ``o`` in ``[-R-1, R+1]``; the directional derivative is the central
+difference of that profile, so it is defined for ``o`` in ``[-R, R]``. The strongest interior local
+maximum of the (polarity-signed) derivative is refined to sub-pixel precision by fitting a parabola
+through it and its two neighbours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+class Polarity(str, Enum):
+    """Which brightness change along the outward normal counts as an edge."""
+
+    ANY = "any"
+    DARK_INSIDE = "dark_inside"  # brightness rises going outwards: a dark object on a light ground
+    LIGHT_INSIDE = "light_inside"  # brightness falls going outwards: a light object on a dark ground
+
+
+@dataclass(frozen=True, slots=True)
+class EdgeSearch:
+    """Parameters of the search: range ``R`` (pixels each side), acceptance threshold, polarity.
+
+    ``threshold`` is the smallest directional derivative (grey levels per pixel) that counts as an
+    edge; ``saturation`` is the derivative at which the confidence reaches 1.
+    """
+
+    search_range: int = 10
+    threshold: float = 8.0
+    saturation: float = 40.0
+    polarity: Polarity = Polarity.ANY
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.search_range <= 127:
+            raise ValueError(f"search_range must be within 1..127 pixels, got {self.search_range}")
+        if self.threshold <= 0 or self.saturation <= 0:
+            raise ValueError("threshold and saturation must be positive")
+
+
+@dataclass(frozen=True, slots=True)
+class Edges:
+    """Result per sample: signed ``offsets`` along the normal (pixels, NaN where no edge), the
+    derivative ``strength`` at the peak (grey levels per pixel), ``confidence`` in ``[0, 1]``, and
+    ``found``. ``confidence`` is 0 where ``found`` is False."""
+
+    offsets: FloatArray
+    strength: FloatArray
+    confidence: FloatArray
+    found: NDArray[np.bool_]
+
+    @property
+    def fraction_found(self) -> float:
+        return float(np.mean(self.found)) if self.found.size else 0.0
+
+
+def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
+    """Bilinear samples of a 2-D image at ``(..., 2)`` pixel positions; NaN outside the image.
+
+    Pixel ``(i, j)`` (row, column) has its centre at ``x = j, y = i``.
+    """
+    img = np.asarray(image, dtype=np.float64)
+    h, w = img.shape
+    x = xy[..., 0]
+    y = xy[..., 1]
+    inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    xc = np.clip(x, 0, w - 1)
+    yc = np.clip(y, 0, h - 1)
+    x0 = np.minimum(np.floor(xc).astype(np.intp), w - 2)
+    y0 = np.minimum(np.floor(yc).astype(np.intp), h - 2)
+    fx = xc - x0
+    fy = yc - y0
+    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
+    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    out = top * (1 - fy) + bottom * fy
+    return np.where(inside, out, np.nan)
+
+
+def search_edges(image: NDArray, points: ArrayLike, normals: ArrayLike, params: EdgeSearch = EdgeSearch()) -> Edges:
+    """Find the strongest gradient maximum along each normal within ``+-R`` pixels.
+
+    ``image`` is a 2-D 8-bit (or float) grey image; ``points`` and ``normals`` are ``(K, 2)`` in pixels,
+    normals of unit length pointing outwards. Returns :class:`Edges` with one entry per sample.
+    """
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"expected a 2-D grey image, got shape {img.shape}")
+    if min(img.shape) < 2:
+        raise ValueError("image too small for bilinear sampling")
+    P = np.asarray(points, dtype=float).reshape(-1, 2)
+    Nrm = np.asarray(normals, dtype=float).reshape(-1, 2)
+    if P.shape != Nrm.shape:
+        raise ValueError(f"points {P.shape} and normals {Nrm.shape} differ in shape")
+    R = params.search_range
+    steps = np.arange(-R - 1, R + 2, dtype=float)  # 2R+3 profile samples
+    xy = P[:, None, :] + steps[None, :, None] * Nrm[:, None, :]
+    profile = bilinear(img, xy)  # (K, 2R+3)
+    deriv = 0.5 * (profile[:, 2:] - profile[:, :-2])  # (K, 2R+1) at offsets -R..R
+    if params.polarity is Polarity.DARK_INSIDE:
+        score = deriv
+    elif params.polarity is Polarity.LIGHT_INSIDE:
+        score = -deriv
+    else:
+        score = np.abs(deriv)
+    score = np.where(np.isnan(score), -np.inf, score)
+
+    # Interior local maxima only: a peak on the border may be the flank of an edge outside the range.
+    interior = score[:, 1:-1]
+    is_peak = (interior >= score[:, :-2]) & (interior > score[:, 2:])
+    candidates = np.where(is_peak, interior, -np.inf)
+    j = np.argmax(candidates, axis=1)
+    rows = np.arange(P.shape[0])
+    peak = candidates[rows, j]
+    found = np.isfinite(peak) & (peak >= params.threshold)
+
+    left = score[rows, j]
+    right = score[rows, j + 2]
+    denom = left - 2.0 * peak + right
+    with np.errstate(invalid="ignore", divide="ignore"):
+        delta = np.where(found & (denom < 0), 0.5 * (left - right) / denom, 0.0)
+    delta = np.clip(delta, -0.5, 0.5)
+    offsets = np.where(found, (j + 1 - R) + delta, np.nan)
+    strength = np.where(found, peak, 0.0)
+    confidence = np.where(found, np.clip(peak / params.saturation, 0.0, 1.0), 0.0)
+    return Edges(offsets=offsets, strength=strength, confidence=confidence, found=found)

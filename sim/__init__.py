@@ -1,0 +1,1 @@
+"""The simulated world, its emulated hardware, and the scenarios."""

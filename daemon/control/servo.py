@@ -1,0 +1,143 @@
+"""The servo law of paper 2.2: planned shape change plus integral shape feedback plus centroid feedback.
+
+Each cycle the law compares the tracked contour with the planned one, adds the resulting correction
+``M_servo`` to the planner's feed-forward ``M_plan``, and turns the four invariants of the sum into a
+camera twist by inverting (6) to (8) (:func:`daemon.control.geometry.twist_from_invariants`, fixation
+rotations (5) included). Centroid feedback on ``(Wx, Wy)`` then holds fixation against the errors of
+(5) (wrong ``d``, perspective, the arm's response).
+
+Frames and signs are those of :mod:`protocol.frames`: twist ``(V, W)`` of the camera in its own frame,
+image x right, y down, pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from daemon.control.geometry import DEFAULT_SLANT_DAMPING, twist_from_invariants
+from daemon.vision.affine import fit_affine, invariants_of
+from protocol.contour import Contour
+
+FloatArray = NDArray[np.float64]
+
+
+def servo_matrix(current: Contour, planned: Contour, gain: float) -> FloatArray:
+    """``M_servo = gain (dA - I)`` (2x2, 1/s), ``dA`` the affine map taking ``current`` onto ``planned``.
+
+    ``dA`` is the least-squares fit on homologous control points about their centroids (A.5 to A.7),
+    so the centroid error is left to the centroid feedback. Why "integral": the contour moves as
+    ``dx/dt = M x``, so the shape error ``dA - I`` between where the contour is and where the plan
+    wants it is, to first order, the time integral of the difference between planned and achieved
+    ``M``. Feeding it back is integral action on the velocity command: a persistent velocity error
+    (from wrong ``p, q, d`` or the arm) accumulates into a shape error until it is compensated.
+    ``gain`` (1/s) is the inverse time constant of the correction.
+    """
+    if current.n != planned.n:
+        raise ValueError(f"contours need the same number of control points, got {current.n} and {planned.n}")
+    dA = fit_affine(current.control_points, planned.control_points).A
+    return gain * (dA - np.eye(2))
+
+
+def centroid_rates(error_px: ArrayLike, gain: float, f_guess: float) -> FloatArray:
+    """``(Wx, Wy, 0)`` (rad/s) that pull the centroid back by ``-gain * error_px`` (pixels/s).
+
+    About the principal point the centroid moves as ``f (-Vx/d - Wy, -Vy/d + Wx)`` pixels/s
+    (:mod:`daemon.control.geometry`, first order). Added rotations ``dWy = gain e_x / f`` and
+    ``dWx = -gain e_y / f`` therefore give ``de/dt = -gain e``. ``f_guess`` (pixels) only scales the
+    gain, so a rough value will do.
+    """
+    ex, ey = np.asarray(error_px, dtype=float)
+    return np.array([-gain * ey / f_guess, gain * ex / f_guess, 0.0])
+
+
+@dataclass(frozen=True, slots=True)
+class ServoConfig:
+    """Gains and limits of the servo law.
+
+    ``servo_gain`` (1/s) scales the shape feedback, ``centroid_gain`` (1/s) the fixation feedback;
+    ``f_guess`` is a rough focal length (pixels); ``slant_damping`` damps the inversion of (8) near a
+    fronto-parallel plane (a depth gradient); ``max_linear_speed`` (m/s) and ``max_angular_speed``
+    (rad/s) bound ``|V|`` and ``|W|``.
+    """
+
+    servo_gain: float = 1.0
+    centroid_gain: float = 2.0
+    f_guess: float = 500.0
+    slant_damping: float = float(DEFAULT_SLANT_DAMPING)
+    max_linear_speed: float = 0.1
+    max_angular_speed: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("servo_gain", "centroid_gain", "slant_damping"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
+        for name in ("f_guess", "max_linear_speed", "max_angular_speed"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True, slots=True)
+class ServoOutput:
+    """One cycle's command: twist ``V`` (m/s), ``W`` (rad/s) in the camera frame, and its parts.
+
+    Invariants are ``(div, curl, def1, def2)`` in 1/s, before saturation; ``scale`` in ``(0, 1]`` is
+    the factor the whole twist was multiplied by to respect the speed limits (1 when unsaturated).
+    """
+
+    V: FloatArray
+    W: FloatArray
+    invariants_planned: FloatArray
+    invariants_servo: FloatArray
+    invariants_total: FloatArray
+    scale: float
+
+
+class ServoLaw:
+    """``command()`` turns the tracked contour, the plan and the plane estimate into a camera twist."""
+
+    def __init__(self, config: ServoConfig | None = None) -> None:
+        self.config = ServoConfig() if config is None else config
+
+    def command(
+        self,
+        current: Contour,
+        planned: Contour,
+        M_plan: ArrayLike,
+        plane: tuple[float, float, float],
+        centroid_target: ArrayLike,
+    ) -> ServoOutput:
+        """The twist for this cycle.
+
+        ``current``: tracked contour; ``planned``: the plan's contour now (homologous control points);
+        ``M_plan``: the plan's motion matrix now (2x2, 1/s); ``plane``: estimate ``(p, q, d)`` of
+        ``Z = pX + qY + d`` (d in metres); ``centroid_target``: where the centroid should be (pixels).
+
+        The twist is saturated by one common factor for ``V`` and ``W``, so that its direction, and with
+        it the fixation relation (5) between ``V`` and ``(Wx, Wy)``, is kept.
+        """
+        cfg = self.config
+        p, q, d = (float(v) for v in plane)
+        M_p = np.asarray(M_plan, dtype=float)
+        M_s = servo_matrix(current, planned, cfg.servo_gain)
+        inv_total = invariants_of(M_p + M_s)
+        V, W = twist_from_invariants(inv_total, p, q, d, cfg.slant_damping)
+        error = current.centroid() - np.asarray(centroid_target, dtype=float)
+        W = W + centroid_rates(error, cfg.centroid_gain, cfg.f_guess)
+        speed_v = float(np.linalg.norm(V))
+        speed_w = float(np.linalg.norm(W))
+        scale = 1.0
+        if speed_v > cfg.max_linear_speed:
+            scale = cfg.max_linear_speed / speed_v
+        if speed_w > cfg.max_angular_speed:
+            scale = min(scale, cfg.max_angular_speed / speed_w)
+        return ServoOutput(
+            V=scale * V,
+            W=scale * W,
+            invariants_planned=invariants_of(M_p),
+            invariants_servo=invariants_of(M_s),
+            invariants_total=inv_total,
+            scale=scale,
+        )

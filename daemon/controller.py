@@ -1,0 +1,160 @@
+"""One cycle of the paper's control loop (Fig. 2), free of I/O: edges and joints in, joint rates out.
+
+Per cycle: the tracker folds in the edges found around its predicted contour; the change of the
+contour since the last cycle gives the measured invariants, which the plane estimator filters
+against the camera twist the arm actually made; the plan gives the desired contour and ``M_plan``;
+the servo law turns plan plus feedback into a camera twist; resolved-rate control turns that into
+joint velocities. The async tasks in :mod:`daemon.tasks` feed this from the drivers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from daemon.control.estimator import PlaneEstimate, PlaneEstimator, interval_invariants
+from daemon.control.kinematics import ArmKinematics
+from daemon.control.planner import Plan
+from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController
+from daemon.control.servo import ServoConfig, ServoLaw
+from daemon.vision.affine import fit_affine
+from daemon.vision.tracker import AffineTracker, TrackerConfig, TrackResult
+from drivers.edges import Edges
+from protocol.contour import Contour, Samples
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    """Everything the cycle needs to know that is not measured."""
+
+    period: float = 0.1
+    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(n_samples=80))
+    servo: ServoConfig = field(default_factory=ServoConfig)
+    rates: RateControlConfig = field(default_factory=RateControlConfig)
+
+
+@dataclass(frozen=True, slots=True)
+class CycleOutput:
+    """What one cycle decided, and what it saw, for logs, plots and state messages."""
+
+    t: float
+    track: TrackResult
+    qdot: FloatArray
+    V: FloatArray
+    W: FloatArray
+    invariants_planned: FloatArray
+    invariants_measured: FloatArray
+    plane: PlaneEstimate
+    rates: RateInfo
+    shape_error_px: float
+
+
+def shape_error_px(current: Contour, goal: Contour) -> float:
+    """RMS distance (pixels) between homologous control points of two contours."""
+    return float(np.sqrt(np.mean(np.sum((current.control_points - goal.control_points) ** 2, axis=1))))
+
+
+class VisualController:
+    """The per-cycle controller for one camera on one arm.
+
+    ``kinematics`` and ``fTc`` are what the controller *believes* (the URDF model and the hand-eye
+    transform, which may be off); nothing here needs the true camera intrinsics except a rough focal
+    length in the servo configuration.
+    """
+
+    def __init__(
+        self, template: Contour, kinematics: ArmKinematics, fTc: ArrayLike, config: ControllerConfig = ControllerConfig()
+    ) -> None:
+        self.config = config
+        self.template = template
+        self.tracker = AffineTracker(template, config.tracker)
+        self.kinematics = kinematics
+        self.fTc = np.asarray(fTc, dtype=float)
+        self.rate_control = ResolvedRateController(kinematics, self.fTc, config.rates)
+        self.servo = ServoLaw(config.servo)
+        self.estimator: PlaneEstimator | None = None
+        self._previous: Contour | None = None
+        self._q_previous: FloatArray | None = None
+
+    def lock_on(self, contour: Contour, q: ArrayLike) -> None:
+        """Start tracking from ``contour`` (an affine image of the template) at joint positions ``q``."""
+        self.tracker.reset(contour)
+        self._previous = self.tracker.contour
+        self._q_previous = np.asarray(q, dtype=float).copy()
+
+    def set_plane(self, estimate: PlaneEstimate) -> None:
+        """Start (or restart) the plane estimator from ``estimate``."""
+        self.estimator = PlaneEstimator(estimate)
+
+    def predict_samples(self) -> Samples:
+        """Advance the tracker by one period and return the samples to search edges around.
+
+        This is what crosses the link to a frame-grabber board that searches on board.
+        """
+        self.tracker.predict(self.config.period)
+        return self.tracker.samples()
+
+    def camera_twist(self, q0: ArrayLike, q1: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
+        """The camera twist (camera frame) the arm made between two joint readings ``dt`` apart."""
+        q0 = np.asarray(q0, dtype=float)
+        q1 = np.asarray(q1, dtype=float)
+        J = self.kinematics.camera_jacobian(0.5 * (q0 + q1), self.fTc)
+        xi = J @ (q1 - q0) / dt
+        return xi[:3], xi[3:]
+
+    def observe(self, edges: Edges, q: ArrayLike) -> tuple[TrackResult, FloatArray]:
+        """Fold edges into the tracker and the measured motion into the plane estimate.
+
+        Returns the track result and the measured invariants (1/s) since the last cycle.
+        """
+        if self._previous is None or self._q_previous is None:
+            raise RuntimeError("lock_on() first")
+        dt = self.config.period
+        q = np.asarray(q, dtype=float)
+        result = self.tracker.update(edges)
+        current = result.contour
+        measured = interval_invariants(fit_affine(self._previous.control_points, current.control_points).A, dt)
+        V, W = self.camera_twist(self._q_previous, q, dt)
+        if self.estimator is not None and not result.lost:
+            self.estimator.predict(V, W, dt)
+            self.estimator.update(measured, V, W, interval=dt)  # skips updates the motion cannot inform
+        self._previous = current
+        self._q_previous = q.copy()
+        return result, measured
+
+    def command(
+        self, t: float, result: TrackResult, measured: FloatArray, q: ArrayLike, goal: Contour, M_plan: ArrayLike
+    ) -> CycleOutput:
+        """Twist and joint rates that move the tracked contour towards ``goal`` along ``M_plan``."""
+        if self.estimator is None:
+            raise RuntimeError("set_plane() first: the control law needs an estimate of p, q, d")
+        plane = self.estimator.estimate
+        out = self.servo.command(result.contour, goal, M_plan, (plane.p, plane.q, plane.d), goal.centroid())
+        qdot, info = self.rate_control.joint_velocities(q, out.V, out.W)
+        return CycleOutput(
+            t=t,
+            track=result,
+            qdot=qdot,
+            V=out.V,
+            W=out.W,
+            invariants_planned=out.invariants_planned,
+            invariants_measured=measured,
+            plane=plane,
+            rates=info,
+            shape_error_px=shape_error_px(result.contour, self.template),
+        )
+
+    def plan_step(self, plan: Plan, initial: Contour, t: float) -> tuple[Contour, FloatArray]:
+        """The planned contour and ``M_plan`` at plan time ``t`` (seconds since the plan started).
+
+        The planned shape ends on the template's exact shape (perspective residual blended in), and
+        its centroid moves from the initial to the template's along the same time law, so that
+        fixation ends where the template was taught.
+        """
+        shape = plan.contour(initial, t, template=self.template)
+        shift = plan.beta(t) * (self.template.centroid() - initial.centroid())
+        return Contour(shape.control_points + shift), plan.M(t)

@@ -1,0 +1,232 @@
+"""The paper's sequence as async steps on the driver interfaces: teach, acquire, calibrate, position, track.
+
+Each step runs its own fixed-rate loop on the rig's clock with absolute deadlines
+(``deadline += period``), reads joints and edges through the drivers, and commands the arm. They know
+nothing of where the drivers come from: the same code runs on the simulation and on an arm. The
+daemon's state machine calls them; the scenarios of ``sim`` call them directly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from daemon.control.estimator import CalibrationMove, PlaneEstimate
+from daemon.control.estimator import calibrate as calibrate_plane
+from daemon.control.geometry import fixation_rates
+from daemon.control.planner import affine_in_the_large, make_plan
+from daemon.control.servo import centroid_rates
+from daemon.controller import CycleOutput, VisualController
+from daemon.vision.affine import fit_affine, invariants_of
+from daemon.vision.silhouette import init_contour, register_template
+from drivers.base import Arm, FrameGrabber
+from drivers.clock import Clock
+from protocol.contour import Contour
+
+FloatArray = NDArray[np.float64]
+
+
+class TaskError(RuntimeError):
+    """A task could not go on: the contour was lost, or the arm did not get where it was sent."""
+
+
+@dataclass
+class Rig:
+    """The drivers and the clock one controller runs on."""
+
+    grabber: FrameGrabber
+    arm: Arm
+    clock: Clock
+
+
+@dataclass(frozen=True, slots=True)
+class PositionSettings:
+    """How a positioning task is planned and when it is done.
+
+    ``duration`` is the plan's T (s); after it the loop servos on the template until the RMS control-point
+    error stays under ``tolerance_px`` for ``settle_cycles`` cycles, or ``timeout`` (s, from the start)
+    passes.
+    """
+
+    plan: str = "paper"
+    law: str = "quintic"
+    duration: float = 20.0
+    tolerance_px: float = 0.15
+    settle_cycles: int = 10
+    timeout: float = 60.0
+
+
+@dataclass
+class TaskReport:
+    """What a closed-loop task did, cycle by cycle."""
+
+    converged: bool
+    reason: str
+    cycles: list[CycleOutput] = field(default_factory=list)
+    plane: PlaneEstimate | None = None
+
+
+CycleHook = Callable[[CycleOutput], None]
+
+
+async def move_joints(rig: Rig, q_target: ArrayLike, period: float = 0.1, gain: float = 1.5,
+                      speed_fraction: float = 0.3, tolerance: float = 1e-3, timeout: float = 60.0) -> None:
+    """Joint-space move without vision (proportional on the joint error, speed-limited), then stop."""
+    target = np.asarray(q_target, dtype=float)
+    vmax = speed_fraction * np.asarray(rig.arm.capabilities.velocity_limits, dtype=float)
+    start = rig.clock.now()
+    deadline = start
+    while True:
+        state = await rig.arm.read_state()
+        error = target - state.position
+        if np.max(np.abs(error)) < tolerance:
+            break
+        if rig.clock.now() - start > timeout:
+            await rig.arm.stop()
+            raise TaskError(f"joint move did not converge within {timeout} s (error {np.max(np.abs(error)):.4f} rad)")
+        qdot = gain * error
+        scale = float(np.max(np.abs(qdot) / vmax))
+        if scale > 1.0:
+            qdot = qdot / scale
+        await rig.arm.command_velocities(qdot)
+        deadline += period
+        await rig.clock.sleep_until(deadline)
+    await rig.arm.stop()
+
+
+async def teach(rig: Rig, n_control: int) -> Contour:
+    """The template: the silhouette found automatically in the current view, locked onto its edges.
+
+    It is measured with the same edge search as the tracked contour will be, so that no bias between
+    the two becomes a scale (distance) error at the goal.
+    """
+    frame = await rig.grabber.read_frame()
+    return init_contour(frame.image, n_control)
+
+
+async def acquire(rig: Rig, controller: VisualController) -> Contour:
+    """Find the template's shape in the current view and start tracking it (homologous control points)."""
+    frame = await rig.grabber.read_frame()
+    state = await rig.arm.read_state()
+    contour = register_template(controller.template, frame.image)
+    controller.lock_on(contour, state.position)
+    return controller.tracker.contour
+
+
+async def _track_cycle(rig: Rig, controller: VisualController) -> tuple:
+    state = await rig.arm.read_state()
+    samples = controller.predict_samples()
+    report = await rig.grabber.search_edges(samples, controller.config.tracker.edge)
+    result, measured = controller.observe(report.edges, state.position)
+    if result.lost:
+        await rig.arm.stop()
+        raise TaskError(f"contour lost (quality {result.quality:.2f})")
+    return state, result, measured
+
+
+async def calibrate(rig: Rig, controller: VisualController, d_guess: float, speed: float = 0.03,
+                    move_time: float = 1.5) -> PlaneEstimate:
+    """The three fixating translations of (12): along the camera's z, x and y axes, each out and back.
+
+    Each leg translates at ``speed`` (m/s) for ``move_time`` s with the fixation rotations (5) for the
+    current depth estimate plus centroid feedback. The six legs, with the invariants measured over each,
+    go to :func:`daemon.control.estimator.calibrate`, which fits the plane through the exact model of
+    the moves; the result is the plane at the end, which is where the positioning starts.
+    """
+    period = controller.config.period
+    servo = controller.config.servo
+    n = max(1, int(round(move_time / period)))
+    centre = controller.tracker.contour.centroid()
+    moves: list[CalibrationMove] = []
+    d = d_guess
+    deadline = rig.clock.now()
+    state, result, _ = await _track_cycle(rig, controller)
+    for axis in (2, 0, 1):
+        for sign in (1.0, -1.0):
+            V = np.zeros(3)
+            V[axis] = sign * speed
+            before = result.contour
+            for _ in range(n):
+                W = np.r_[fixation_rates(V, d), 0.0] + centroid_rates(
+                    result.contour.centroid() - centre, servo.centroid_gain, servo.f_guess
+                )
+                qdot, _ = controller.rate_control.joint_velocities(state.position, V, W)
+                await rig.arm.command_velocities(qdot)
+                deadline += period
+                await rig.clock.sleep_until(deadline)
+                state, result, _ = await _track_cycle(rig, controller)
+            elapsed = n * period
+            A = fit_affine(before.control_points, result.contour.control_points).A
+            moves.append(CalibrationMove(V=V, duration=elapsed, invariants=invariants_of((A - np.eye(2)) / elapsed)))
+            if axis == 2 and sign > 0 and moves[-1].invariants[0] > 0:
+                d = 2.0 * V[2] / moves[-1].invariants[0]  # (12), for the fixation of the lateral moves
+        await rig.arm.stop()
+    estimate = calibrate_plane(moves)
+    controller.set_plane(estimate)
+    return estimate
+
+
+async def position(rig: Rig, controller: VisualController, settings: PositionSettings = PositionSettings(),
+                   on_cycle: CycleHook | None = None) -> TaskReport:
+    """Plan A_T from the tracked contour to the template and servo along the plan until it matches."""
+    period = controller.config.period
+    initial = controller.tracker.contour
+    plan = make_plan(settings.plan, affine_in_the_large(initial, controller.template), settings.duration, settings.law)
+    report = TaskReport(converged=False, reason="timeout")
+    t0 = rig.clock.now()
+    deadline = t0
+    settled = 0
+    try:
+        while True:
+            deadline += period
+            await rig.clock.sleep_until(deadline)
+            t = rig.clock.now() - t0
+            state, result, measured = await _track_cycle(rig, controller)
+            goal, M_plan = controller.plan_step(plan, initial, t)
+            out = controller.command(t, result, measured, state.position, goal, M_plan)
+            await rig.arm.command_velocities(out.qdot)
+            report.cycles.append(out)
+            if on_cycle is not None:
+                on_cycle(out)
+            settled = settled + 1 if t >= settings.duration and out.shape_error_px < settings.tolerance_px else 0
+            if settled >= settings.settle_cycles:
+                report.converged, report.reason = True, "converged"
+                break
+            if t >= settings.timeout:
+                break
+    except TaskError as err:
+        report.reason = str(err)
+    finally:
+        await rig.arm.stop()
+    report.plane = controller.estimator.estimate if controller.estimator else None
+    return report
+
+
+async def track(rig: Rig, controller: VisualController, duration: float,
+                on_cycle: CycleHook | None = None) -> TaskReport:
+    """Hold the current view of the object (the tracking task: a plan with one, static, target)."""
+    period = controller.config.period
+    hold = controller.tracker.contour
+    controller.template = hold
+    report = TaskReport(converged=True, reason="held")
+    t0 = rig.clock.now()
+    deadline = t0
+    try:
+        while rig.clock.now() - t0 < duration:
+            deadline += period
+            await rig.clock.sleep_until(deadline)
+            state, result, measured = await _track_cycle(rig, controller)
+            out = controller.command(rig.clock.now() - t0, result, measured, state.position, hold, np.zeros((2, 2)))
+            await rig.arm.command_velocities(out.qdot)
+            report.cycles.append(out)
+            if on_cycle is not None:
+                on_cycle(out)
+    except TaskError as err:
+        report.converged, report.reason = False, str(err)
+    finally:
+        await rig.arm.stop()
+    report.plane = controller.estimator.estimate if controller.estimator else None
+    return report

@@ -1,0 +1,305 @@
+"""Affine active-contour tracker: a Kalman filter in the 6-D affine shape space (Blake et al., ref. [2]).
+
+The contour is a template's affine image. Its shape state is
+
+    X = (tx, ty, a11 - 1, a12, a21, a22 - 1),   Q = c0 + t + A (Q0 - c0),
+
+with ``Q0`` the template control points (N, 2) and ``c0`` their centroid, so ``X = 0`` is the template
+itself. Samples are ``r_k = U_k Q`` (:func:`protocol.contour.basis_matrix`), linear in ``X``:
+
+    dr_k/dX = [[1, 0, gx, gy, 0, 0], [0, 1, 0, 0, gx, gy]],   g_k = U_k (Q0 - c0),
+
+so the edge offset ``nu_k`` found along the predicted normal ``n_k`` measures ``h_k (X - X_pred)`` with
+``h_k = n_k^T dr_k/dX`` (only the normal component: the aperture problem). The filter state is
+``[X, dX/dt]`` (12-D) with constant-velocity dynamics: velocity decays at ``damping`` (1/s) and is
+driven by random accelerations. The measurement update is in information form: the ``K`` edge
+offsets collapse into a 6x6 information matrix and a 6-vector, ``O(K 36)``, and one 6x6 solve
+follows, whatever ``K``. The cost in control points is in building ``g_k`` once per template.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from drivers.edges import Edges, EdgeSearch, search_edges
+from protocol.contour import Contour, Samples, basis_matrix
+
+from .affine import fit_affine
+
+FloatArray = NDArray[np.float64]
+
+N_SHAPE = 6
+
+
+def state_of(A: ArrayLike, t: ArrayLike) -> FloatArray:
+    """Shape state ``X`` (6,) of linear part ``A`` (2x2) and translation ``t`` (px) about the template centroid."""
+    M = np.asarray(A, dtype=float)
+    tt = np.asarray(t, dtype=float)
+    return np.array([tt[0], tt[1], M[0, 0] - 1.0, M[0, 1], M[1, 0], M[1, 1] - 1.0])
+
+
+def affine_of(X: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """``(A, t)`` of a shape state ``X``: the inverse of :func:`state_of`."""
+    x = np.asarray(X, dtype=float)
+    return np.array([[1.0 + x[2], x[3]], [x[4], 1.0 + x[5]]]), x[:2].copy()
+
+
+class ShapeSpace:
+    """The affine shape space over a template contour, sampled at ``n_samples`` points.
+
+    Holds ``g_k`` (K, 2), the template samples about the template centroid, from which the
+    measurement rows and sample points of any state follow without touching the control points.
+    """
+
+    def __init__(self, template: Contour, n_samples: int) -> None:
+        self.template = template
+        self.n_samples = n_samples
+        self.centroid: FloatArray = template.centroid()
+        self.offsets: FloatArray = template.control_points - self.centroid  # Q0 - c0, (N, 2)
+        self.g: FloatArray = basis_matrix(template.n, n_samples) @ self.offsets  # (K, 2)
+        self.rms_radius = float(np.sqrt(np.mean(np.sum(self.g**2, axis=1))))
+        if self.rms_radius <= 0:
+            raise ValueError("degenerate template: all samples at the centroid")
+
+    def control_points(self, X: ArrayLike) -> FloatArray:
+        """Control points ``c0 + t + A (Q0 - c0)`` (N, 2) of state ``X``."""
+        A, t = affine_of(X)
+        return self.centroid + t + self.offsets @ A.T
+
+    def contour(self, X: ArrayLike) -> Contour:
+        return Contour(self.control_points(X))
+
+    def rows(self, normals: ArrayLike) -> FloatArray:
+        """Measurement rows ``h_k = n_k^T dr_k/dX`` (K, 6) for unit normals ``n_k`` (K, 2)."""
+        n = np.asarray(normals, dtype=float)
+        gx, gy = self.g[:, 0], self.g[:, 1]
+        nx, ny = n[:, 0], n[:, 1]
+        return np.column_stack([nx, ny, nx * gx, nx * gy, ny * gx, ny * gy])
+
+    def state_of_contour(self, contour: Contour, tolerance: float) -> FloatArray:
+        """State whose contour is ``contour`` (an affine image of the template, same numbering).
+
+        Raises ``ValueError`` if the best affine fit leaves more than ``tolerance`` px rms.
+        """
+        if contour.n != self.template.n:
+            raise ValueError(f"contour has {contour.n} control points, the template {self.template.n}")
+        fit = fit_affine(self.template.control_points, contour.control_points)
+        if fit.rms > tolerance:
+            raise ValueError(
+                f"contour is not an affine image of the template: residual {fit.rms:.3f} px rms > {tolerance} px"
+            )
+        return state_of(fit.A, fit.dst_centroid - self.centroid)
+
+
+def information(rows: FloatArray, offsets: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``(S, z) = (sum w_k h_k^T h_k, sum w_k h_k^T nu_k)``: the 6x6 information matrix and vector of
+    ``K`` normal offsets ``nu_k`` (px) with weights ``w_k`` (1/px^2)."""
+    Hw = rows * weights[:, None]
+    return Hw.T @ rows, Hw.T @ offsets
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerConfig:
+    """Tuning of :class:`AffineTracker`.
+
+    Accelerations are standard deviations of the random acceleration held over one step, in px/s^2:
+    ``accel_translation`` for the centroid, ``accel_shape`` for the linear part measured as the motion
+    it causes at the template's rms radius. ``inertia`` divides both: a higher inertia smooths out
+    jolts and makes the contour less reactive (paper, 3.2). ``measurement_sigma`` (px) is the noise of
+    one edge offset at confidence 1; lower confidence scales its variance up by ``1/confidence``.
+    A found edge is rejected when its offset is more than ``gate_sigmas`` standard deviations from the
+    prediction. The track is ``lost`` after ``lost_frames`` consecutive updates with fewer than a
+    ``lost_quality`` fraction of samples accepted.
+    """
+
+    n_samples: int = 64
+    edge: EdgeSearch = field(default_factory=EdgeSearch)
+    accel_translation: float = 100.0
+    accel_shape: float = 100.0
+    inertia: float = 1.0
+    damping: float = 0.5
+    measurement_sigma: float = 1.0
+    gate_sigmas: float = 3.0
+    reset_sigma: float = 2.0
+    reset_velocity_sigma: float = 50.0
+    reset_tolerance: float = 1.0
+    lost_quality: float = 0.3
+    lost_frames: int = 3
+
+    def __post_init__(self) -> None:
+        if self.n_samples < 6:
+            raise ValueError("need at least 6 samples to observe a 6-D shape")
+        positive = ("inertia", "measurement_sigma", "gate_sigmas", "reset_sigma", "reset_tolerance")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive")
+        for name in ("accel_translation", "accel_shape", "damping", "reset_velocity_sigma"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must not be negative")
+        if not 0 <= self.lost_quality <= 1 or self.lost_frames < 1:
+            raise ValueError("lost_quality must be within [0, 1] and lost_frames at least 1")
+
+
+@dataclass(frozen=True, slots=True)
+class TrackResult:
+    """Outcome of one update: the new ``contour``; ``quality``, the fraction of the ``K`` samples whose
+    edge was accepted; ``n_accepted`` of the ``n_found`` edges found (the rest failed the gate);
+    ``mean_confidence`` over all ``K`` samples (0 where rejected); ``lost``; and ``innovation_rms``
+    (px) of the accepted offsets before the update (NaN if none)."""
+
+    contour: Contour
+    quality: float
+    n_accepted: int
+    n_found: int
+    mean_confidence: float
+    lost: bool
+    innovation_rms: float
+
+
+class AffineTracker:
+    """Kalman-filtered affine active contour over ``template``.
+
+    Use: :meth:`reset` onto the object, then per frame :meth:`step` (from an image), or
+    :meth:`predict`, hand :meth:`samples` to a board's edge search, and :meth:`update` with its edges.
+    """
+
+    def __init__(self, template: Contour, config: TrackerConfig = TrackerConfig()) -> None:
+        self.config = config
+        self.space = ShapeSpace(template, config.n_samples)
+        rho = self.space.rms_radius
+        # Per-component scale from pixels at the rms radius to state units (px for t, 1 for A).
+        self._unit = np.array([1.0, 1.0, 1.0 / rho, 1.0 / rho, 1.0 / rho, 1.0 / rho])
+        self._x = np.zeros(2 * N_SHAPE)
+        self._P = np.zeros((2 * N_SHAPE, 2 * N_SHAPE))
+        self._low_quality_updates = 0
+        self.reset(template)
+
+    @property
+    def template(self) -> Contour:
+        return self.space.template
+
+    @property
+    def state(self) -> FloatArray:
+        """Filter state ``[X, dX/dt]`` (12,), a copy; ``dX/dt`` in px/s and 1/s."""
+        return self._x.copy()
+
+    @property
+    def covariance(self) -> FloatArray:
+        """Filter covariance (12, 12), a copy."""
+        return self._P.copy()
+
+    @property
+    def contour(self) -> Contour:
+        """The current contour (predicted or updated, whichever came last)."""
+        return self.space.contour(self._x[:N_SHAPE])
+
+    @property
+    def affine(self) -> tuple[FloatArray, FloatArray]:
+        """``(A, t)``: the current contour is ``template.transformed(A, t)`` (about the template centroid)."""
+        return affine_of(self._x[:N_SHAPE])
+
+    @property
+    def lost(self) -> bool:
+        return self._low_quality_updates >= self.config.lost_frames
+
+    def reset(self, contour: Contour) -> None:
+        """Put the contour at ``contour`` (an affine image of the template, same numbering), at rest.
+
+        The position uncertainty is ``reset_sigma`` px and the velocity one ``reset_velocity_sigma``
+        px/s, both at the rms radius for the linear part. Raises ``ValueError`` if ``contour`` is not
+        an affine image of the template within ``reset_tolerance`` px rms.
+        """
+        cfg = self.config
+        X = self.space.state_of_contour(contour, cfg.reset_tolerance)
+        self._x = np.concatenate([X, np.zeros(N_SHAPE)])
+        sd = np.concatenate([cfg.reset_sigma * self._unit, cfg.reset_velocity_sigma * self._unit])
+        self._P = np.diag(sd**2)
+        self._low_quality_updates = 0
+
+    def predict(self, dt: float) -> None:
+        """Advance the state by ``dt`` seconds under the damped constant-velocity model."""
+        if dt < 0:
+            raise ValueError("dt must not be negative")
+        cfg = self.config
+        decay = np.exp(-cfg.damping * dt)
+        drift = dt if cfg.damping == 0 else (1.0 - decay) / cfg.damping
+        I = np.eye(N_SHAPE)
+        F = np.block([[I, drift * I], [np.zeros((N_SHAPE, N_SHAPE)), decay * I]])
+        accel = np.array([cfg.accel_translation] * 2 + [cfg.accel_shape] * 4) * self._unit / cfg.inertia
+        G = np.concatenate([0.5 * dt**2 * np.diag(accel), dt * np.diag(accel)])  # (12, 6)
+        self._x = F @ self._x
+        self._P = F @ self._P @ F.T + G @ G.T
+
+    def samples(self) -> Samples:
+        """The ``K`` points and outward normals of the current contour: where edges are to be searched."""
+        return self.contour.sample(self.config.n_samples)
+
+    def update(self, edges: Edges) -> TrackResult:
+        """Correct the state with edges searched along :meth:`samples` of the current contour.
+
+        Needs no image: the edges may come from a frame-grabber board.
+        """
+        cfg = self.config
+        K = cfg.n_samples
+        offsets = np.asarray(edges.offsets, dtype=float)
+        if offsets.shape != (K,):
+            raise ValueError(f"expected {K} edge offsets, got shape {offsets.shape}")
+        H = self.space.rows(self.samples().normals)
+        found = np.asarray(edges.found, dtype=bool) & np.isfinite(offsets)
+        found &= np.asarray(edges.confidence, dtype=float) > 0
+        nu = np.where(found, offsets, 0.0)
+        weights = np.where(found, np.asarray(edges.confidence, dtype=float), 0.0) / cfg.measurement_sigma**2
+        # Validation gate: an edge further from the prediction than ``gate_sigmas`` standard deviations
+        # of the predicted normal position (plus measurement noise) is clutter or an occluder.
+        predicted_var = self._predicted_var(H, self._P) + cfg.measurement_sigma**2
+        accepted = found & (nu**2 <= cfg.gate_sigmas**2 * predicted_var)
+        n_accepted = int(np.count_nonzero(accepted))
+        if n_accepted:
+            dx, self._P = self._posterior(H, nu, weights, accepted)
+            self._x = self._x + dx
+            innovation_rms = float(np.sqrt(np.mean(nu[accepted] ** 2)))
+        else:
+            innovation_rms = float("nan")
+        confidence = np.where(accepted, np.asarray(edges.confidence, dtype=float), 0.0)
+        quality = n_accepted / K
+        if quality < cfg.lost_quality:
+            self._low_quality_updates += 1
+        else:
+            self._low_quality_updates = 0
+        return TrackResult(
+            contour=self.contour,
+            quality=quality,
+            n_accepted=n_accepted,
+            n_found=int(np.count_nonzero(found)),
+            mean_confidence=float(np.sum(confidence) / K),
+            lost=self.lost,
+            innovation_rms=innovation_rms,
+        )
+
+    @staticmethod
+    def _predicted_var(H: FloatArray, P: FloatArray) -> FloatArray:
+        """Variance (px^2) of each sample's normal position under the shape covariance in ``P``."""
+        return np.einsum("ki,ij,kj->k", H, P[:N_SHAPE, :N_SHAPE], H)
+
+    def _posterior(
+        self, H: FloatArray, nu: FloatArray, weights: FloatArray, use: NDArray[np.bool_]
+    ) -> tuple[FloatArray, FloatArray]:
+        """State correction (12,) and posterior covariance (12, 12) from the prior and the ``use`` samples.
+
+        Information form: with ``(S, z)`` the summed information of the samples and ``H = [I 0]``,
+        ``P+ = P - P H^T (I + S Pxx)^-1 S H P`` and ``dx = P H^T (I + S Pxx)^-1 z``: one 6x6 solve.
+        """
+        S, z = information(H[use], nu[use], weights[use])
+        PHt = self._P[:, :N_SHAPE]
+        gain = np.linalg.solve(np.eye(N_SHAPE) + S @ self._P[:N_SHAPE, :N_SHAPE], np.column_stack([z, S]))
+        P = self._P - PHt @ gain[:, 1:] @ PHt.T
+        return PHt @ gain[:, 0], 0.5 * (P + P.T)
+
+    def step(self, image: NDArray, dt: float) -> TrackResult:
+        """One frame from an image: predict by ``dt`` s, search edges along the predicted contour, update."""
+        self.predict(dt)
+        s = self.samples()
+        return self.update(search_edges(image, s.points, s.normals, self.config.edge))

@@ -1,0 +1,134 @@
+"""``python -m sim``: scenarios in the simulated world, with JSON reports and plots.
+
+    python -m sim position --start d=0.7,slant=30,tilt=45,roll=10 --goal d=0.5,slant=15 [--json] [--plot DIR]
+    python -m sim track --view d=0.6,slant=25 --duration 20 [--json]
+    python -m sim sweep [--quick] [--json]
+
+The exit status is 0 only when the task converged (for a sweep: when every run did).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from daemon.controller import ControllerConfig
+from daemon.tasks import PositionSettings
+from sim.scenarios import PositionScenario, TrackScenario, run_position, run_track
+from sim.spec import ViewSpec
+from sim.targets import TARGET_NAMES
+
+_DEFAULTS = PositionSettings()
+
+
+def _spec(text: str) -> ViewSpec:
+    try:
+        return ViewSpec.parse(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be within [0, 1), got {value}")
+    return value
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
+    parser.add_argument("--frame-grabber", default="pybullet", help="frame-grabber backend (registry name)")
+    parser.add_argument("--arm", default="pybullet", help="arm backend (registry name)")
+    parser.add_argument("--guess-error", type=_fraction, default=0.0,
+                        help="scale the calibrated p, q, d by random factors within 1 +- E")
+    parser.add_argument("--hand-eye-error", type=float, default=0.0, metavar="DEG",
+                        help="rotate the hand-eye transform the controller believes by DEG about a random axis")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG plots into DIR")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sim", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    pos = sub.add_parser("position", help="teach at the goal, start elsewhere, calibrate, plan and servo")
+    pos.add_argument("--start", type=_spec, required=True, metavar="SPEC", help="d=0.7,slant=30,tilt=45,roll=10")
+    pos.add_argument("--goal", type=_spec, required=True, metavar="SPEC")
+    pos.add_argument("--duration", type=float, default=_DEFAULTS.duration, metavar="T",
+                     help="planned duration of the motion (s)")
+    pos.add_argument("--plan", default=_DEFAULTS.plan, choices=("paper", "decomposed"))
+    pos.add_argument("--law", default=_DEFAULTS.law, choices=("quintic", "cubic"))
+    _common(pos)
+
+    trk = sub.add_parser("track", help="hold a view while the object is moved on the table")
+    trk.add_argument("--view", type=_spec, required=True, metavar="SPEC")
+    trk.add_argument("--duration", type=float, default=20.0, help="length of the run (s)")
+    trk.add_argument("--shift", type=float, default=0.05, metavar="M", help="amplitude of the object's motion (m)")
+    trk.add_argument("--turn", type=float, default=15.0, metavar="DEG", help="amplitude of its rotation (deg)")
+    _common(trk)
+
+    swp = sub.add_parser("sweep", help="a fixed, seeded set of positioning runs and a summary table")
+    swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
+    swp.add_argument("--json", action="store_true")
+    return parser
+
+
+def _print(report: dict, as_json: bool) -> None:
+    public = {k: v for k, v in report.items() if not k.startswith("_")}
+    if as_json:
+        json.dump(public, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return
+    for key, value in public.items():
+        if isinstance(value, dict):
+            inner = ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in value.items())
+            print(f"{key:>22}: {inner}")
+        elif isinstance(value, float):
+            print(f"{key:>22}: {value:.3f}")
+        else:
+            print(f"{key:>22}: {value}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "sweep":
+        from sim.sweep import run_sweep
+
+        return run_sweep(quick=args.quick, as_json=args.json)
+    if args.command == "position":
+        scenario = PositionScenario(
+            start=args.start,
+            goal=args.goal,
+            target=args.object,
+            frame_grabber=args.frame_grabber,
+            arm=args.arm,
+            settings=replace(PositionSettings(), plan=args.plan, law=args.law, duration=args.duration,
+                             timeout=args.duration + 40.0),
+            guess_error=args.guess_error,
+            hand_eye_error_deg=args.hand_eye_error,
+            seed=args.seed,
+            controller=ControllerConfig(),
+        )
+        report = asyncio.run(run_position(scenario))
+    else:
+        scenario = TrackScenario(
+            view=args.view, target=args.object, frame_grabber=args.frame_grabber, arm=args.arm,
+            duration=args.duration, shift_m=args.shift, turn_deg=args.turn,
+            guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error, seed=args.seed,
+        )
+        report = asyncio.run(run_track(scenario))
+    if args.plot is not None:
+        from sim.plots import write_plots
+
+        report["plots"] = [str(p) for p in write_plots(report, args.plot)]
+    _print(report, args.json)
+    return 0 if report["converged"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

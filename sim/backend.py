@@ -1,0 +1,224 @@
+"""The ``pybullet`` backend: a frame grabber and an arm on top of the simulated :class:`~sim.world.World`.
+
+Both run in lockstep with a :class:`~drivers.clock.VirtualClock` whose advance callbacks step the
+world (:class:`SimRig` wires that up): whatever waits on the clock moves the physics exactly over the
+virtual time that passes, and nothing here sleeps in wall time.
+
+- :class:`PyBulletFrameGrabber` renders the world's camera on request, like a triggered camera that
+  accepts at most ``frame_rate`` triggers per second: a request is exposed at once, or when the
+  camera is ready again. It delivers full frames and searches no edges itself, so the daemon's
+  ``search_edges`` runs the shared kernel on its frames (in :class:`~drivers.base.FrameGrabber`).
+- :class:`PyBulletArm` drives the joints' velocity motors, reports joint states, refuses commands
+  beyond the URDF's rated joint speeds, and has a command watchdog: if no command arrives for
+  ``command_timeout`` seconds of virtual time while the arm moves, it commands zero velocity itself.
+  The watchdog is an advance callback, checked after every physics tick.
+
+The drivers do not own the world: closing them stops the arm but leaves the world to its owner.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from types import TracebackType
+from typing import Self
+
+import numpy as np
+import pybullet as p
+from numpy.typing import NDArray
+
+from drivers.base import (
+    Arm,
+    ArmCapabilities,
+    FrameGrabber,
+    FrameGrabberCapabilities,
+    JointState,
+    PixelFormat,
+)
+from drivers.clock import VirtualClock
+from drivers.errors import DriverConfigError, DriverConnectionError
+from sim.world import World, WorldConfig
+
+FloatArray = NDArray[np.float64]
+
+log = logging.getLogger(__name__)
+
+
+def _check_connected(world: World, who: str) -> None:
+    if not p.getConnectionInfo(physicsClientId=world.client)["isConnected"]:
+        raise DriverConnectionError(f"{who}: the PyBullet world (client {world.client}) is disconnected")
+
+
+class PyBulletFrameGrabber(FrameGrabber):
+    """The world's flange camera as a triggered grabber of full ``(H, W)`` uint8 frames.
+
+    ``frame_rate`` (Hz) is the most triggers per second the camera accepts: a request less than
+    ``1 / frame_rate`` after the previous exposure waits (on the clock) until the camera is ready.
+    """
+
+    def __init__(self, world: World, clock: VirtualClock, *, frame_rate: float = 25.0, timeout: float = 1.0) -> None:
+        super().__init__(clock=clock, timeout=timeout)
+        if not (math.isfinite(frame_rate) and frame_rate > 0):
+            raise DriverConfigError(f"frame_rate must be positive (Hz), got {frame_rate}")
+        self.world = world
+        self.frame_rate = float(frame_rate)
+        self._last_exposure: float | None = None
+        self._capabilities = FrameGrabberCapabilities(
+            width=world.intrinsics.width,
+            height=world.intrinsics.height,
+            full_frames=True,
+            onboard_edge_search=False,
+            pixel_format=PixelFormat.MONO8,
+        )
+
+    @property
+    def capabilities(self) -> FrameGrabberCapabilities:
+        return self._capabilities
+
+    async def _on_configure(self) -> None:
+        _check_connected(self.world, type(self).__name__)
+        self._last_exposure = None
+
+    def _on_close(self) -> None:
+        """Nothing to release: the world belongs to its owner."""
+
+    async def _read_frame(self) -> tuple[NDArray[np.uint8], float]:
+        _check_connected(self.world, type(self).__name__)
+        t = self.clock.now()
+        if self._last_exposure is not None:
+            t = max(t, self._last_exposure + 1.0 / self.frame_rate)
+        await self.clock.sleep_until(t)
+        self._last_exposure = t
+        return self.world.render(), t
+
+
+class PyBulletArm(Arm):
+    """The world's 6-joint arm under joint velocity control, with a command watchdog.
+
+    ``command_timeout`` (s of clock time, or None for no watchdog): while the commanded velocity is
+    not zero and no command has arrived for that long, the arm is stopped; ``watchdog_trips`` counts
+    how often that happened. The clock must be the one that steps the world.
+    """
+
+    def __init__(
+        self, world: World, clock: VirtualClock, *, command_timeout: float | None = 0.5, timeout: float = 1.0
+    ) -> None:
+        super().__init__(clock=clock, timeout=timeout)
+        self.world = world
+        lower, upper, vmax = world.joint_limits()
+        self._capabilities = ArmCapabilities(
+            joint_count=len(world.joint_indices),
+            velocity_limits=vmax,
+            position_lower=lower,
+            position_upper=upper,
+            feedback_rate=world.config.physics_hz,
+            command_timeout=command_timeout,
+        )
+        self.watchdog_trips = 0
+        self._last_command_time = 0.0
+        self._moving = False
+        self._unhook_watchdog: Callable[[], None] | None = None
+
+    @property
+    def capabilities(self) -> ArmCapabilities:
+        return self._capabilities
+
+    async def _on_configure(self) -> None:
+        _check_connected(self.world, type(self).__name__)
+        self._halt()
+        if self._capabilities.command_timeout is not None and self._unhook_watchdog is None:
+            self._unhook_watchdog = self.clock.on_advance(self._watchdog)
+
+    def _on_close(self) -> None:
+        if self._unhook_watchdog is not None:
+            self._unhook_watchdog()
+        self._unhook_watchdog = None
+        if p.getConnectionInfo(physicsClientId=self.world.client)["isConnected"]:
+            self._halt()
+
+    async def _read_state(self) -> JointState:
+        _check_connected(self.world, type(self).__name__)
+        return JointState(self.world.joint_positions(), self.world.joint_velocities(), self.clock.now())
+
+    async def _command_velocities(self, qdot: FloatArray) -> None:
+        _check_connected(self.world, type(self).__name__)
+        self.world.command_joint_velocities(qdot)
+        self._last_command_time = self.clock.now()
+        self._moving = bool(np.any(qdot != 0.0))
+
+    def _halt(self) -> None:
+        self.world.command_joint_velocities(np.zeros(self._capabilities.joint_count))
+        self._moving = False
+
+    def _watchdog(self, dt: float) -> None:
+        timeout = self._capabilities.command_timeout
+        if self._moving and timeout is not None and self.clock.now() - self._last_command_time >= timeout:
+            log.warning("%s: no command for %.3f s, stopping the arm", type(self).__name__, timeout)
+            self._halt()
+            self.watchdog_trips += 1
+
+
+class SimRig:
+    """A :class:`~sim.world.World`, a :class:`~drivers.clock.VirtualClock` that steps it one physics
+    tick at a time, and both backends on top: the simulated hardware for tests and scenarios.
+
+    ``start()`` configures and activates both drivers; ``aclose()`` (or ``async with``) deactivates,
+    closes them and the world; ``close()`` does the same without awaiting.
+    """
+
+    def __init__(
+        self,
+        config: WorldConfig = WorldConfig(),
+        *,
+        frame_rate: float = 25.0,
+        command_timeout: float | None = 0.5,
+        timeout: float = 1.0,
+    ) -> None:
+        self.world = World(config)
+        try:
+            self.clock = VirtualClock(start=self.world.time, tick=1.0 / config.physics_hz)
+            self._unhook_world = self.clock.on_advance(self.world.step)
+            self.grabber = PyBulletFrameGrabber(self.world, self.clock, frame_rate=frame_rate, timeout=timeout)
+            self.arm = PyBulletArm(self.world, self.clock, command_timeout=command_timeout, timeout=timeout)
+        except BaseException:
+            self.world.close()
+            raise
+
+    async def start(self) -> Self:
+        for driver in (self.grabber, self.arm):
+            await driver.configure()
+            await driver.activate()
+        return self
+
+    async def aclose(self) -> None:
+        try:
+            await self.arm.aclose()
+            await self.grabber.aclose()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Close both drivers, unhook and close the world; idempotent."""
+        try:
+            self.arm.close()
+            self.grabber.close()
+        finally:
+            self._unhook_world()
+            self.world.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.aclose()

@@ -1,0 +1,263 @@
+"""Scenarios of the paper's experiment in the simulated world, judged by ground truth.
+
+``run_position`` is the paper's whole sequence (3.1): teach at the goal, move to the start without
+vision, lock on, calibrate with three fixating translations, then plan and servo to the template.
+``run_track`` holds a view while a scripted disturbance moves the object on the table. Both return a
+JSON-able report whose errors come from PyBullet's poses, never from the image.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daemon.control.estimator import PlaneEstimate
+from daemon.control.kinematics import ArmKinematics, default_urdf_path
+from daemon.controller import ControllerConfig, CycleOutput, VisualController
+from daemon.tasks import PositionSettings, Rig, TaskReport, acquire, calibrate, move_joints, position, teach, track
+from protocol.contour import Contour
+from protocol.frames import inv_transform, rot_z, transform
+from sim.backend import SimRig
+from sim.spec import ViewSpec, pose_errors
+from sim.world import World, WorldConfig
+
+FloatArray = NDArray[np.float64]
+
+BACKENDS = ("pybullet",)
+"""Backends a scenario can build around its world today; more arrive with the VME and CAN issues."""
+
+
+@dataclass(frozen=True)
+class PositionScenario:
+    """One positioning run: where the camera starts and must end, and what the controller gets wrong."""
+
+    start: ViewSpec
+    goal: ViewSpec
+    target: str = "book"
+    frame_grabber: str = "pybullet"
+    arm: str = "pybullet"
+    settings: PositionSettings = PositionSettings()
+    guess_error: float = 0.0
+    hand_eye_error_deg: float = 0.0
+    d_guess: float = 0.6
+    seed: int = 0
+    n_control: int = 20
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+
+@dataclass
+class Trace:
+    """Ground truth and controller state sampled every cycle, for reports and plots."""
+
+    t: list[float] = field(default_factory=list)
+    distance_m: list[float] = field(default_factory=list)
+    errors: list[dict[str, float]] = field(default_factory=list)
+    cycles: list[CycleOutput] = field(default_factory=list)
+    template: Contour | None = None
+    first_image: NDArray[np.uint8] | None = None
+    first_contour: Contour | None = None
+    last_image: NDArray[np.uint8] | None = None
+    last_contour: Contour | None = None
+
+    def record(self, out: CycleOutput, oTc: FloatArray, oTc_reference: FloatArray) -> None:
+        self.t.append(out.t)
+        self.distance_m.append(float(np.linalg.norm(oTc[:3, 3])))
+        self.errors.append(pose_errors(oTc, oTc_reference))
+        self.cycles.append(out)
+
+
+def perturbed_hand_eye(fTc: FloatArray, error_deg: float, rng: np.random.Generator) -> FloatArray:
+    """The hand-eye transform rotated by ``error_deg`` about a random axis: what the controller believes."""
+    if error_deg == 0.0:
+        return fTc.copy()
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.radians(error_deg)
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    R = np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+    return transform(fTc[:3, :3] @ R, fTc[:3, 3])
+
+
+def perturbed_plane(plane: PlaneEstimate, error: float, rng: np.random.Generator) -> PlaneEstimate:
+    """``p, q, d`` each scaled by a factor drawn in ``[1 - error, 1 + error]``."""
+    if error == 0.0:
+        return plane
+    f = 1.0 + rng.uniform(-error, error, size=3)
+    return PlaneEstimate(plane.p * f[0], plane.q * f[1], plane.d * f[2])
+
+
+def _check_backends(frame_grabber: str, arm: str) -> None:
+    for kind, name in (("frame grabber", frame_grabber), ("arm", arm)):
+        if name not in BACKENDS:
+            raise ValueError(f"unknown {kind} backend {name!r} for a simulated run; available: {', '.join(BACKENDS)}")
+
+
+async def run_position(scenario: PositionScenario, world_config: WorldConfig | None = None) -> dict:
+    """Run the positioning sequence and report ground-truth errors (see module docstring)."""
+    _check_backends(scenario.frame_grabber, scenario.arm)
+    wall0 = time.perf_counter()
+    rng = np.random.default_rng(scenario.seed)
+    config = world_config or WorldConfig(seed=scenario.seed, target=scenario.target)
+    async with SimRig(config) as sim:
+        world = sim.world
+        oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
+        wTo = world.place_object_for([oTc_start, oTc_goal])
+        q_goal = world.solve_ik(wTo @ oTc_goal)
+        q_start = world.solve_ik(wTo @ oTc_start)
+        world.reset_joints(q_goal)
+        await sim.start()
+        rig = Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock)
+        virtual0 = sim.clock.now()
+
+        oTc_taught = _oTc(world)
+        template = await teach(rig, scenario.n_control)
+        await move_joints(rig, q_start)
+
+        kinematics = ArmKinematics(default_urdf_path(), scale=config.arm_scale)
+        fTc_believed = perturbed_hand_eye(np.asarray(config.fTc), scenario.hand_eye_error_deg, rng)
+        controller = VisualController(template, kinematics, fTc_believed, scenario.controller)
+        await acquire(rig, controller)
+        calibrated = await calibrate(rig, controller, d_guess=scenario.d_guess)
+        controller.set_plane(perturbed_plane(calibrated, scenario.guess_error, rng))
+
+        trace = Trace(template=template, first_image=world.render(), first_contour=controller.tracker.contour)
+        d_start = float(np.linalg.norm(_oTc(world)[:3, 3]))
+        report = await position(rig, controller, scenario.settings,
+                                on_cycle=lambda out: trace.record(out, _oTc(world), oTc_taught))
+        oTc_final = _oTc(world)
+        trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
+        virtual_s = sim.clock.now() - virtual0
+        true_plane = _true_plane(oTc_final)
+    wall_s = time.perf_counter() - wall0
+    d_goal = float(np.linalg.norm(oTc_taught[:3, 3]))
+    return {
+        "task": "position",
+        "start": str(scenario.start),
+        "goal": str(scenario.goal),
+        "target": scenario.target,
+        "plan": scenario.settings.plan,
+        "converged": report.converged,
+        "reason": report.reason,
+        "cycles": len(report.cycles),
+        "virtual_s": virtual_s,
+        "wall_s": wall_s,
+        "realtime_factor": virtual_s / wall_s if wall_s > 0 else None,
+        "final_error": pose_errors(oTc_final, oTc_taught),
+        "final_shape_error_px": report.cycles[-1].shape_error_px if report.cycles else None,
+        "max_distance_ratio": max(trace.distance_m, default=d_start) / max(d_start, d_goal),
+        "calibration": _plane_dict(calibrated),
+        "plane_final_estimate": _plane_dict(report.plane) if report.plane else None,
+        "plane_final_true": _plane_dict(true_plane),
+        "_trace": trace,
+    }
+
+
+def _oTc(world: World) -> FloatArray:
+    """Ground truth: the camera pose in the target frame."""
+    return inv_transform(world.object_pose()) @ world.camera_pose()
+
+
+def _true_plane(oTc: FloatArray) -> PlaneEstimate:
+    """``p, q, d`` of the target plane (z = 0 of the target frame) seen from camera pose ``oTc``."""
+    cTo = inv_transform(oTc)
+    n_c = cTo[:3, 2]
+    origin_c = cTo[:3, 3]
+    p, q = -n_c[0] / n_c[2], -n_c[1] / n_c[2]
+    return PlaneEstimate(float(p), float(q), float(n_c @ origin_c / n_c[2]))
+
+
+def _plane_dict(plane: PlaneEstimate) -> dict[str, float]:
+    return {"p": plane.p, "q": plane.q, "d": plane.d, "slant_deg": plane.slant_deg, "tilt_deg": plane.tilt_deg}
+
+
+@dataclass(frozen=True)
+class TrackScenario:
+    """Hold the view ``view`` while the object slides and turns on the table.
+
+    The disturbance is a smooth loop: the object's centre moves on a circle of radius ``shift_m``
+    and its yaw swings by ``turn_deg``, with period ``period_s``, starting from rest.
+    """
+
+    view: ViewSpec
+    target: str = "book"
+    frame_grabber: str = "pybullet"
+    arm: str = "pybullet"
+    duration: float = 20.0
+    shift_m: float = 0.05
+    turn_deg: float = 15.0
+    period_s: float = 20.0
+    guess_error: float = 0.0
+    hand_eye_error_deg: float = 0.0
+    d_guess: float = 0.6
+    seed: int = 0
+    n_control: int = 20
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+
+def disturbance(t: float, shift_m: float, turn_deg: float, period_s: float) -> FloatArray:
+    """Object motion ``o0To(t)`` relative to its start: zero, with zero velocity, at ``t = 0``."""
+    phase = 2.0 * np.pi * t / period_s
+    ramp = 0.5 * (1.0 - np.cos(min(phase, np.pi)))  # 0 -> 1 over the first half period, smoothly
+    offset = shift_m * ramp * np.array([np.sin(phase), 1.0 - np.cos(phase), 0.0]) / 2.0
+    return transform(rot_z(np.radians(turn_deg) * ramp * np.sin(phase)), offset)
+
+
+async def run_track(scenario: TrackScenario, world_config: WorldConfig | None = None) -> dict:
+    """Lock on and calibrate at ``view``, then hold it while the disturbance moves the object."""
+    _check_backends(scenario.frame_grabber, scenario.arm)
+    wall0 = time.perf_counter()
+    rng = np.random.default_rng(scenario.seed)
+    config = world_config or WorldConfig(seed=scenario.seed, target=scenario.target)
+    async with SimRig(config) as sim:
+        world = sim.world
+        oTc_view = scenario.view.oTc()
+        wTo = world.place_object_for([oTc_view])
+        world.reset_joints(world.solve_ik(wTo @ oTc_view))
+        await sim.start()
+        rig = Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock)
+        virtual0 = sim.clock.now()
+        template = await teach(rig, scenario.n_control)
+        kinematics = ArmKinematics(default_urdf_path(), scale=config.arm_scale)
+        fTc_believed = perturbed_hand_eye(np.asarray(config.fTc), scenario.hand_eye_error_deg, rng)
+        controller = VisualController(template, kinematics, fTc_believed, scenario.controller)
+        await acquire(rig, controller)
+        calibrated = await calibrate(rig, controller, d_guess=scenario.d_guess)
+        controller.set_plane(perturbed_plane(calibrated, scenario.guess_error, rng))
+        oTc_hold = _oTc(world)
+
+        wTo0 = world.object_pose()
+        t_start = sim.clock.now()
+        unhook = sim.clock.on_advance(lambda _dt: world.set_object_pose(
+            wTo0 @ disturbance(sim.clock.now() - t_start, scenario.shift_m, scenario.turn_deg, scenario.period_s)))
+        trace = Trace(template=controller.tracker.contour, first_image=world.render(),
+                      first_contour=controller.tracker.contour)
+        try:
+            report = await track(rig, controller, scenario.duration,
+                                 on_cycle=lambda out: trace.record(out, _oTc(world), oTc_hold))
+        finally:
+            unhook()
+        trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
+        final = pose_errors(_oTc(world), oTc_hold)
+        virtual_s = sim.clock.now() - virtual0
+    wall_s = time.perf_counter() - wall0
+    worst = {key: max((abs(e[key]) for e in trace.errors), default=0.0) for key in final}
+    moved = disturbance(scenario.duration, scenario.shift_m, scenario.turn_deg, scenario.period_s)
+    return {
+        "task": "track",
+        "view": str(scenario.view),
+        "target": scenario.target,
+        "converged": report.converged,
+        "reason": report.reason,
+        "cycles": len(report.cycles),
+        "virtual_s": virtual_s,
+        "wall_s": wall_s,
+        "realtime_factor": virtual_s / wall_s if wall_s > 0 else None,
+        "object_moved_mm": 1000.0 * float(np.linalg.norm(moved[:3, 3])),
+        "worst_error": worst,
+        "final_error": final,
+        "calibration": _plane_dict(calibrated),
+        "_trace": trace,
+    }

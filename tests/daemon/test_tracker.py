@@ -1,0 +1,262 @@
+"""The affine Kalman contour tracker on synthetic sequences with an exactly known moving boundary."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from daemon.vision import AffineTracker, TrackerConfig, TrackResult, fit_affine
+from drivers.edges import Edges
+from protocol.contour import Contour, fit_control_points
+from tests.synthetic import DARK, LIGHT, apply_affine, arrow_polygon, blob_polygon, motion, render, segment_distance
+
+FRAMES = 100
+DT = 0.1  # 10 Hz, the paper's cycle
+K = 64
+
+
+@dataclass
+class Frame:
+    result: TrackResult
+    truth: Contour  # the template carried by the true affine map: homologous to the tracked contour
+    boundary: np.ndarray  # the true outline drawn in the image (M, 2)
+
+
+def template_of(shape: np.ndarray, n_control: int) -> Contour:
+    """The template: a spline fitted to the true outline of frame 0."""
+    A0, t0 = motion(0, FRAMES)
+    return fit_control_points(apply_affine(shape, A0, t0), n_control)
+
+
+def truth_at(template: Contour, frame: int) -> Contour:
+    """The template mapped by the true motion from frame 0 to ``frame``."""
+    A0, t0 = motion(0, FRAMES)
+    A, t = motion(frame, FRAMES)
+    A_rel = A @ np.linalg.inv(A0)
+    return Contour(apply_affine(template.control_points, A_rel, t - A_rel @ t0))
+
+
+def run(
+    shape: np.ndarray,
+    n_control: int,
+    config: TrackerConfig,
+    frames: range,
+    *,
+    occluder: np.ndarray | None = None,
+    occluded: range = range(0),
+    blank: range = range(0),
+    seed: int = 0,
+) -> list[Frame]:
+    """Track ``shape`` moving by :func:`motion`, starting on the template at frame 0.
+
+    ``occluder`` (object coordinates) is painted in the background grey over the object during
+    ``occluded`` frames; during ``blank`` frames the object is gone.
+    """
+    rng = np.random.default_rng(seed)
+    template = template_of(shape, n_control)
+    tracker = AffineTracker(template, config)
+    out = []
+    for k in frames:
+        A, t = motion(k, FRAMES)
+        boundary = apply_affine(shape, A, t)
+        layers = [] if k in blank else [(boundary, DARK)]
+        if occluder is not None and k in occluded:
+            layers.append((apply_affine(occluder, A, t), LIGHT))
+        image = render(layers, rng=rng)
+        out.append(Frame(tracker.step(image, DT), truth_at(template, k), boundary))
+    return out
+
+
+def rms(values: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def contour_error(frame: Frame) -> np.ndarray:
+    """Distance (px) between tracked and true samples of the same parameter."""
+    return np.linalg.norm(frame.result.contour.points(K) - frame.truth.points(K), axis=1)
+
+
+@pytest.mark.parametrize(
+    ("name", "shape", "n_control"), [("arrow polygon", arrow_polygon(), 20), ("smooth blob", blob_polygon(), 20)]
+)
+def test_tracks_affine_motion_with_sub_pixel_error(name: str, shape: np.ndarray, n_control: int) -> None:
+    """100 frames at 10 Hz: translation up to 4 px/frame, rotation to 35 degrees, scales 0.85 to 1.15,
+    shear +-0.15, blur 1 px, noise 3 grey levels.
+
+    Measured (seed 0): contour rms 0.098 px (arrow) and 0.064 px (blob) over all frames, worst frame
+    0.38 and 0.28 px (the first, before the velocity is known). Distance of the tracked curve to the
+    drawn outline: 0.49 px (arrow: a 20-point spline rounds its corners, 0.52 px on the template
+    itself) and 0.094 px (blob).
+    """
+    frames = run(shape, n_control, TrackerConfig(n_samples=K), range(1, FRAMES + 1))
+    per_frame = np.array([rms(contour_error(f)) for f in frames])
+    boundary = np.array([rms(segment_distance(f.result.contour.points(K), f.boundary)) for f in frames])
+    print(
+        f"{name}: contour rms {rms(per_frame):.3f} px, worst frame {per_frame.max():.3f} px, "
+        f"distance to outline {rms(boundary):.3f} px"
+    )
+    assert rms(per_frame) < 0.5
+    assert per_frame.max() < 1.0
+    assert all(f.result.quality > 0.9 and not f.result.lost for f in frames)
+    if name == "smooth blob":
+        assert rms(boundary) < 0.5
+
+
+def test_lost_after_the_object_disappears() -> None:
+    config = TrackerConfig(n_samples=K, lost_frames=3, lost_quality=0.3)
+    frames = run(blob_polygon(), 16, config, range(1, 31), blank=range(20, 31))
+    before = frames[:19]
+    gone = frames[19:]
+    assert all(not f.result.lost and f.result.quality > 0.9 for f in before)
+    assert all(f.result.quality < 0.1 for f in gone)
+    assert [f.result.lost for f in gone[:4]] == [False, False, True, True]
+    assert all(f.result.lost for f in gone[2:])
+
+
+HALF = np.array([[0.0, -80.0], [80.0, -80.0], [80.0, 80.0], [0.0, 80.0]])
+"""Occluder over the object's right half (object coordinates), painted in the background grey."""
+
+
+@pytest.mark.parametrize("gated", [True, False])
+def test_occluded_half_is_gated_out_and_tracking_continues(gated: bool) -> None:
+    """Frames 30 to 49 hide the blob's right half. Where the hidden outline was, the search finds the
+    occluder's straight cut instead; the gate rejects those edges, the visible half carries the fit.
+
+    Measured (seed 2): gated, worst error 1.55 px during the occlusion (the hidden half follows the
+    prediction), 0.07 px rms after it; without the gate the contour collapses onto the cut (39 px).
+    """
+    config = TrackerConfig(n_samples=K, gate_sigmas=3.0 if gated else 1e6)
+    frames = run(blob_polygon(), 20, config, range(1, 71), occluder=HALF, occluded=range(30, 50), seed=2)
+    during = frames[29:49]
+    after = frames[54:]
+    err_during = np.array([contour_error(f).max() for f in during])
+    err_after = np.array([rms(contour_error(f)) for f in after])
+    print(f"occlusion, gated={gated}: worst {err_during.max():.2f} px during, {rms(err_after):.3f} px rms after")
+    if not gated:
+        assert err_during.max() > 10.0
+        return
+    assert all(0.35 < f.result.quality < 0.65 and not f.result.lost for f in during)
+    assert sum(f.result.n_found - f.result.n_accepted for f in during) > 0
+    assert err_during.max() < 2.5
+    assert rms(err_after) < 0.5
+
+
+def normal_hits(points: np.ndarray, normals: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Signed distance along each normal line to the nearest crossing of ``polygon`` (NaN if none)."""
+    P0 = polygon
+    d = np.roll(polygon, -1, axis=0) - P0
+    out = np.full(len(points), np.nan)
+    for k, (r, n) in enumerate(zip(points, normals)):
+        # r + s n = P0 + u d  ->  [n, -d] (s, u)^T = P0 - r
+        det = n[0] * -d[:, 1] - n[1] * -d[:, 0]
+        ok = np.abs(det) > 1e-12
+        rhs = P0 - r
+        s = (rhs[:, 0] * -d[:, 1] - rhs[:, 1] * -d[:, 0]) / np.where(ok, det, 1.0)
+        u = (n[0] * rhs[:, 1] - n[1] * rhs[:, 0]) / np.where(ok, det, 1.0)
+        hit = ok & (u >= 0) & (u <= 1)
+        if hit.any():
+            out[k] = s[hit][np.argmin(np.abs(s[hit]))]
+    return out
+
+
+def test_update_from_board_edges_without_an_image() -> None:
+    """Edge offsets computed geometrically (normal lines crossing the true curve), as a board would
+    send them: a few updates at dt = 0 carry the contour onto a target 3 px and 4 degrees away."""
+    template = fit_control_points(blob_polygon() + 128.0, 16)
+    a = np.radians(4.0)
+    A = 1.03 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    target = template.transformed(A, (2.0, -2.2))
+    outline = target.points(4000)
+    tracker = AffineTracker(template, TrackerConfig(n_samples=K, reset_sigma=5.0))
+    for _ in range(4):
+        tracker.predict(0.0)
+        s = tracker.samples()
+        offsets = normal_hits(s.points, s.normals, outline)
+        found = np.isfinite(offsets)
+        result = tracker.update(Edges(offsets, np.where(found, 50.0, 0.0), found.astype(float), found))
+    assert result.n_accepted == K
+    assert_allclose(tracker.contour.control_points, target.control_points, atol=0.02)
+    A_est, t_est = tracker.affine
+    assert_allclose(A_est, A, atol=2e-4)
+    assert_allclose(t_est, (2.0, -2.2), atol=0.02)
+
+
+def test_information_update_equals_textbook_kalman() -> None:
+    """The 6x6 information-form update against the K x K innovation form
+    ``K = P H^T (H P H^T + R)^-1`` with ``H`` (K x 12) the rows padded with zeros for the velocity."""
+    template = fit_control_points(blob_polygon() + 128.0, 12)
+    config = TrackerConfig(n_samples=32, gate_sigmas=1e6, measurement_sigma=0.8)
+    tracker = AffineTracker(template, config)
+    tracker.reset(template.transformed([[1.02, 0.05], [-0.03, 0.97]], (1.5, -0.5)))
+    tracker.predict(0.1)
+    x0, P0 = tracker.state, tracker.covariance
+    rng = np.random.default_rng(4)
+    s = tracker.samples()
+    offsets = rng.normal(0, 1.5, 32)
+    confidence = rng.uniform(0.2, 1.0, 32)
+    found = np.ones(32, dtype=bool)
+    found[[3, 17]] = False
+    offsets[~found] = np.nan
+    confidence[~found] = 0.0
+    tracker.update(Edges(offsets, 40 * confidence, confidence, found))
+    # Textbook form, built from finite differences of the sample points with respect to the state.
+    h = 1e-6
+    rows = np.zeros((32, 12))
+    for i in range(6):
+        dX = np.zeros(6)
+        dX[i] = h
+        plus = tracker.space.contour(x0[:6] + dX).points(32)
+        minus = tracker.space.contour(x0[:6] - dX).points(32)
+        rows[:, i] = np.sum((plus - minus) / (2 * h) * s.normals, axis=1)
+    H = rows[found]
+    R = np.diag(config.measurement_sigma**2 / confidence[found])
+    gain = P0 @ H.T @ np.linalg.inv(H @ P0 @ H.T + R)
+    assert_allclose(tracker.state, x0 + gain @ offsets[found], rtol=1e-7, atol=1e-9)
+    assert_allclose(tracker.covariance, (np.eye(12) - gain @ H) @ P0, rtol=1e-6, atol=1e-12)
+
+
+def test_gate_rejects_an_outlier() -> None:
+    template = fit_control_points(blob_polygon() + 128.0, 16)
+    tracker = AffineTracker(template, TrackerConfig(n_samples=K, reset_sigma=0.5))
+    offsets = np.full(K, 0.2)
+    offsets[10] = 9.0  # 9 px against a prediction good to about 1 px
+    found = np.ones(K, dtype=bool)
+    result = tracker.update(Edges(offsets, np.full(K, 40.0), np.ones(K), found))
+    assert result.n_found == K
+    assert result.n_accepted == K - 1
+    assert result.innovation_rms == pytest.approx(0.2)
+
+
+def test_reset_places_an_affine_image_and_refuses_other_shapes() -> None:
+    template = fit_control_points(arrow_polygon() + 128.0, 16)
+    tracker = AffineTracker(template)
+    A = np.array([[0.9, 0.2], [-0.15, 1.1]])
+    placed = template.transformed(A, (10.0, -4.0))
+    tracker.reset(placed)
+    assert_allclose(tracker.contour.control_points, placed.control_points, atol=1e-9)
+    A_est, t_est = tracker.affine
+    assert_allclose(A_est, A, atol=1e-12)
+    assert_allclose(t_est, (10.0, -4.0), atol=1e-9)
+    assert_allclose(tracker.state[6:], 0.0)
+    assert_allclose(fit_affine(template.control_points, tracker.contour.control_points).A, A, atol=1e-12)
+    with pytest.raises(ValueError):
+        tracker.reset(fit_control_points(blob_polygon() + 128.0, 16))
+    with pytest.raises(ValueError):
+        tracker.reset(fit_control_points(arrow_polygon() + 128.0, 12))
+
+
+def test_inertia_scales_process_noise() -> None:
+    """Doubling the inertia quarters the covariance the prediction adds."""
+    template = fit_control_points(blob_polygon() + 128.0, 16)
+    added = []
+    for inertia in (1.0, 2.0):
+        tracker = AffineTracker(template, TrackerConfig(inertia=inertia, damping=0.0))
+        before = tracker.covariance
+        tracker.predict(0.1)
+        F = np.block([[np.eye(6), 0.1 * np.eye(6)], [np.zeros((6, 6)), np.eye(6)]])
+        added.append(tracker.covariance - F @ before @ F.T)
+    assert_allclose(added[1], added[0] / 4.0, rtol=1e-9, atol=1e-15)
+    assert np.all(np.diag(added[0]) > 0)

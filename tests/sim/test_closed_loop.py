@@ -1,0 +1,48 @@
+"""The paper's whole sequence end to end in the PyBullet world, judged by ground-truth poses."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from daemon.tasks import PositionSettings
+from sim.scenarios import PositionScenario, TrackScenario, disturbance, run_position, run_track
+from sim.spec import ViewSpec, pose_errors
+
+
+def test_positioning_converges_to_the_taught_view() -> None:
+    scenario = PositionScenario(
+        start=ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12"),
+        goal=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"),
+        settings=PositionSettings(duration=8.0, timeout=40.0),
+        guess_error=0.4,
+        hand_eye_error_deg=5.0,
+        seed=3,
+    )
+    report = asyncio.run(run_position(scenario))
+    err = report["final_error"]
+    print("final error", err, "cycles", report["cycles"], "realtime x", round(report["realtime_factor"], 1))
+    assert report["converged"], report["reason"]
+    assert err["orientation_deg"] < 1.0
+    assert err["distance_mm"] < 1.0
+    assert abs(err["roll_deg"]) < 1.0
+    # the start really was elsewhere: the loop did the work
+    start_error = pose_errors(scenario.start.oTc(), scenario.goal.oTc())
+    assert start_error["orientation_deg"] > 10.0 and start_error["distance_mm"] > 50.0
+
+
+def test_tracking_follows_a_moving_object() -> None:
+    scenario = TrackScenario(view=ViewSpec.parse("d=0.5,slant=20,tilt=30"), duration=8.0, shift_m=0.04, turn_deg=10.0,
+                             period_s=16.0)
+    report = asyncio.run(run_track(scenario))
+    print("worst", report["worst_error"], "final", report["final_error"])
+    assert report["converged"], report["reason"]
+    # Without control the camera would keep its world pose: the relative pose error would be the
+    # object's own motion. The loop must cut that by more than half.
+    moved = disturbance(scenario.duration, scenario.shift_m, scenario.turn_deg, scenario.period_s)
+    oTc_hold = scenario.view.oTc()
+    unfollowed = pose_errors(np.linalg.inv(moved) @ oTc_hold, oTc_hold)
+    assert report["final_error"]["position_mm"] < 0.5 * unfollowed["position_mm"]
+    assert report["final_error"]["roll_deg"] == pytest.approx(0.0, abs=0.5 * scenario.turn_deg)

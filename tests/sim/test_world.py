@@ -1,0 +1,406 @@
+"""The simulated world against independent ground truths.
+
+- targets: areas and centroids from their triangulations, symmetry from rasterised outlines;
+- flange pose: forward kinematics computed here from the URDF's joint origins and axes;
+- images: the target outline projected with ``protocol.frames.project`` must land on the rendered
+  silhouette's edges, found by ``drivers.edges.search_edges`` along the projected edges' normals;
+- time and motors: joint motion under a velocity command over virtual time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pybullet as p
+import pybullet_data
+import pytest
+from numpy.testing import assert_allclose
+
+from drivers.edges import EdgeSearch, search_edges
+from protocol.frames import inv_transform, project, rot_x, rot_y, rot_z, transform
+from sim.spec import ViewSpec, pose_errors
+from sim.targets import TARGET_NAMES, make_target, polygon_area_centroid, prism_mesh, triangulate
+from sim.world import LIFT, UnreachableError, World, WorldConfig, rotation_angle
+
+
+@pytest.fixture(scope="module")
+def world() -> Iterator[World]:
+    """A noise-free world, shared: each test sets the state it needs."""
+    with World(WorldConfig(noise_sigma=0.0)) as w:
+        yield w
+
+
+# ----------------------------------------------------------------------------- targets
+@pytest.mark.parametrize("name", TARGET_NAMES)
+def test_target_outline_is_centred_flat_and_counter_clockwise(name: str) -> None:
+    target = make_target(name)
+    P = target.outline
+    assert P.shape[1] == 3 and np.all(P[:, 2] == 0.0)
+    tri = triangulate(P[:, :2])
+    assert tri.shape == (len(P) - 2, 3)
+    a, b, c = (P[tri[:, k], :2] for k in range(3))
+    areas = 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    assert np.all(areas > 0)  # every triangle CCW, so the outline is CCW about +z
+    centroid = (areas[:, None] * (a + b + c) / 3).sum(axis=0) / areas.sum()
+    assert_allclose(centroid, 0.0, atol=1e-12)
+    assert areas.sum() == pytest.approx(polygon_area_centroid(P[:, :2])[0], rel=1e-12)
+
+
+def test_book_is_the_papers_21_by_15_cm_book() -> None:
+    P = make_target("book").outline
+    assert_allclose(np.ptp(P[:, :2], axis=0), [0.21, 0.15], atol=1e-12)
+
+
+def _raster(poly: np.ndarray, angle: float) -> np.ndarray:
+    """Mask of the outline turned by ``angle`` about its centroid, 1 mm pixels."""
+    c, s = math.cos(angle), math.sin(angle)
+    pts = poly @ np.array([[c, s], [-s, c]])
+    img = np.zeros((400, 400), np.uint8)
+    cv2.fillPoly(img, [np.round(pts * 1000 * 16 + 200 * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+    return img.astype(bool)
+
+
+@pytest.mark.parametrize("name", TARGET_NAMES)
+def test_only_the_ell_has_no_rotational_symmetry(name: str) -> None:
+    poly = make_target(name).outline[:, :2]
+    base = _raster(poly, 0.0)
+    ious = []
+    for deg in range(30, 331, 5):  # turns well away from the identity
+        turned = _raster(poly, math.radians(deg))
+        ious.append((base & turned).sum() / (base | turned).sum())
+    if name == "ell":
+        assert max(ious) < 0.7
+    else:
+        assert ious[(180 - 30) // 5] > 0.98  # a half turn maps it onto itself
+
+
+@pytest.mark.parametrize("name", TARGET_NAMES)
+def test_prism_mesh_is_closed_with_outward_faces(name: str) -> None:
+    target = make_target(name)
+    V, I, N = prism_mesh(target.outline_2d, target.thickness)
+    tri = V[I.reshape(-1, 3)]
+    # divergence theorem: with outward faces the signed volume is area x thickness
+    volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
+    area, _ = polygon_area_centroid(target.outline_2d)
+    assert volume == pytest.approx(area * target.thickness, rel=1e-9)
+    # the given normals agree with the triangles' winding
+    face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.all(np.einsum("ij,ij->i", face_normals, N[I.reshape(-1, 3)[:, 0]]) > 0)
+
+
+# -------------------------------------------------------------------------- lifecycle
+def test_world_builds_fast_uses_its_own_client_and_closes_idempotently() -> None:
+    t0 = time.perf_counter()
+    w = World(WorldConfig(target="ell"))
+    build_s = time.perf_counter() - t0
+    print(f"\nWorld build: {1000 * build_s:.0f} ms")
+    assert build_s < 1.0
+    with World() as other:
+        assert other.client != w.client
+        assert p.isConnected(physicsClientId=other.client)
+        assert len(other.joint_indices) == 6
+    assert not p.isConnected(physicsClientId=other.client)
+    other.close()  # idempotent
+    assert p.isConnected(physicsClientId=w.client)
+    w.close()
+    w.close()
+    assert not p.isConnected(physicsClientId=w.client)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"target": "mug"}, "unknown target"),
+        ({"fov_y_deg": 0.0}, "fov_y_deg"),
+        ({"image_width": 1}, "at least 2 x 2"),
+        ({"noise_sigma": -1.0}, "noise_sigma"),
+        ({"light_gain": 0.0}, "light_gain"),
+        ({"supersample": 0}, "supersample"),
+        ({"fTc": np.diag([1.0, 1.0, -1.0, 1.0])}, "rigid"),
+    ],
+)
+def test_config_rejects_bad_values(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        WorldConfig(**kwargs)
+
+
+def test_config_is_hashable_and_default_hand_eye_transform_is_not_trivial() -> None:
+    cfg = WorldConfig()
+    assert hash(cfg) == hash(WorldConfig())
+    fTc = np.asarray(cfg.fTc)
+    assert np.linalg.norm(fTc[:2, 3]) >= 0.05 and fTc[2, 3] > 0.0  # off the flange axis, in front
+    assert math.degrees(math.acos(fTc[2, 2])) < 5.0  # looks along the flange z axis, within a few degrees
+
+
+# ------------------------------------------------------------------------- kinematics
+def _urdf_flange_pose(q: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """``wTf`` by chaining the URDF's joint origins and axes (base at the world origin)."""
+    root = ET.parse(Path(pybullet_data.getDataPath()) / "xarm" / "xarm6_robot.urdf").getroot()
+    joints = {j.find("child").get("link"): j for j in root.findall("joint")}
+    chain = []
+    link = "link6"
+    while link in joints:
+        chain.append(joints[link])
+        link = joints[link].find("parent").get("link")
+    T = np.eye(4)
+    qi = iter(q)
+    for joint in reversed(chain):
+        origin = joint.find("origin")
+        xyz = np.array([float(v) for v in origin.get("xyz").split()]) * scale
+        r, pch, y = (float(v) for v in origin.get("rpy").split())
+        T = T @ transform(rot_z(y) @ rot_y(pch) @ rot_x(r), xyz)
+        if joint.get("type") == "revolute":
+            axis = np.array([float(v) for v in joint.find("axis").get("xyz").split()])
+            assert_allclose(axis, [0, 0, 1])
+            T = T @ transform(rot_z(next(qi)), [0, 0, 0])
+    return T
+
+
+@pytest.mark.parametrize("scale", [1.0, 1.4])
+def test_flange_and_camera_poses_follow_the_urdf_chain(scale: float) -> None:
+    rng = np.random.default_rng(3)
+    with World(WorldConfig(arm_scale=scale)) as w:
+        lower, upper, vmax = w.joint_limits()
+        assert np.all(lower < upper) and np.all(vmax > 0)
+        for _ in range(5):
+            q = rng.uniform(np.maximum(lower, -3), np.minimum(upper, 3))
+            w.reset_joints(q)
+            assert_allclose(w.joint_positions(), q, atol=1e-12)
+            assert_allclose(w.joint_velocities(), 0.0, atol=1e-12)
+            wTf = _urdf_flange_pose(q, scale)
+            assert_allclose(w.flange_pose(), wTf, atol=2e-6)
+            assert_allclose(w.camera_pose(), wTf @ np.asarray(w.config.fTc), atol=2e-6)
+
+
+def test_solve_ik_reaches_camera_poses_and_leaves_the_arm_alone(world: World) -> None:
+    rng = np.random.default_rng(11)
+    lower, upper, _ = world.joint_limits()
+    world.reset_joints(world.home_joints())
+    for _ in range(6):
+        q_true = rng.uniform(np.maximum(lower, -3), np.minimum(upper, 3))
+        wTc = _urdf_flange_pose(q_true) @ world.fTc
+        q_before = world.joint_positions()
+        q = world.solve_ik(wTc)
+        assert_allclose(world.joint_positions(), q_before, atol=1e-12)
+        assert np.all((q >= lower) & (q <= upper))
+        wTc_ik = _urdf_flange_pose(q) @ world.fTc
+        assert np.linalg.norm(wTc_ik[:3, 3] - wTc[:3, 3]) < 1e-3
+        assert math.degrees(rotation_angle(wTc_ik[:3, :3].T @ wTc[:3, :3])) < 0.1
+    q = world.move_camera_to(wTc)
+    assert_allclose(world.joint_positions(), q, atol=1e-12)
+    assert np.linalg.norm(world.camera_pose()[:3, 3] - wTc[:3, 3]) < 1e-3
+
+
+def test_solve_ik_refuses_poses_out_of_reach(world: World) -> None:
+    with pytest.raises(UnreachableError):
+        world.solve_ik(transform(np.eye(3), [2.5, 0.0, 0.3]))
+
+
+# ------------------------------------------------------------------- time and motors
+def test_step_is_lockstep_in_whole_substeps_and_motors_track_velocity(world: World) -> None:
+    world.reset_joints(world.home_joints())
+    q0 = world.joint_positions()
+    t0 = world.time
+    world.command_joint_velocities([0.24, 0.0, 0.0, 0.0, 0.0, 0.0])
+    world.step(1.0 / 480.0)  # half a substep at 240 Hz: no physics yet
+    assert_allclose(world.joint_positions(), q0, atol=1e-12)
+    world.step(1.0 / 480.0)  # the second half completes one substep: 0.24 rad/s x 1/240 s
+    assert world.joint_positions()[0] - q0[0] == pytest.approx(0.001, rel=1e-3)
+
+    qdot = np.array([0.1, -0.05, 0.08, 0.2, -0.1, 0.3])
+    world.command_joint_velocities(qdot)
+    q1 = world.joint_positions()
+    for _ in range(10):
+        world.step(0.1)  # 24 substeps each, whatever the rounding of 0.1 * 240
+    assert world.time - t0 == pytest.approx(1.0 + 2.0 / 480.0, abs=1e-12)
+    assert_allclose(world.joint_velocities(), qdot, atol=2e-3)
+    assert_allclose(world.joint_positions() - q1, qdot * 1.0, atol=2e-3)
+
+    world.reset_joints(world.home_joints())  # a teleport also stops the motors
+    world.step(0.5)
+    assert_allclose(world.joint_positions(), world.home_joints(), atol=1e-4)
+
+
+def test_commands_are_clipped_to_rated_speed_and_checked(world: World) -> None:
+    world.reset_joints(world.home_joints())
+    _, _, vmax = world.joint_limits()
+    world.command_joint_velocities([100.0, 0, 0, 0, 0, 0])
+    world.step(0.1)
+    assert world.joint_velocities()[0] == pytest.approx(vmax[0], rel=0.02)
+    with pytest.raises(ValueError, match="6 finite"):
+        world.command_joint_velocities([0.0, np.nan, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match="6 finite"):
+        world.reset_joints([0.0] * 5)
+    with pytest.raises(ValueError, match="dt"):
+        world.step(-0.1)
+    world.reset_joints(world.home_joints())
+
+
+# --------------------------------------------------------------------------- images
+def _silhouette_offsets(image: np.ndarray, corners_px: np.ndarray) -> list[np.ndarray]:
+    """Edge offsets (px) of the rendered silhouette from each projected polygon side, searched
+    along the side's outward normal at points 1.5 px apart (ends and short sides left out)."""
+    x, y = corners_px[:, 0], corners_px[:, 1]
+    clockwise = 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0  # image axes, y down
+    sides = []
+    for a, b in zip(corners_px, np.roll(corners_px, -1, axis=0), strict=True):
+        length = np.linalg.norm(b - a)
+        if length < 10.0:
+            continue
+        t = np.arange(4.0, length - 4.0, 1.5)[:, None] / length
+        d = (b - a) / length
+        n = np.array([d[1], -d[0]]) if clockwise else np.array([-d[1], d[0]])
+        edges = search_edges(image, a + t * (b - a), np.tile(n, (len(t), 1)), EdgeSearch(search_range=3))
+        assert edges.found.all()
+        sides.append(edges.offsets)
+    return sides
+
+
+def _projected_outline(w: World) -> np.ndarray:
+    cTo = inv_transform(w.camera_pose()) @ w.object_pose()
+    P = (cTo[:3, :3] @ w.target_outline().T).T + cTo[:3, 3]
+    return project(P, w.intrinsics)
+
+
+VIEWS = ["d=0.5,slant=0,tilt=0,roll=17", "d=0.6,slant=45,tilt=30,roll=-10", "d=0.45,slant=50,tilt=-60,roll=5"]
+
+
+@pytest.mark.parametrize("name", ["book", "ell", "lid"])
+@pytest.mark.parametrize("view", VIEWS)
+def test_rendered_silhouette_lies_on_the_projected_outline(name: str, view: str) -> None:
+    with World(WorldConfig(target=name, noise_sigma=0.0)) as w:
+        w.place_object_for([ViewSpec.parse(view).oTc()])
+        sides = _silhouette_offsets(w.render(), _projected_outline(w))
+    offsets = np.concatenate(sides)
+    # Unsmoothed rendering quantises each edge sample to the pixel grid (+-0.5 px); the means over
+    # each side and over the whole outline show any systematic shift or scale error.
+    print(f"\n{name} {view}: mean {offsets.mean():+.3f} px, worst side {max(abs(s.mean()) for s in sides):.3f} px, "
+          f"max {np.abs(offsets).max():.3f} px over {offsets.size} samples")
+    assert abs(offsets.mean()) < 0.1
+    assert max(abs(s.mean()) for s in sides) < 0.25
+    assert np.abs(offsets).max() < 0.75
+
+
+def test_supersampled_corners_match_the_projected_corners_to_a_tenth_of_a_pixel() -> None:
+    with World(WorldConfig(target="book", noise_sigma=0.0, supersample=3)) as w:
+        w.place_object_for([ViewSpec.parse("d=0.5,slant=40,tilt=25,roll=12").oTc()])
+        image = w.render()
+        corners = _projected_outline(w)
+    x, y = corners[:, 0], corners[:, 1]
+    clockwise = 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
+    lines = []  # (point, direction) of a line fitted through each side's edge points
+    for a, b, offsets in zip(corners, np.roll(corners, -1, axis=0), _silhouette_offsets(image, corners), strict=True):
+        length = np.linalg.norm(b - a)
+        d = (b - a) / length
+        n = np.array([d[1], -d[0]]) if clockwise else np.array([-d[1], d[0]])
+        t = np.arange(4.0, length - 4.0, 1.5)[:, None] / length
+        pts = a + t * (b - a) + offsets[:, None] * n
+        centre = pts.mean(axis=0)
+        lines.append((centre, np.linalg.svd(pts - centre)[2][0]))
+    found = []  # corner k is where side k-1 meets side k
+    for k, (p1, d1) in enumerate(lines):
+        p0, d0 = lines[k - 1]
+        s = np.linalg.solve(np.column_stack([d0, -d1]), p1 - p0)
+        found.append(p0 + s[0] * d0)
+    error = np.linalg.norm(np.array(found) - corners, axis=1)
+    print(f"\ncorner error, 3x supersampled: max {error.max():.3f} px")
+    assert error.max() < 0.1
+
+
+def test_same_seed_gives_the_same_images_and_another_seed_other_noise() -> None:
+    oTc = ViewSpec.parse("d=0.6,slant=30,tilt=10").oTc()
+    images = []
+    for seed in (5, 5, 6):
+        with World(WorldConfig(seed=seed, noise_sigma=3.0)) as w:
+            w.place_object_for([oTc])
+            images.append([w.render(), w.render()])
+    assert np.array_equal(images[0][0], images[1][0]) and np.array_equal(images[0][1], images[1][1])
+    assert not np.array_equal(images[0][0], images[0][1])  # fresh noise in every frame
+    assert not np.array_equal(images[0][0], images[2][0])
+
+
+def test_noise_blur_and_light_gain_change_the_image_as_configured() -> None:
+    oTc = ViewSpec.parse("d=0.5,slant=0").oTc()
+    frames = {}
+    for key, cfg in {
+        "clean": WorldConfig(noise_sigma=0.0),
+        "noisy": WorldConfig(noise_sigma=4.0, seed=2),
+        "blurred": WorldConfig(noise_sigma=0.0, blur_sigma=2.0),
+        "dim": WorldConfig(noise_sigma=0.0, light_gain=0.5),
+        "inverted": WorldConfig(noise_sigma=0.0, dark_target=False),
+    }.items():
+        with World(cfg) as w:
+            w.place_object_for([oTc])
+            frames[key] = w.render().astype(float)
+    clean = frames["clean"]
+    assert clean.min() < 50 and clean.max() > 180  # a dark target on a light table
+    residual = frames["noisy"] - clean
+    assert abs(residual.mean()) < 0.5  # zero-mean noise, up to the rounding of the clean image
+    assert residual.std() == pytest.approx(4.0, rel=0.05)
+    assert_allclose(frames["dim"], np.rint(0.5 * clean), atol=1.0)
+    # blur keeps the brightness but spreads each step edge: the steepest slope of a unit step
+    # blurred by a Gaussian of sigma s is 1 / (s sqrt(2 pi))
+    blurred = frames["blurred"]
+    assert blurred.mean() == pytest.approx(clean.mean(), rel=0.01)
+    step = clean.max() - clean.min()
+    slope = np.abs(np.diff(blurred, axis=1)).max()
+    assert slope == pytest.approx(step / (2.0 * math.sqrt(2 * math.pi)), rel=0.1)
+    inverted = frames["inverted"]
+    assert inverted[128, 128] > 180 and inverted[5, 5] < 80  # a light target on a dark table
+
+
+def test_render_speed(world: World) -> None:
+    world.place_object_for([ViewSpec.parse("d=0.6,slant=30").oTc()])
+    world.render()
+    n = 20
+    t0 = time.perf_counter()
+    for _ in range(n):
+        image = world.render()
+    ms = 1000 * (time.perf_counter() - t0) / n
+    print(f"\nrender: {ms:.1f} ms per {image.shape[1]}x{image.shape[0]} frame (ER_TINY_RENDERER)")
+    assert image.dtype == np.uint8 and image.shape == (256, 256)
+    assert ms < 250
+
+
+# ------------------------------------------------------------------------- placement
+REACHABLE = [
+    ["d=0.4,slant=0"],
+    ["d=1.0,slant=50,tilt=-30", "d=1.0,slant=50,tilt=30"],
+    ["d=0.4,slant=50,tilt=-30", "d=0.4,slant=50,tilt=30"],
+    ["d=1.0,slant=50,tilt=-30", "d=0.5,slant=10,tilt=30,roll=20"],
+    ["d=0.7,slant=40,tilt=-25,roll=10", "d=0.5,slant=20,tilt=25,roll=-10"],
+]
+
+
+@pytest.mark.parametrize("specs", REACHABLE, ids=lambda s: "->".join(s))
+def test_place_object_for_makes_every_view_reachable_above_the_table(world: World, specs: list[str]) -> None:
+    oTcs = [ViewSpec.parse(s).oTc() for s in specs]
+    wTo = world.place_object_for(oTcs)
+    assert_allclose(world.object_pose(), wTo, atol=1e-6)
+    assert_allclose(wTo[:3, 2], [0, 0, 1], atol=1e-9)  # lying flat
+    assert world.table_height() == pytest.approx(wTo[2, 3] - LIFT, abs=1e-6)
+    assert len(world.placement_joints) == len(oTcs)
+    # the arm is left at the first view; every view is reached by its joints and by a fresh IK
+    assert_allclose(world.joint_positions(), world.placement_joints[0], atol=1e-12)
+    for q, oTc in zip(world.placement_joints, oTcs, strict=True):
+        world.reset_joints(q)
+        e = pose_errors(inv_transform(wTo) @ _urdf_flange_pose(q) @ world.fTc, oTc)
+        assert e["position_mm"] < 1.0 and e["orientation_deg"] < 0.1 and abs(e["roll_deg"]) < 0.1
+        margins = world.margins(q)
+        assert margins["clearance"] > 0.02 and margins["joint_limit"] > math.radians(3)
+        world.move_camera_to(wTo @ oTc)
+        e = pose_errors(inv_transform(world.object_pose()) @ world.camera_pose(), oTc)
+        assert e["position_mm"] < 1.0 and e["orientation_deg"] < 0.1
+
+
+def test_placement_rejects_views_from_below_the_table(world: World) -> None:
+    with pytest.raises(UnreachableError, match="below the target plane"):
+        world.place_object_for([transform(np.eye(3), [0.0, 0.0, -0.3])])
+    with pytest.raises(ValueError, match="at least one"):
+        world.place_object_for([])

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from daemon.control.estimator import PlaneEstimate, PlaneEstimator, interval_invariants
+from daemon.control.estimator import EstimatorConfig, PlaneEstimate, PlaneEstimator, interval_invariants
 from daemon.control.kinematics import ArmKinematics
 from daemon.control.planner import Plan
 from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController
@@ -29,12 +29,19 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True, slots=True)
 class ControllerConfig:
-    """Everything the cycle needs to know that is not measured."""
+    """Everything the cycle needs to know that is not measured.
+
+    Defaults chosen on the simulated sweep: a tracker inertia of 5 (planned motions accelerate the
+    contour by a few px/s^2, and a stiffer contour halves the jitter the servo turns into motion), and
+    plane updates only while the camera translates at 3 percent of its distance per second or more
+    (below, at rest on the goal, the invariants are the loop's own noise fed back, which biases p, q).
+    """
 
     period: float = 0.1
-    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(n_samples=80))
+    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(n_samples=80, inertia=5.0))
     servo: ServoConfig = field(default_factory=ServoConfig)
     rates: RateControlConfig = field(default_factory=RateControlConfig)
+    estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(min_translation_rate=0.03))
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,6 +78,8 @@ class VisualController:
     ) -> None:
         self.config = config
         self.template = template
+        self.goal = template
+        """The contour the task must reach: the template when positioning, the held view when tracking."""
         self.tracker = AffineTracker(template, config.tracker)
         self.kinematics = kinematics
         self.fTc = np.asarray(fTc, dtype=float)
@@ -88,7 +97,7 @@ class VisualController:
 
     def set_plane(self, estimate: PlaneEstimate) -> None:
         """Start (or restart) the plane estimator from ``estimate``."""
-        self.estimator = PlaneEstimator(estimate)
+        self.estimator = PlaneEstimator(estimate, config=self.config.estimator)
 
     def predict_samples(self) -> Samples:
         """Advance the tracker by one period and return the samples to search edges around.
@@ -129,7 +138,11 @@ class VisualController:
     def command(
         self, t: float, result: TrackResult, measured: FloatArray, q: ArrayLike, goal: Contour, M_plan: ArrayLike
     ) -> CycleOutput:
-        """Twist and joint rates that move the tracked contour towards ``goal`` along ``M_plan``."""
+        """Twist and joint rates that move the tracked contour towards ``goal`` along ``M_plan``.
+
+        ``goal`` is the contour wanted now (the plan's, or the held one); the reported shape error is
+        measured against :attr:`goal` of the task.
+        """
         if self.estimator is None:
             raise RuntimeError("set_plane() first: the control law needs an estimate of p, q, d")
         plane = self.estimator.estimate
@@ -145,7 +158,7 @@ class VisualController:
             invariants_measured=measured,
             plane=plane,
             rates=info,
-            shape_error_px=shape_error_px(result.contour, self.template),
+            shape_error_px=shape_error_px(result.contour, self.goal),
         )
 
     def plan_step(self, plan: Plan, initial: Contour, t: float) -> tuple[Contour, FloatArray]:
@@ -155,6 +168,6 @@ class VisualController:
         its centroid moves from the initial to the template's along the same time law, so that
         fixation ends where the template was taught.
         """
-        shape = plan.contour(initial, t, template=self.template)
-        shift = plan.beta(t) * (self.template.centroid() - initial.centroid())
+        shape = plan.contour(initial, t, template=self.goal)
+        shift = plan.beta(t) * (self.goal.centroid() - initial.centroid())
         return Contour(shape.control_points + shift), plan.M(t)

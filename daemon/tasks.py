@@ -8,6 +8,7 @@ daemon's state machine calls them; the scenarios of ``sim`` call them directly.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -21,8 +22,9 @@ from daemon.control.planner import affine_in_the_large, make_plan
 from daemon.control.servo import centroid_rates
 from daemon.controller import CycleOutput, VisualController
 from daemon.vision.affine import fit_affine, invariants_of
-from daemon.vision.silhouette import init_contour, register_template
-from drivers.base import Arm, FrameGrabber
+from daemon.vision.silhouette import fit_template, init_contour, register_template
+from daemon.vision.tracker import ShapeSpace, TrackerConfig, TrackResult
+from drivers.base import Arm, FrameGrabber, JointState
 from drivers.clock import Clock
 from protocol.contour import Contour
 
@@ -46,16 +48,20 @@ class Rig:
 class PositionSettings:
     """How a positioning task is planned and when it is done.
 
-    ``duration`` is the plan's T (s); after it the loop servos on the template until the RMS control-point
-    error stays under ``tolerance_px`` for ``settle_cycles`` cycles, or ``timeout`` (s, from the start)
-    passes.
+    ``duration`` is the plan's T (s). The camera lags the plan by the servo's time constant and the
+    arm's response, so the loop servos on the template for at least ``settle_time`` s more, then until
+    the RMS control-point error averaged over the last ``settle_cycles`` cycles (the tracker jitters by
+    a few hundredths of a pixel) is under ``tolerance_px``, or ``timeout`` (s, from the start) passes. ``plan`` names the
+    law of :func:`daemon.control.planner.make_plan`: the decomposed law keeps large rolls from making
+    the camera retreat (the paper's law stays available as ``"paper"``).
     """
 
-    plan: str = "paper"
+    plan: str = "decomposed"
     law: str = "quintic"
     duration: float = 20.0
-    tolerance_px: float = 0.15
-    settle_cycles: int = 10
+    tolerance_px: float = 0.05
+    settle_cycles: int = 20
+    settle_time: float = 5.0
     timeout: float = 60.0
 
 
@@ -97,14 +103,21 @@ async def move_joints(rig: Rig, q_target: ArrayLike, period: float = 0.1, gain: 
     await rig.arm.stop()
 
 
-async def teach(rig: Rig, n_control: int) -> Contour:
-    """The template: the silhouette found automatically in the current view, locked onto its edges.
+async def teach(rig: Rig, n_control: int, tracker: TrackerConfig, n_frames: int = 16) -> Contour:
+    """The template: the silhouette found automatically in the current view, as the tracker sees it.
 
-    It is measured with the same edge search as the tracked contour will be, so that no bias between
-    the two becomes a scale (distance) error at the goal.
+    The arm is still, so ``n_frames`` frames are averaged first: the template's own noise is a fixed
+    error of every goal reached later, and averaging cuts it by ``sqrt(n_frames)``. The free-form
+    contour of :func:`init_contour` is then moved to the tracker's own fixed point on that image (the
+    affine fit, with the tracker's samples and edge search, to the edges along its normals): a spline
+    never sits exactly on a polygon's corners, and without this the residue there would bias the
+    tracker's affine fit at the goal, which the servo would then turn into a pose error.
     """
-    frame = await rig.grabber.read_frame()
-    return init_contour(frame.image, n_control)
+    frames = [(await rig.grabber.read_frame()).image.astype(np.float64) for _ in range(n_frames)]
+    image = np.mean(frames, axis=0)
+    space = ShapeSpace(init_contour(image, n_control), tracker.n_samples)
+    X, _ = fit_template(space, np.zeros(6), image, edge=tracker.edge)
+    return space.contour(X)
 
 
 async def acquire(rig: Rig, controller: VisualController) -> Contour:
@@ -116,7 +129,8 @@ async def acquire(rig: Rig, controller: VisualController) -> Contour:
     return controller.tracker.contour
 
 
-async def _track_cycle(rig: Rig, controller: VisualController) -> tuple:
+async def _track_cycle(rig: Rig, controller: VisualController) -> tuple[JointState, TrackResult, FloatArray]:
+    """Read the joints, search edges around the predicted contour, and fold both in; stop if lost."""
     state = await rig.arm.read_state()
     samples = controller.predict_samples()
     report = await rig.grabber.search_edges(samples, controller.config.tracker.edge)
@@ -174,11 +188,12 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
     """Plan A_T from the tracked contour to the template and servo along the plan until it matches."""
     period = controller.config.period
     initial = controller.tracker.contour
-    plan = make_plan(settings.plan, affine_in_the_large(initial, controller.template), settings.duration, settings.law)
+    controller.goal = controller.template
+    plan = make_plan(settings.plan, affine_in_the_large(initial, controller.goal), settings.duration, settings.law)
     report = TaskReport(converged=False, reason="timeout")
     t0 = rig.clock.now()
     deadline = t0
-    settled = 0
+    recent: deque[float] = deque(maxlen=settings.settle_cycles)
     try:
         while True:
             deadline += period
@@ -191,8 +206,9 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
             report.cycles.append(out)
             if on_cycle is not None:
                 on_cycle(out)
-            settled = settled + 1 if t >= settings.duration and out.shape_error_px < settings.tolerance_px else 0
-            if settled >= settings.settle_cycles:
+            recent.append(out.shape_error_px)
+            settled = len(recent) == recent.maxlen and sum(recent) / len(recent) < settings.tolerance_px
+            if t >= settings.duration + settings.settle_time and settled:
                 report.converged, report.reason = True, "converged"
                 break
             if t >= settings.timeout:
@@ -210,7 +226,7 @@ async def track(rig: Rig, controller: VisualController, duration: float,
     """Hold the current view of the object (the tracking task: a plan with one, static, target)."""
     period = controller.config.period
     hold = controller.tracker.contour
-    controller.template = hold
+    controller.goal = hold
     report = TaskReport(converged=True, reason="held")
     t0 = rig.clock.now()
     deadline = t0

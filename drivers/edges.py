@@ -127,8 +127,10 @@ def search_edges(image: NDArray, points: ArrayLike, normals: ArrayLike, params: 
 
     left = score[rows, j]
     right = score[rows, j + 2]
-    denom = left - 2.0 * peak + right
+    # A neighbour off the image (-inf) leaves no parabola: such a peak is not an edge we can place.
+    found &= np.isfinite(left) & np.isfinite(right)
     with np.errstate(invalid="ignore", divide="ignore"):
+        denom = left - 2.0 * peak + right
         delta = np.where(found & (denom < 0), 0.5 * (left - right) / denom, 0.0)
     delta = np.clip(delta, -0.5, 0.5)
     offsets = np.where(found, (j + 1 - R) + delta, np.nan)

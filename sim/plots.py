@@ -92,7 +92,7 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         paths.append(_save(fig, directory / "distance.png"))
 
-    green, red, blue = (60, 200, 60), (60, 60, 230), (230, 160, 40)
+    green, red = (60, 200, 60), (60, 60, 230)  # BGR: template, tracked contour
     for name, image, contour in (("first", trace.first_image, trace.first_contour),
                                  ("last", trace.last_image, trace.last_contour)):
         if image is None:

@@ -3,7 +3,10 @@
 ``run_position`` is the paper's whole sequence (3.1): teach at the goal, move to the start without
 vision, lock on, calibrate with three fixating translations, then plan and servo to the template.
 ``run_track`` holds a view while a scripted disturbance moves the object on the table. Both return a
-JSON-able report whose errors come from PyBullet's poses, never from the image.
+JSON-able report whose errors come from PyBullet's poses, never from the image. ``virtual_s`` and
+``wall_s`` cover the simulated run from teaching on, and their ratio is ``realtime_factor``;
+``setup_s`` is the wall time spent placing the object where the arm can reach both views (IK
+searches, no simulated time).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from numpy.typing import NDArray
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.controller import ControllerConfig, CycleOutput, VisualController
-from daemon.tasks import PositionSettings, Rig, TaskReport, acquire, calibrate, move_joints, position, teach, track
+from daemon.tasks import PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
 from protocol.contour import Contour
 from protocol.frames import inv_transform, rot_z, transform
 from sim.backend import SimRig
@@ -104,16 +107,17 @@ async def run_position(scenario: PositionScenario, world_config: WorldConfig | N
     async with SimRig(config) as sim:
         world = sim.world
         oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
-        wTo = world.place_object_for([oTc_start, oTc_goal])
-        q_goal = world.solve_ik(wTo @ oTc_goal)
-        q_start = world.solve_ik(wTo @ oTc_start)
+        world.place_object_for([oTc_start, oTc_goal])
+        q_start, q_goal = world.placement_joints  # the arm configurations placement checked along the path
+        setup_s = time.perf_counter() - wall0
+        wall0 = time.perf_counter()
         world.reset_joints(q_goal)
         await sim.start()
         rig = Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock)
         virtual0 = sim.clock.now()
 
         oTc_taught = _oTc(world)
-        template = await teach(rig, scenario.n_control)
+        template = await teach(rig, scenario.n_control, scenario.controller.tracker)
         await move_joints(rig, q_start)
 
         kinematics = ArmKinematics(default_urdf_path(), scale=config.arm_scale)
@@ -142,6 +146,8 @@ async def run_position(scenario: PositionScenario, world_config: WorldConfig | N
         "converged": report.converged,
         "reason": report.reason,
         "cycles": len(report.cycles),
+        "position_s": len(report.cycles) * scenario.controller.period,
+        "setup_s": setup_s,
         "virtual_s": virtual_s,
         "wall_s": wall_s,
         "realtime_factor": virtual_s / wall_s if wall_s > 0 else None,
@@ -214,12 +220,13 @@ async def run_track(scenario: TrackScenario, world_config: WorldConfig | None = 
     async with SimRig(config) as sim:
         world = sim.world
         oTc_view = scenario.view.oTc()
-        wTo = world.place_object_for([oTc_view])
-        world.reset_joints(world.solve_ik(wTo @ oTc_view))
+        world.place_object_for([oTc_view])  # leaves the arm at the view
+        setup_s = time.perf_counter() - wall0
+        wall0 = time.perf_counter()
         await sim.start()
         rig = Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock)
         virtual0 = sim.clock.now()
-        template = await teach(rig, scenario.n_control)
+        template = await teach(rig, scenario.n_control, scenario.controller.tracker)
         kinematics = ArmKinematics(default_urdf_path(), scale=config.arm_scale)
         fTc_believed = perturbed_hand_eye(np.asarray(config.fTc), scenario.hand_eye_error_deg, rng)
         controller = VisualController(template, kinematics, fTc_believed, scenario.controller)
@@ -255,6 +262,7 @@ async def run_track(scenario: TrackScenario, world_config: WorldConfig | None = 
         "virtual_s": virtual_s,
         "wall_s": wall_s,
         "realtime_factor": virtual_s / wall_s if wall_s > 0 else None,
+        "setup_s": setup_s,
         "object_moved_mm": 1000.0 * float(np.linalg.norm(moved[:3, 3])),
         "worst_error": worst,
         "final_error": final,

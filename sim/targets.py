@@ -36,11 +36,6 @@ class Target:
     def outline_2d(self) -> FloatArray:
         return self.outline[:, :2]
 
-    @property
-    def radius(self) -> float:
-        """Largest distance of an outline vertex from the origin (m): what the camera must see."""
-        return float(np.max(np.linalg.norm(self.outline_2d, axis=1)))
-
 
 def polygon_area_centroid(poly: ArrayLike) -> tuple[float, FloatArray]:
     """Signed area (positive for CCW in x-right, y-up axes) and area centroid of a simple polygon."""
@@ -74,7 +69,8 @@ def chamfered_rectangle(width: float, height: float, chamfer: float) -> FloatArr
         raise ValueError("chamfer must be positive and less than half the shorter side")
     hx, hy, c = 0.5 * width, 0.5 * height, chamfer
     return np.array(
-        [[hx, -hy + c], [hx, hy - c], [hx - c, hy], [-hx + c, hy], [-hx, hy - c], [-hx, -hy + c], [-hx + c, -hy], [hx - c, -hy]]
+        [[hx, -hy + c], [hx, hy - c], [hx - c, hy], [-hx + c, hy],
+         [-hx, hy - c], [-hx, -hy + c], [-hx + c, -hy], [hx - c, -hy]]
     )
 
 
@@ -167,13 +163,19 @@ def prism_mesh(poly: ArrayLike, thickness: float) -> tuple[FloatArray, NDArray[n
 
 
 def create_target_body(target: Target, client: int, rgba: tuple[float, float, float, float]) -> int:
-    """A static PyBullet body for ``target`` whose base frame is the target frame ``o``."""
-    V, I, N = prism_mesh(target.outline_2d, target.thickness)
+    """A static PyBullet body for ``target`` whose base frame is the target frame ``o``.
+
+    It collides as the whole prism but is drawn as its top face only: the world paints the table
+    top instead of drawing it, so the prism's sunk walls would otherwise show below the table.
+    """
+    V, I, _ = prism_mesh(target.outline_2d, target.thickness)
+    P = np.asarray(target.outline_2d, dtype=float)
+    top = np.column_stack([P, np.zeros(len(P))])
     vis = p.createVisualShape(
         p.GEOM_MESH,
-        vertices=V.tolist(),
-        indices=I.tolist(),
-        normals=N.tolist(),
+        vertices=top.tolist(),
+        indices=triangulate(P).reshape(-1).tolist(),
+        normals=np.tile([0.0, 0.0, 1.0], (len(P), 1)).tolist(),
         rgbaColor=list(rgba),
         specularColor=[0.0, 0.0, 0.0],
         physicsClientId=client,
@@ -181,4 +183,6 @@ def create_target_body(target: Target, client: int, rgba: tuple[float, float, fl
     col = p.createCollisionShape(p.GEOM_MESH, vertices=V.tolist(), indices=I.tolist(), physicsClientId=client)
     if vis < 0 or col < 0:
         raise RuntimeError(f"PyBullet refused the mesh of target {target.name!r}")
-    return p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis, physicsClientId=client)
+    return p.createMultiBody(
+        baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis, physicsClientId=client
+    )

@@ -14,8 +14,8 @@ projection matrix built by :func:`gl_projection_matrix` puts that sample at imag
 y = i`` of the pinhole model ``x = f X / Z + cx``, which ``tests/sim/test_world.py`` checks against
 the silhouette edges of rendered targets.
 
-The arm's own meshes are not drawn by default: from a camera on its flange the arm is never in view,
-and drawing it costs about a third of a frame.
+The arm's own meshes are not drawn: from a camera on its flange the arm is never in view, and
+drawing them costs about a third of a frame.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ LIGHT_DIRECTION = (0.4, 0.3, 1.0)  # towards the light, world frame
 LIGHT_AMBIENT, LIGHT_DIFFUSE = 0.6, 0.4
 GREY_WEIGHTS = np.array([0.299, 0.587, 0.114])  # ITU-R BT.601 luma
 DARK, LIGHT = (0.12, 0.12, 0.14, 1.0), (0.85, 0.85, 0.82, 1.0)
+CLEAR_RGB = (255, 255, 255)  # TinyRenderer's background where nothing is drawn
 
 IK_POSITION_TOL = 1e-3  # m, camera position
 IK_ANGLE_TOL = np.radians(0.1)  # rad, camera orientation
@@ -57,7 +58,10 @@ IK_BRANCHES = 4  # IK solutions of the first pose tried by placement
 # Placement of the target (lengths scale with the arm)
 # (r, z) of the camera midpoint in front of the base (m, before arm_scale), preferred first: found
 # by scanning the score over a grid for the scenario range (distances 0.4-1.0 m, slants up to 50 deg).
-PLACEMENT_POINTS = ((0.35, 0.0), (0.3, -0.15), (0.4, -0.15), (0.3, 0.45), (0.4, 0.45), (0.25, 0.3), (0.2, 0.45), (0.45, 0.0), (0.3, 0.15))
+PLACEMENT_POINTS = (
+    (0.35, 0.0), (0.3, -0.15), (0.4, -0.15), (0.3, 0.45), (0.4, 0.45),
+    (0.25, 0.3), (0.2, 0.45), (0.45, 0.0), (0.3, 0.15),
+)
 PLACEMENT_YAW_OFFSETS = tuple(np.radians([0.0, -25.0, 25.0, -50.0, 50.0]))
 TABLE_CLEARANCE = 0.02  # m, smallest distance of the arm from the table and target
 CLEARANCE_PROBE = 0.5  # m, distance beyond which clearance is not measured
@@ -66,6 +70,8 @@ MIN_SIGMA_MIN = 0.01  # m/rad
 COMFORTABLE_JOINT_MARGIN = np.radians(20.0)
 COMFORTABLE_SIGMA_MIN = 0.06  # m/rad
 COMFORTABLE_CLEARANCE = 0.10  # m
+SHOULDER_HEIGHT = 0.267  # m, joint 2 above the base (URDF)
+REACH = 0.2895 + 0.3512 + 0.1232  # m, sum of the URDF's link offsets from joint 2 to the flange
 
 
 def _default_fTc() -> tuple[tuple[float, ...], ...]:
@@ -108,7 +114,6 @@ class WorldConfig:
     arm_scale: float = 1.0
     supersample: int = 1
     dark_target: bool = True
-    render_arm: bool = False
 
     def __post_init__(self) -> None:
         T = np.asarray(self.fTc, dtype=float)
@@ -205,12 +210,21 @@ def supersampled(intr: Intrinsics, s: int) -> Intrinsics:
     the coarse pixel centre.
     """
     return Intrinsics(
-        f=intr.f * s, cx=s * (intr.cx + 0.5) - 0.5, cy=s * (intr.cy + 0.5) - 0.5, width=intr.width * s, height=intr.height * s
+        f=intr.f * s,
+        cx=s * (intr.cx + 0.5) - 0.5,
+        cy=s * (intr.cy + 0.5) - 0.5,
+        width=intr.width * s,
+        height=intr.height * s,
     )
 
 
 class World:
-    """One PyBullet client in DIRECT mode holding the arm, its camera, a table and a target."""
+    """One PyBullet client in DIRECT mode holding the arm, its camera, a table and a target.
+
+    ``light_gain`` starts at the config's value and may be changed between frames (a lighting
+    change); ``time`` is the virtual time in seconds; ``placement_joints`` holds the joint angles
+    found by the last :meth:`place_object_for`. Close it (or use it as a context manager).
+    """
 
     def __init__(self, config: WorldConfig = WorldConfig()) -> None:
         self.config = config
@@ -255,16 +269,17 @@ class World:
         self._upper = np.array([r[2] for r in revolute])
         self._max_force = np.array([r[3] for r in revolute])
         self._max_velocity = np.array([r[4] for r in revolute])
-        if not cfg.render_arm:
-            for link in range(-1, p.getNumJoints(self.robot, physicsClientId=c)):
-                p.changeVisualShape(self.robot, link, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
+        for link in range(-1, p.getNumJoints(self.robot, physicsClientId=c)):  # never in view: not drawn
+            p.changeVisualShape(self.robot, link, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
         self.command_joint_velocities(np.zeros(6))
 
         target_rgba, table_rgba = (DARK, LIGHT) if cfg.dark_target else (LIGHT, DARK)
         s = cfg.arm_scale
         stand_half = [0.1 * s, 0.1 * s, 0.75]
         stand = p.createCollisionShape(p.GEOM_BOX, halfExtents=stand_half, physicsClientId=c)
-        stand_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=stand_half, rgbaColor=[0.5, 0.5, 0.5, 1], physicsClientId=c)
+        # Not drawn either: with the table top painted rather than rasterized (see _show_table), the
+        # stand's part below the table top would show through it.
+        stand_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=stand_half, rgbaColor=[0.5, 0.5, 0.5, 0], physicsClientId=c)
         self.stand = p.createMultiBody(0.0, stand, stand_vis, basePosition=[0, 0, -0.75], physicsClientId=c)
         # The stand only carries the arm: joint-space moves between views may pass its links close by,
         # and a contact there would jam the velocity motors, so the arm does not collide with it.
@@ -273,12 +288,36 @@ class World:
         self._table_half = [2.5, 2.5, 0.025]
         table = p.createCollisionShape(p.GEOM_BOX, halfExtents=self._table_half, physicsClientId=c)
         table_vis = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=self._table_half, rgbaColor=list(table_rgba), specularColor=[0, 0, 0], physicsClientId=c
+            p.GEOM_BOX,
+            halfExtents=self._table_half,
+            rgbaColor=list(table_rgba),
+            specularColor=[0, 0, 0],
+            physicsClientId=c,
         )
         self.table = p.createMultiBody(0.0, table, table_vis, physicsClientId=c)
+        self._table_rgba = list(table_rgba)
         self.object = create_target_body(self.target, c, target_rgba)
         self._place(transform(np.eye(3), [0.5 * s, 0.0, -0.3 * s]))
         self.reset_joints(self.home_joints())
+        self._table_grey = self._measure_table_grey()
+        self._show_table(False)
+
+    # The table top is flat and lit by a directional light, so the renderer shades it one uniform grey.
+    # Rasterizing its two 5 m triangles costs TinyRenderer about 16 of 20 ms a frame, so it is hidden
+    # and that grey, measured once from the renderer itself, is painted where nothing else was drawn
+    # (the renderer's clear colour). ``render(rasterize_table=True)`` draws it for comparison.
+    def _show_table(self, visible: bool) -> None:
+        rgba = self._table_rgba[:3] + [1.0 if visible else 0.0]
+        p.changeVisualShape(self.table, -1, rgbaColor=rgba, physicsClientId=self.client)
+
+    def _measure_table_grey(self) -> float:
+        """Grey level (before noise and gain) of the table top, rendered looking straight down at it."""
+        z = self.table_height()
+        x, y = self.object_pose()[:2, 3] + 1.0  # a metre off the target, still on the 5 m table
+        wTc = transform(np.diag([1.0, -1.0, -1.0]), [x, y, z + 0.3])
+        intr = Intrinsics.from_fov(8, 8, 10.0)
+        rgb = self._render_rgb(wTc, intr)
+        return float(np.median(rgb @ GREY_WEIGHTS))
 
     def home_joints(self) -> FloatArray:
         """A comfortable configuration: the flange in front of the base, pointing down and forwards."""
@@ -375,15 +414,38 @@ class World:
         return self.target.outline.copy()
 
     # ---------------------------------------------------------------- images
-    def render(self) -> NDArray[np.uint8]:
-        """The camera's grey image ``(H, W)`` uint8 at the current joint state."""
+    def render(self, rasterize_table: bool = False) -> NDArray[np.uint8]:
+        """The camera's grey image ``(H, W)`` uint8 at the current joint state.
+
+        The table top is painted in its measured grey unless ``rasterize_table`` (see ``_show_table``).
+        """
         cfg = self.config
         s = cfg.supersample
         intr = supersampled(self.intrinsics, s) if s > 1 else self.intrinsics
+        if rasterize_table:
+            self._show_table(True)
+            try:
+                rgb = self._render_rgb(self.camera_pose(), intr)
+            finally:
+                self._show_table(False)
+            grey = rgb @ GREY_WEIGHTS
+        else:
+            rgb = self._render_rgb(self.camera_pose(), intr)
+            grey = np.where(np.all(rgb == CLEAR_RGB, axis=-1), self._table_grey, rgb @ GREY_WEIGHTS)
+        if s > 1:
+            grey = grey.reshape(cfg.image_height, s, cfg.image_width, s).mean(axis=(1, 3))
+        grey = grey * self.light_gain
+        if cfg.blur_sigma > 0:
+            grey = cv2.GaussianBlur(grey, (0, 0), cfg.blur_sigma, borderType=cv2.BORDER_REPLICATE)
+        if cfg.noise_sigma > 0:
+            grey = grey + self._rng.normal(0.0, cfg.noise_sigma, grey.shape)
+        return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+
+    def _render_rgb(self, wTc: FloatArray, intr: Intrinsics) -> NDArray[np.uint8]:
         _, _, rgba, _, _ = p.getCameraImage(
             intr.width,
             intr.height,
-            viewMatrix=gl_view_matrix(self.camera_pose()),
+            viewMatrix=gl_view_matrix(wTc),
             projectionMatrix=gl_projection_matrix(intr),
             lightDirection=list(LIGHT_DIRECTION),
             lightColor=[1.0, 1.0, 1.0],
@@ -395,16 +457,7 @@ class World:
             renderer=p.ER_TINY_RENDERER,
             physicsClientId=self.client,
         )
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(intr.height, intr.width, 4)[..., :3]
-        grey = rgb @ GREY_WEIGHTS
-        if s > 1:
-            grey = grey.reshape(cfg.image_height, s, cfg.image_width, s).mean(axis=(1, 3))
-        grey = grey * self.light_gain
-        if cfg.blur_sigma > 0:
-            grey = cv2.GaussianBlur(grey, (0, 0), cfg.blur_sigma, borderType=cv2.BORDER_REPLICATE)
-        if cfg.noise_sigma > 0:
-            grey = grey + self._rng.normal(0.0, cfg.noise_sigma, grey.shape)
-        return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+        return np.asarray(rgba, dtype=np.uint8).reshape(intr.height, intr.width, 4)[..., :3]
 
     # ---------------------------------------------------------------- IK
     def solve_ik(self, wTc: ArrayLike) -> FloatArray:
@@ -474,7 +527,13 @@ class World:
     def _camera_jacobian(self, q: FloatArray) -> FloatArray:
         """6x6 world-frame Jacobian of the camera point's velocity and the flange's angular velocity."""
         Jv, Jw = p.calculateJacobian(
-            self.robot, self.flange_link, self.fTc[:3, 3].tolist(), q.tolist(), [0.0] * 6, [0.0] * 6, physicsClientId=self.client
+            self.robot,
+            self.flange_link,
+            self.fTc[:3, 3].tolist(),
+            q.tolist(),
+            [0.0] * 6,
+            [0.0] * 6,
+            physicsClientId=self.client,
         )
         return np.vstack([np.asarray(Jv), np.asarray(Jw)])
 
@@ -530,7 +589,7 @@ class World:
         (:meth:`margins`); the first candidate that is comfortable all along, else the best, wins.
         The table top is moved to the target's height, the arm is left at the first pose, and the
         joint angles of the given poses on the chosen path are kept in :attr:`placement_joints`.
-        Raises :class:`UnreachableError` if no candidate is feasible.
+        Raises :class:`UnreachableError` (and leaves the scene as it was) if no candidate is feasible.
         """
         oTcs = [np.asarray(T, dtype=float) for T in oTc_list]
         if not oTcs:
@@ -544,6 +603,8 @@ class World:
         m_o = np.mean([T[:3, 3] for T in oTcs], axis=0)
         phi = float(np.arctan2(m_o[1], m_o[0])) if np.hypot(m_o[0], m_o[1]) > 1e-6 else 0.0
         best: tuple[float, FloatArray, list[FloatArray]] | None = None
+        wTo_before = self.object_pose()
+        table_before = p.getBasePositionAndOrientation(self.table, physicsClientId=self.client)
         with self._joints_restored():
             for M, yaw_offset in self._placement_candidates():
                 R = rot_z(np.pi - phi + yaw_offset)
@@ -554,6 +615,8 @@ class World:
                     if score >= 1.0:
                         break
         if best is None:
+            self.set_object_pose(wTo_before)
+            p.resetBasePositionAndOrientation(self.table, *table_before, physicsClientId=self.client)
             raise UnreachableError(f"no placement of the target makes all {len(oTcs)} camera poses reachable")
         _, wTo, qs = best
         self._place(wTo)
@@ -577,6 +640,9 @@ class World:
         s = self.config.arm_scale
         if wTo[2, 3] - LIFT > -TABLE_CLEARANCE * s:
             return 0.0, []  # the table would cut through the arm's base
+        flange_positions = np.array([(wTo @ oTc @ inv_transform(self.fTc))[:3, 3] for oTc in path])
+        if np.max(np.linalg.norm(flange_positions - [0.0, 0.0, SHOULDER_HEIGHT * s], axis=1)) > REACH * s:
+            return 0.0, []  # some flange pose is farther from the shoulder than the stretched arm
         self._place(wTo)
         best: tuple[float, list[FloatArray]] = (0.0, [])
         for q0 in self._ik_solutions(wTo @ path[0], IK_BRANCHES):
@@ -599,7 +665,11 @@ class World:
                     return 0.0, []
                 q = q_next
             m = self.margins(q)
-            if m["clearance"] < TABLE_CLEARANCE * s or m["joint_limit"] < MIN_JOINT_MARGIN or m["sigma_min"] < MIN_SIGMA_MIN * s:
+            if (
+                m["clearance"] < TABLE_CLEARANCE * s
+                or m["joint_limit"] < MIN_JOINT_MARGIN
+                or m["sigma_min"] < MIN_SIGMA_MIN * s
+            ):
                 return 0.0, []
             score = min(
                 score,
@@ -639,5 +709,7 @@ class World:
     def __enter__(self) -> World:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()

@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
-from scipy.linalg import logm
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
@@ -213,7 +212,28 @@ def interval_invariants(A: ArrayLike, dt: float) -> FloatArray:
     A_m = np.asarray(A, dtype=float)
     if A_m.shape != (2, 2) or np.linalg.det(A_m) <= 0:
         raise ValueError("need a 2x2 affine map with positive determinant (the contour cannot flip)")
-    return invariants_of(np.real(logm(A_m))) / dt
+    return invariants_of(log_2x2(A_m)) / dt
+
+
+def log_2x2(A: ArrayLike) -> FloatArray:
+    """Principal real logarithm of a 2x2 matrix, in closed form (a general ``logm`` costs a millisecond).
+
+    With eigenvalues ``l1 != l2`` (complex for a rotation), Sylvester's formula
+    ``log A = (log l1 (A - l2 I) - log l2 (A - l1 I)) / (l1 - l2)``; with a double eigenvalue ``l``,
+    ``A - l I`` is nilpotent and ``log A = log(l) I + (A - l I) / l`` exactly.
+    """
+    A_m = np.asarray(A, dtype=float)
+    half_tr = 0.5 * (A_m[0, 0] + A_m[1, 1])
+    det = A_m[0, 0] * A_m[1, 1] - A_m[0, 1] * A_m[1, 0]
+    root = np.sqrt(complex(half_tr * half_tr - det))
+    l1, l2 = half_tr + root, half_tr - root
+    if (l1.imag == 0.0 and min(l1.real, l2.real) <= 0.0) or det <= 0.0:
+        raise ValueError("no real logarithm: the map has a non-positive real eigenvalue")
+    I = np.eye(2)
+    if abs(root) < 1e-9 * max(1.0, abs(half_tr)):
+        return np.log(half_tr) * I + (A_m - half_tr * I) / half_tr
+    L = (np.log(l1) * (A_m - l2 * I) - np.log(l2) * (A_m - l1 * I)) / (l1 - l2)
+    return np.real(L)
 
 
 def invariant_covariance(points: ArrayLike, pixel_noise: float, dt: float) -> FloatArray:
@@ -271,23 +291,38 @@ def _theta_jacobian(x: FloatArray) -> FloatArray:
     return np.array([[1.0 / d, 0.0, -p / d**2], [0.0, 1.0 / d, -q / d**2], [0.0, 0.0, -1.0 / d**2]])
 
 
+_FLOW_SUBSTEPS = 4
+"""Classical RK4 substeps per prediction: at 10 Hz, ``|W| dt`` of a few hundredths of a radian per
+substep leaves an error near 1e-10, far below the process noise, at a fraction of a millisecond."""
+
+
 def _theta_flow(theta: FloatArray, V: FloatArray, W: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
     """``theta`` after ``dt`` s (either sign) of the constant twist, and the transition Jacobian (3, 3).
 
     The exact dynamics of :func:`~daemon.control.geometry.plane_rates`, written for ``m``:
-    ``dm/dt = m x W + (m . V) m``, whose Jacobian is ``-[W]x + m V^T + (m . V) I``.
+    ``dm/dt = m x W + (m . V) m``, whose Jacobian is ``-[W]x + m V^T + (m . V) I``; integrated with
+    fixed-step RK4 (the loop's budget allows no adaptive solver).
     """
+    S = np.diag(_SIGN)
+    Wx = skew(W)
 
-    def rates(_t: float, y: FloatArray) -> FloatArray:
-        m = _SIGN * y[:3]
-        mV = m @ V
-        J_m = -skew(W) + np.outer(m, V) + mV * np.eye(3)
-        J_theta = _SIGN[:, None] * J_m * _SIGN[None, :]
-        return np.concatenate([_SIGN * (np.cross(m, W) + mV * m), (J_theta @ y[3:].reshape(3, 3)).ravel()])
+    def rates(m: FloatArray, Phi: FloatArray) -> tuple[FloatArray, FloatArray]:
+        mV = float(m @ V)
+        J_m = -Wx + np.outer(m, V) + mV * np.eye(3)
+        return Wx.T @ m + mV * m, J_m @ Phi  # m x W = -[W]x m = [W]x^T m
 
-    y0 = np.concatenate([theta, np.eye(3).ravel()])
-    sol = solve_ivp(rates, (0.0, dt), y0, method="DOP853", rtol=1e-10, atol=1e-13)
-    return sol.y[:3, -1], sol.y[3:, -1].reshape(3, 3)
+    m = _SIGN * theta
+    Phi = np.eye(3)
+    h = dt / _FLOW_SUBSTEPS
+    for _ in range(_FLOW_SUBSTEPS):
+        k1m, k1P = rates(m, Phi)
+        k2m, k2P = rates(m + 0.5 * h * k1m, Phi + 0.5 * h * k1P)
+        k3m, k3P = rates(m + 0.5 * h * k2m, Phi + 0.5 * h * k2P)
+        k4m, k4P = rates(m + h * k3m, Phi + h * k3P)
+        m = m + h / 6.0 * (k1m + 2.0 * k2m + 2.0 * k3m + k4m)
+        Phi = Phi + h / 6.0 * (k1P + 2.0 * k2P + 2.0 * k3P + k4P)
+    # Phi is d m(dt) / d m(0); in theta = S m coordinates it is S Phi S.
+    return _SIGN * m, S @ Phi @ S
 
 
 class PlaneEstimator:

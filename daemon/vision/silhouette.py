@@ -49,8 +49,10 @@ def find_silhouette(
         raise ValueError(f"expected a 2-D grey image, got shape {img.shape}")
     h, w = img.shape
     c = np.array([(w - 1) / 2.0, (h - 1) / 2.0]) if centre is None else np.asarray(centre, dtype=float)
-    smooth = cv2.GaussianBlur(np.clip(img, 0, 255).astype(np.uint8), (0, 0), blur_sigma) if blur_sigma > 0 else img
-    threshold, bright = cv2.threshold(smooth.astype(np.uint8), 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    smooth = np.clip(img, 0, 255).astype(np.uint8)
+    if blur_sigma > 0:
+        smooth = cv2.GaussianBlur(smooth, (0, 0), blur_sigma)
+    _, bright = cv2.threshold(smooth, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     bright = bright.astype(bool)
     if bright.all() or not bright.any():
         raise ValueError("no silhouette: the image is uniform")

@@ -14,7 +14,7 @@ so the edge offset ``nu_k`` found along the predicted normal ``n_k`` measures ``
 ``[X, dX/dt]`` (12-D) with constant-velocity dynamics: velocity decays at ``damping`` (1/s) and is
 driven by random accelerations. The measurement update is in information form: the ``K`` edge
 offsets collapse into a 6x6 information matrix and a 6-vector, ``O(K 36)``, and one 6x6 solve
-follows, whatever ``K``. The cost in control points is in building ``g_k`` once per template.
+follows, whatever ``K``. Control points enter only through ``g_k``, built once per template.
 """
 
 from __future__ import annotations

@@ -369,3 +369,19 @@ def test_state_is_clamped_to_sane_depth_and_slant() -> None:
     est.update(invariants_from_twist(V, W, 20.0, 0.0, 0.5), V, W, R=np.eye(4) * 1e-8)  # "87 deg of slant"
     assert est.estimate.slant_deg == pytest.approx(70.0)
     assert 0.1 <= est.estimate.d <= 2.0
+
+
+def test_closed_form_log_matches_scipy_logm() -> None:
+    from scipy.linalg import logm
+
+    from daemon.control.estimator import log_2x2
+
+    rng = np.random.default_rng(7)
+    cases = [np.eye(2), np.diag([1.02, 1.02]), np.array([[1.0, 0.3], [0.0, 1.0]])]  # identity, double, nilpotent
+    for theta in (0.01, 0.5, 2.5):
+        cases.append(np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]]) * 1.1)
+    cases += [np.eye(2) + 0.05 * rng.normal(size=(2, 2)) for _ in range(50)]
+    for A in cases:
+        np.testing.assert_allclose(log_2x2(A), np.real(logm(A)), atol=1e-10)
+    with pytest.raises(ValueError):
+        log_2x2(np.diag([-1.0, -2.0]))

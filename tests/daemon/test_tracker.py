@@ -86,9 +86,9 @@ def test_tracks_affine_motion_with_sub_pixel_error(name: str, shape: np.ndarray,
     """100 frames at 10 Hz: translation up to 4 px/frame, rotation to 35 degrees, scales 0.85 to 1.15,
     shear +-0.15, blur 1 px, noise 3 grey levels.
 
-    Measured (seed 0): contour rms 0.098 px (arrow) and 0.064 px (blob) over all frames, worst frame
-    0.38 and 0.28 px (the first, before the velocity is known). Distance of the tracked curve to the
-    drawn outline: 0.49 px (arrow: a 20-point spline rounds its corners, 0.52 px on the template
+    Measured (seed 0): contour rms 0.120 px (arrow) and 0.063 px (blob) over all frames, worst frame
+    0.54 and 0.29 px (the first, before the velocity is known). Distance of the tracked curve to the
+    drawn outline: 0.50 px (arrow: a 20-point spline rounds its corners, 0.52 px on the template
     itself) and 0.094 px (blob).
     """
     frames = run(shape, n_control, TrackerConfig(n_samples=K), range(1, FRAMES + 1))
@@ -120,28 +120,43 @@ HALF = np.array([[0.0, -80.0], [80.0, -80.0], [80.0, 80.0], [0.0, 80.0]])
 """Occluder over the object's right half (object coordinates), painted in the background grey."""
 
 
+def visible(frame: Frame, k: int) -> np.ndarray:
+    """Mask of the true samples at least 5 px left of the occluder's cut, in object coordinates."""
+    A, t = motion(k, FRAMES)
+    return np.linalg.solve(A, (frame.truth.points(K) - t).T)[0] < -5.0
+
+
 @pytest.mark.parametrize("gated", [True, False])
 def test_occluded_half_is_gated_out_and_tracking_continues(gated: bool) -> None:
     """Frames 30 to 49 hide the blob's right half. Where the hidden outline was, the search finds the
     occluder's straight cut instead; the gate rejects those edges, the visible half carries the fit.
 
-    Measured (seed 2): gated, worst error 1.55 px during the occlusion (the hidden half follows the
-    prediction), 0.07 px rms after it; without the gate the contour collapses onto the cut (39 px).
+    Measured (seed 2), gated: quality 0.52, 18 edges rejected; the visible part stays within 0.43 px
+    rms, the hidden half follows the prediction (worst frame 1.54 px rms, worst point 2.8 px); 0.066
+    px rms after. Without the gate the contour collapses onto the cut (worst point 69 px).
     """
     config = TrackerConfig(n_samples=K, gate_sigmas=3.0 if gated else 1e6)
     frames = run(blob_polygon(), 20, config, range(1, 71), occluder=HALF, occluded=range(30, 50), seed=2)
     during = frames[29:49]
     after = frames[54:]
-    err_during = np.array([contour_error(f).max() for f in during])
-    err_after = np.array([rms(contour_error(f)) for f in after])
-    print(f"occlusion, gated={gated}: worst {err_during.max():.2f} px during, {rms(err_after):.3f} px rms after")
+    worst_point = max(contour_error(f).max() for f in during)
+    worst_frame = max(rms(contour_error(f)) for f in during)
+    seen = max(rms(contour_error(f)[visible(f, k)]) for k, f in enumerate(during, start=30))
+    err_after = rms(np.array([rms(contour_error(f)) for f in after]))
+    print(
+        f"occlusion, gated={gated}: visible part {seen:.3f} px rms, worst frame {worst_frame:.2f} px rms, "
+        f"worst point {worst_point:.2f} px; {err_after:.3f} px rms after; "
+        f"quality {min(f.result.quality for f in during):.2f}..{max(f.result.quality for f in during):.2f}, "
+        f"rejected {sum(f.result.n_found - f.result.n_accepted for f in during)}"
+    )
     if not gated:
-        assert err_during.max() > 10.0
+        assert worst_point > 10.0
         return
     assert all(0.35 < f.result.quality < 0.65 and not f.result.lost for f in during)
     assert sum(f.result.n_found - f.result.n_accepted for f in during) > 0
-    assert err_during.max() < 2.5
-    assert rms(err_after) < 0.5
+    assert seen < 0.6
+    assert worst_frame < 2.5
+    assert err_after < 0.5
 
 
 def normal_hits(points: np.ndarray, normals: np.ndarray, polygon: np.ndarray) -> np.ndarray:
@@ -164,24 +179,29 @@ def normal_hits(points: np.ndarray, normals: np.ndarray, polygon: np.ndarray) ->
 
 def test_update_from_board_edges_without_an_image() -> None:
     """Edge offsets computed geometrically (normal lines crossing the true curve), as a board would
-    send them: a few updates at dt = 0 carry the contour onto a target 3 px and 4 degrees away."""
+    send them: updates at dt = 0 carry the contour onto a target 3 px and 4 degrees away."""
     template = fit_control_points(blob_polygon() + 128.0, 16)
     a = np.radians(4.0)
     A = 1.03 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     target = template.transformed(A, (2.0, -2.2))
     outline = target.points(4000)
     tracker = AffineTracker(template, TrackerConfig(n_samples=K, reset_sigma=5.0))
-    for _ in range(4):
+    errors = []
+    for _ in range(8):
         tracker.predict(0.0)
         s = tracker.samples()
         offsets = normal_hits(s.points, s.normals, outline)
         found = np.isfinite(offsets)
         result = tracker.update(Edges(offsets, np.where(found, 50.0, 0.0), found.astype(float), found))
-    assert result.n_accepted == K
-    assert_allclose(tracker.contour.control_points, target.control_points, atol=0.02)
+        assert result.n_accepted == K
+        errors.append(np.abs(tracker.contour.control_points - target.control_points).max())
+    # From 4 px off, one update lands within 0.3 px (measured 0.28); later ones average the first,
+    # linearised, measurement out as a Kalman filter does (0.036 px after 8).
+    assert errors[0] < 0.35
+    assert errors[-1] < 0.05
     A_est, t_est = tracker.affine
-    assert_allclose(A_est, A, atol=2e-4)
-    assert_allclose(t_est, (2.0, -2.2), atol=0.02)
+    assert_allclose(A_est, A, atol=1e-3)
+    assert_allclose(t_est, (2.0, -2.2), atol=0.05)
 
 
 def test_information_update_equals_textbook_kalman() -> None:

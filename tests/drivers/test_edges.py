@@ -102,7 +102,7 @@ def test_polygon_edges_sub_pixel() -> None:
     e = search_edges(img, np.array(points), np.array(normals), EdgeSearch(search_range=10))
     assert e.found.all()
     err = e.offsets + np.array(delta)
-    print(f"polygon edges: rms {np.sqrt(np.mean(err**2)):.4f} px, max {np.abs(err).max():.4f} px over {len(err)} probes")
+    print(f"polygon edges: rms {np.sqrt(np.mean(err**2)):.4f} px, max {np.abs(err).max():.4f} px, {len(err)} probes")
     assert np.sqrt(np.mean(err**2)) < 0.1
     assert np.abs(err).max() < 0.3
 
@@ -179,12 +179,6 @@ def test_normals_pointing_out_of_the_image() -> None:
     assert_allclose(e.offsets, [4.0, -2.0], atol=0.05)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=RuntimeWarning,
-    reason="drivers/edges.py line 130: a profile wholly outside the image has peak = -inf, and "
-    "left - 2 peak + right is -inf + inf outside the errstate block: numpy warns 'invalid value'",
-)
 def test_profile_wholly_outside_the_image_has_no_edge() -> None:
     img = np.full((64, 64), 100.0)
     outside = search_edges(img, [[-30.0, 10.0], [100.0, 50.0]], [[-1.0, 0.0], [0.0, 1.0]])
@@ -192,11 +186,6 @@ def test_profile_wholly_outside_the_image_has_no_edge() -> None:
     assert np.all(np.isnan(outside.offsets))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="drivers/edges.py: a peak next to the image border has a -inf neighbour, the parabola gives "
-    "NaN, and the edge is reported found with a NaN offset",
-)
 def test_found_edges_have_finite_offsets_at_the_border() -> None:
     img = np.full((64, 64), 50.0)
     img[:, 63:] = 200.0  # step between columns 62 and 63; the last central difference is at x = 62

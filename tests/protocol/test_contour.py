@@ -121,7 +121,8 @@ def test_mirror_keeps_normals_outward(arrow: Contour) -> None:
     assert mirrored.orientation() == -arrow.orientation()
     smp = mirrored.sample(100)
     outline = mirrored.points(4000).astype(np.float32).reshape(-1, 1, 2)
-    assert all(cv2.pointPolygonTest(outline, (float(x), float(y)), False) < 0 for x, y in smp.points + 0.3 * smp.normals)
+    probes = smp.points + 0.3 * smp.normals
+    assert all(cv2.pointPolygonTest(outline, (float(x), float(y)), False) < 0 for x, y in probes)
 
 
 def test_centroid_is_mean_and_parameter_average(arrow: Contour) -> None:

@@ -53,7 +53,9 @@ def test_parse_rejects_bad_text_clearly(text: str, message: str) -> None:
 
 
 # ------------------------------------------------------------------------- geometry
-@pytest.mark.parametrize(("d", "slant", "tilt", "roll"), [(0.7, 30, 45, 10), (0.4, 50, -120, -35), (1.0, 5, 200, 0), (0.55, 0, 0, 0)])
+@pytest.mark.parametrize(
+    ("d", "slant", "tilt", "roll"), [(0.7, 30, 45, 10), (0.4, 50, -120, -35), (1.0, 5, 200, 0), (0.55, 0, 0, 0)]
+)
 def test_camera_sits_on_the_sphere_and_looks_at_the_origin(d: float, slant: float, tilt: float, roll: float) -> None:
     oTc = ViewSpec(d, slant, tilt, roll).oTc()
     R = oTc[:3, :3]

@@ -399,8 +399,40 @@ def test_place_object_for_makes_every_view_reachable_above_the_table(world: Worl
         assert e["position_mm"] < 1.0 and e["orientation_deg"] < 0.1
 
 
+def test_placement_works_for_a_scaled_arm() -> None:
+    oTcs = [ViewSpec.parse(s).oTc() for s in ("d=1.0,slant=50,tilt=-30", "d=1.0,slant=50,tilt=30")]
+    with World(WorldConfig(arm_scale=1.3, noise_sigma=0.0)) as w:
+        wTo = w.place_object_for(oTcs)
+        for q, oTc in zip(w.placement_joints, oTcs, strict=True):
+            e = pose_errors(inv_transform(wTo) @ _urdf_flange_pose(q, 1.3) @ w.fTc, oTc)
+            assert e["position_mm"] < 1.0 and e["orientation_deg"] < 0.1
+
+
 def test_placement_rejects_views_from_below_the_table(world: World) -> None:
     with pytest.raises(UnreachableError, match="below the target plane"):
         world.place_object_for([transform(np.eye(3), [0.0, 0.0, -0.3])])
     with pytest.raises(ValueError, match="at least one"):
         world.place_object_for([])
+
+
+def test_failed_placement_leaves_the_scene_as_it_was(world: World) -> None:
+    wTo = world.place_object_for([ViewSpec.parse("d=0.5,slant=10").oTc()])
+    table = world.table_height()
+    q = world.joint_positions()
+    with pytest.raises(UnreachableError, match="no placement"):
+        # two views 2.3 m apart: no placement puts both within the arm's reach
+        world.place_object_for([ViewSpec.parse(f"d=1.5,slant=50,tilt={t}").oTc() for t in (0, 180)])
+    assert_allclose(world.object_pose(), wTo, atol=1e-6)
+    assert world.table_height() == pytest.approx(table, abs=1e-9)
+    assert_allclose(world.joint_positions(), q, atol=1e-12)
+
+
+@pytest.mark.parametrize("view", VIEWS)
+def test_painted_table_is_the_rasterized_table(view: str) -> None:
+    """The table top painted in its measured grey gives the image the renderer draws with it."""
+    with World(WorldConfig(target="ell", noise_sigma=0.0)) as w:
+        w.place_object_for([ViewSpec.parse(view).oTc()])
+        painted = w.render().astype(int)
+        drawn = w.render(rasterize_table=True).astype(int)
+    assert np.abs(painted - drawn).max() <= 1
+    assert (painted < 100).mean() > 0.02  # the target is in view, dark on the light table

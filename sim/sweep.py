@@ -1,0 +1,109 @@
+"""``python -m sim sweep``: a fixed, seeded set of positioning runs and a summary table.
+
+The pairs cover the range the product promises: slants 10 to 50 degrees, any tilt, rolls within
++-60 degrees, distances 0.4 to 1.0 m, every run with the plane estimate 40 percent off and the hand-eye
+rotation 5 degrees off, on the L-shaped target. They are drawn once from a fixed seed, so every sweep runs the same set. Runs
+go to worker processes (one PyBullet world each), two at a time on this machine's two cores.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import multiprocessing
+import sys
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from daemon.tasks import PositionSettings
+from sim.scenarios import PositionScenario, run_position
+from sim.spec import ViewSpec
+
+SWEEP_SEED = 2024
+N_PAIRS = 30
+TARGET = "ell"
+"""The non-convex L: a rectangle's silhouette maps onto itself under half turns (and, for an affine
+camera, quarter turns with a stretch), so a book only fixes the correspondence for image rotations
+within about 45 degrees; the L has no such symmetry, so any tilt and roll can be asked for."""
+GUESS_ERROR = 0.4
+HAND_EYE_ERROR_DEG = 5.0
+
+
+def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec, ViewSpec]]:
+    """``n`` start and goal views drawn from ``seed`` within the promised range.
+
+    The goal's tilt is within 60 degrees of the start's. Further apart, the goal's mirror image in the
+    object's normal (same slant, tilt turned by 180 degrees: the view an affine camera cannot tell
+    from the goal, since both give the same contour up to perspective) can be the nearer of the two,
+    and the servo may settle there: see the README's note on the Necker twin.
+    """
+    rng = np.random.default_rng(seed)
+    pairs = []
+    for _ in range(n):
+        tilt = float(rng.uniform(0.0, 360.0))
+        start = ViewSpec(d=round(float(rng.uniform(0.4, 1.0)), 2), slant=round(float(rng.uniform(10, 50)), 1),
+                         tilt=round(tilt, 1), roll=round(float(rng.uniform(-60, 60)), 1))
+        goal = ViewSpec(d=round(float(rng.uniform(0.4, 1.0)), 2), slant=round(float(rng.uniform(10, 50)), 1),
+                        tilt=round((tilt + float(rng.uniform(-60, 60))) % 360.0, 1), roll=0.0)
+        pairs.append((start, goal))
+    return pairs
+
+
+def _run_one(job: tuple[int, str, str]) -> dict[str, Any]:
+    index, start, goal = job
+    scenario = PositionScenario(
+        start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET,
+        settings=replace(PositionSettings(), timeout=60.0),
+        guess_error=GUESS_ERROR, hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index,
+    )
+    try:
+        report = asyncio.run(run_position(scenario))
+    except Exception as err:  # a failed run is a row of the table, not the end of the sweep
+        return {"index": index, "start": start, "goal": goal, "converged": False, "reason": f"{type(err).__name__}: {err}"}
+    report = {k: v for k, v in report.items() if not k.startswith("_")}
+    report["index"] = index
+    return report
+
+
+def run_sweep(quick: bool = False, as_json: bool = False, processes: int = 2) -> int:
+    """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
+    pairs = sweep_pairs()[: 6 if quick else None]
+    jobs = [(i, str(s), str(g)) for i, (s, g) in enumerate(pairs)]
+    with multiprocessing.get_context("spawn").Pool(processes) as pool:
+        rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
+    summary = summarize(rows)
+    if as_json:
+        json.dump({"summary": summary, "runs": rows}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(f"{'#':>3} {'start':<34} {'goal':<32} {'ok':>3} {'orient':>7} {'roll':>6} {'dist':>6} {'time':>5}")
+        for r in rows:
+            e = r.get("final_error", {})
+            print(f"{r['index']:>3} {r['start']:<34} {r['goal']:<32} {'yes' if r['converged'] else 'NO':>3} "
+                  f"{e.get('orientation_deg', float('nan')):>7.3f} {e.get('roll_deg', float('nan')):>6.3f} "
+                  f"{e.get('distance_mm', float('nan')):>6.3f} {r.get('position_s', float('nan')):>5.1f}"
+                  + ("" if r["converged"] else f"  {r.get('reason', '')}"))
+        print()
+        for key, value in summary.items():
+            print(f"{key}: {value}")
+    return 0 if summary["converged"] == summary["runs"] else 1
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Success rate, median and worst final errors, and time to converge over the converged runs."""
+    ok = [r for r in rows if r["converged"]]
+    out: dict[str, Any] = {"runs": len(rows), "converged": len(ok), "success_rate": len(ok) / len(rows) if rows else 0.0}
+    for key in ("orientation_deg", "roll_deg", "distance_mm", "position_mm"):
+        values = np.abs([r["final_error"][key] for r in ok])
+        if values.size:
+            out[f"{key}_median"] = round(float(np.median(values)), 4)
+            out[f"{key}_worst"] = round(float(np.max(values)), 4)
+    times = [r["position_s"] for r in ok]
+    if times:
+        out["position_s_median"] = round(float(np.median(times)), 1)
+        out["position_s_worst"] = round(float(np.max(times)), 1)
+        out["realtime_factor_median"] = round(float(np.median([r["realtime_factor"] for r in ok])), 1)
+    return out

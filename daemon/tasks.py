@@ -50,8 +50,9 @@ class PositionSettings:
 
     ``duration`` is the plan's T (s). The camera lags the plan by the servo's time constant and the
     arm's response, so the loop servos on the template for at least ``settle_time`` s more, then until
-    the RMS control-point error averaged over the last ``settle_cycles`` cycles (the tracker jitters by
-    a few hundredths of a pixel) is under ``tolerance_px``, or ``timeout`` (s, from the start) passes. ``plan`` names the
+    the RMS control-point error, averaged over windows of ``settle_cycles`` cycles (the tracker jitters
+    by a few hundredths of a pixel), is under ``tolerance_px`` and has stopped falling, or ``timeout``
+    (s, from the start) passes. ``plan`` names the
     law of :func:`daemon.control.planner.make_plan`: the decomposed law keeps large rolls from making
     the camera retreat (the paper's law stays available as ``"paper"``).
     """
@@ -59,7 +60,7 @@ class PositionSettings:
     plan: str = "decomposed"
     law: str = "quintic"
     duration: float = 20.0
-    tolerance_px: float = 0.05
+    tolerance_px: float = 0.1
     settle_cycles: int = 20
     settle_time: float = 5.0
     timeout: float = 60.0
@@ -193,7 +194,7 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
     report = TaskReport(converged=False, reason="timeout")
     t0 = rig.clock.now()
     deadline = t0
-    recent: deque[float] = deque(maxlen=settings.settle_cycles)
+    recent: deque[float] = deque(maxlen=2 * settings.settle_cycles)
     try:
         while True:
             deadline += period
@@ -207,7 +208,7 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
             if on_cycle is not None:
                 on_cycle(out)
             recent.append(out.shape_error_px)
-            settled = len(recent) == recent.maxlen and sum(recent) / len(recent) < settings.tolerance_px
+            settled = _settled(recent, settings)
             if t >= settings.duration + settings.settle_time and settled:
                 report.converged, report.reason = True, "converged"
                 break
@@ -219,6 +220,21 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
         await rig.arm.stop()
     report.plane = controller.estimator.estimate if controller.estimator else None
     return report
+
+
+def _settled(errors: deque[float], settings: PositionSettings) -> bool:
+    """Whether the shape error has stopped falling, under ``tolerance_px``.
+
+    Compares the mean of the last ``settle_cycles`` errors with that of the ``settle_cycles`` before:
+    once it falls by less than a fifth per window, the loop is at the floor the image noise sets, and
+    servoing longer only moves the camera about that floor.
+    """
+    n = settings.settle_cycles
+    if len(errors) < 2 * n:
+        return False
+    values = list(errors)
+    before, now = sum(values[:n]) / n, sum(values[n:]) / n
+    return now < settings.tolerance_px and now > 0.8 * before
 
 
 async def track(rig: Rig, controller: VisualController, duration: float,

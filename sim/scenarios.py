@@ -102,7 +102,6 @@ async def run_position(scenario: PositionScenario, world_config: WorldConfig | N
     """Run the positioning sequence and report ground-truth errors (see module docstring)."""
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
-    rng = np.random.default_rng(scenario.seed)
     config = world_config or WorldConfig(seed=scenario.seed, target=scenario.target)
     async with SimRig(config) as sim:
         world = sim.world
@@ -120,12 +119,7 @@ async def run_position(scenario: PositionScenario, world_config: WorldConfig | N
         template = await teach(rig, scenario.n_control, scenario.controller.tracker)
         await move_joints(rig, q_start)
 
-        kinematics = ArmKinematics(default_urdf_path(), scale=config.arm_scale)
-        fTc_believed = perturbed_hand_eye(np.asarray(config.fTc), scenario.hand_eye_error_deg, rng)
-        controller = VisualController(template, kinematics, fTc_believed, scenario.controller)
-        await acquire(rig, controller)
-        calibrated = await calibrate(rig, controller, d_guess=scenario.d_guess)
-        controller.set_plane(perturbed_plane(calibrated, scenario.guess_error, rng))
+        controller, calibrated = await _lock_on_and_calibrate(rig, template, config, scenario)
 
         trace = Trace(template=template, first_image=world.render(), first_contour=controller.tracker.contour)
         d_start = float(np.linalg.norm(_oTc(world)[:3, 3]))
@@ -159,6 +153,21 @@ async def run_position(scenario: PositionScenario, world_config: WorldConfig | N
         "plane_final_true": _plane_dict(true_plane),
         "_trace": trace,
     }
+
+
+async def _lock_on_and_calibrate(
+    rig: Rig, template: Contour, config: WorldConfig, scenario: PositionScenario | TrackScenario
+) -> tuple[VisualController, PlaneEstimate]:
+    """The controller as the scenario has it believe (hand-eye error), locked on, and its plane
+    calibrated and then spoiled by the scenario's guess error; returns it and the calibrated plane."""
+    rng = np.random.default_rng(scenario.seed)
+    kinematics = ArmKinematics(default_urdf_path(), scale=config.arm_scale)
+    fTc_believed = perturbed_hand_eye(np.asarray(config.fTc), scenario.hand_eye_error_deg, rng)
+    controller = VisualController(template, kinematics, fTc_believed, scenario.controller)
+    await acquire(rig, controller)
+    calibrated = await calibrate(rig, controller, d_guess=scenario.d_guess)
+    controller.set_plane(perturbed_plane(calibrated, scenario.guess_error, rng))
+    return controller, calibrated
 
 
 def _oTc(world: World) -> FloatArray:
@@ -215,7 +224,6 @@ async def run_track(scenario: TrackScenario, world_config: WorldConfig | None = 
     """Lock on and calibrate at ``view``, then hold it while the disturbance moves the object."""
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
-    rng = np.random.default_rng(scenario.seed)
     config = world_config or WorldConfig(seed=scenario.seed, target=scenario.target)
     async with SimRig(config) as sim:
         world = sim.world
@@ -227,12 +235,7 @@ async def run_track(scenario: TrackScenario, world_config: WorldConfig | None = 
         rig = Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock)
         virtual0 = sim.clock.now()
         template = await teach(rig, scenario.n_control, scenario.controller.tracker)
-        kinematics = ArmKinematics(default_urdf_path(), scale=config.arm_scale)
-        fTc_believed = perturbed_hand_eye(np.asarray(config.fTc), scenario.hand_eye_error_deg, rng)
-        controller = VisualController(template, kinematics, fTc_believed, scenario.controller)
-        await acquire(rig, controller)
-        calibrated = await calibrate(rig, controller, d_guess=scenario.d_guess)
-        controller.set_plane(perturbed_plane(calibrated, scenario.guess_error, rng))
+        controller, calibrated = await _lock_on_and_calibrate(rig, template, config, scenario)
         oTc_hold = _oTc(world)
 
         wTo0 = world.object_pose()

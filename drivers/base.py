@@ -195,7 +195,35 @@ class JointState:
             raise ValueError(f"position {self.position.shape} and velocity {self.velocity.shape} must be (n,)")
 
 
-class Driver(abc.ABC):
+class Closing(abc.ABC):
+    """Context managers, sync and async, for anything with an idempotent ``close()`` and ``aclose()``."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release everything at once, without awaiting; idempotent."""
+
+    @abc.abstractmethod
+    async def aclose(self) -> None:
+        """Release everything in order, awaiting what needs it; idempotent."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.aclose()
+
+
+class Driver(Closing):
     """Lifecycle, timeouts and error translation shared by every driver (see the module docstring).
 
     ``clock`` gives every timestamp and the clock-side timeout; ``timeout`` (s) bounds every call.
@@ -272,22 +300,6 @@ class Driver(abc.ABC):
                 await self.deactivate()
         finally:
             self.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
-    async def __aenter__(self) -> Self:
-        return self
-
-    async def __aexit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.aclose()
 
     def __del__(self) -> None:
         if getattr(self, "_state", LifecycleState.CLOSED) in _HOLDS_LINK:

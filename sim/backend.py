@@ -21,7 +21,6 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from types import TracebackType
 from typing import Self
 
 import numpy as np
@@ -31,6 +30,7 @@ from numpy.typing import NDArray
 from drivers.base import (
     Arm,
     ArmCapabilities,
+    Closing,
     FrameGrabber,
     FrameGrabberCapabilities,
     JointState,
@@ -159,7 +159,7 @@ class PyBulletArm(Arm):
             self.watchdog_trips += 1
 
 
-class SimRig:
+class SimRig(Closing):
     """A :class:`~sim.world.World`, a :class:`~drivers.clock.VirtualClock` that steps it one physics
     tick at a time, and both backends on top: the simulated hardware for tests and scenarios.
 
@@ -206,19 +206,3 @@ class SimRig:
         finally:
             self._unhook_world()
             self.world.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
-    async def __aenter__(self) -> Self:
-        return self
-
-    async def __aexit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.aclose()

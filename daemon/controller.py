@@ -26,6 +26,9 @@ from protocol.contour import Contour, Samples
 
 FloatArray = NDArray[np.float64]
 
+_MIN_INTERVAL = 1e-3
+"""Shortest time (s) between two observations over which a motion is measured."""
+
 
 @dataclass(frozen=True, slots=True)
 class ControllerConfig:
@@ -88,23 +91,25 @@ class VisualController:
         self.estimator: PlaneEstimator | None = None
         self._previous: Contour | None = None
         self._q_previous: FloatArray | None = None
+        self._t_previous = 0.0
 
-    def lock_on(self, contour: Contour, q: ArrayLike) -> None:
-        """Start tracking from ``contour`` (an affine image of the template) at joint positions ``q``."""
+    def lock_on(self, contour: Contour, q: ArrayLike, t: float) -> None:
+        """Start tracking from ``contour`` (an affine image of the template) at joints ``q``, time ``t`` (s)."""
         self.tracker.reset(contour)
         self._previous = self.tracker.contour
         self._q_previous = np.asarray(q, dtype=float).copy()
+        self._t_previous = float(t)
 
     def set_plane(self, estimate: PlaneEstimate) -> None:
         """Start (or restart) the plane estimator from ``estimate``."""
         self.estimator = PlaneEstimator(estimate, config=self.config.estimator)
 
-    def predict_samples(self) -> Samples:
-        """Advance the tracker by one period and return the samples to search edges around.
+    def predict_samples(self, t: float) -> Samples:
+        """Advance the tracker to time ``t`` (s) and return the samples to search edges around.
 
         This is what crosses the link to a frame-grabber board that searches on board.
         """
-        self.tracker.predict(self.config.period)
+        self.tracker.predict(max(0.0, t - self._t_previous))
         return self.tracker.samples()
 
     def camera_twist(self, q0: ArrayLike, q1: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
@@ -115,24 +120,34 @@ class VisualController:
         xi = J @ (q1 - q0) / dt
         return xi[:3], xi[3:]
 
-    def observe(self, edges: Edges, q: ArrayLike) -> tuple[TrackResult, FloatArray]:
+    def observe(self, edges: Edges, q: ArrayLike, t: float) -> tuple[TrackResult, FloatArray]:
         """Fold edges into the tracker and the measured motion into the plane estimate.
 
-        Returns the track result and the measured invariants (1/s) since the last cycle.
+        ``q`` and ``t`` are the joints and the time the edges were searched at. Returns the track
+        result and the invariants (1/s) measured since the last cycle, NaN where there is nothing to
+        measure: the track is lost, no time has passed, or the change is not a camera motion (a flip).
+        Time steps come from the clock, so a late cycle is measured over the time it really took.
         """
         if self._previous is None or self._q_previous is None:
             raise RuntimeError("lock_on() first")
-        dt = self.config.period
+        dt = t - self._t_previous
         q = np.asarray(q, dtype=float)
         result = self.tracker.update(edges)
-        current = result.contour
-        measured = interval_invariants(fit_affine(self._previous.control_points, current.control_points).A, dt)
-        V, W = self.camera_twist(self._q_previous, q, dt)
-        if self.estimator is not None and not result.lost:
-            self.estimator.predict(V, W, dt)
-            self.estimator.update(measured, V, W, interval=dt)  # skips updates the motion cannot inform
-        self._previous = current
+        measured = np.full(4, np.nan)
+        if not result.lost and dt >= _MIN_INTERVAL:
+            try:
+                change = fit_affine(self._previous.control_points, result.contour.control_points).A
+                measured = interval_invariants(change, dt)
+            except ValueError:  # degenerate or flipping fit: a tracker glitch, not a motion
+                pass
+            V, W = self.camera_twist(self._q_previous, q, dt)
+            if self.estimator is not None:
+                self.estimator.predict(V, W, dt)
+                if np.all(np.isfinite(measured)):
+                    self.estimator.update(measured, V, W, interval=dt)  # skips what the motion cannot inform
+        self._previous = result.contour
         self._q_previous = q.copy()
+        self._t_previous = float(t)
         return result, measured
 
     def command(

@@ -126,16 +126,16 @@ async def acquire(rig: Rig, controller: VisualController) -> Contour:
     frame = await rig.grabber.read_frame()
     state = await rig.arm.read_state()
     contour = register_template(controller.template, frame.image)
-    controller.lock_on(contour, state.position)
+    controller.lock_on(contour, state.position, state.timestamp)
     return controller.tracker.contour
 
 
 async def _track_cycle(rig: Rig, controller: VisualController) -> tuple[JointState, TrackResult, FloatArray]:
     """Read the joints, search edges around the predicted contour, and fold both in; stop if lost."""
     state = await rig.arm.read_state()
-    samples = controller.predict_samples()
+    samples = controller.predict_samples(state.timestamp)
     report = await rig.grabber.search_edges(samples, controller.config.tracker.edge)
-    result, measured = controller.observe(report.edges, state.position)
+    result, measured = controller.observe(report.edges, state.position, state.timestamp)
     if result.lost:
         await rig.arm.stop()
         raise TaskError(f"contour lost (quality {result.quality:.2f})")
@@ -163,7 +163,7 @@ async def calibrate(rig: Rig, controller: VisualController, d_guess: float, spee
         for sign in (1.0, -1.0):
             V = np.zeros(3)
             V[axis] = sign * speed
-            before = result.contour
+            before, q_before, t_before = result.contour, state.position, state.timestamp
             for _ in range(n):
                 W = np.r_[fixation_rates(V, d), 0.0] + centroid_rates(
                     result.contour.centroid() - centre, servo.centroid_gain, servo.f_guess
@@ -173,13 +173,15 @@ async def calibrate(rig: Rig, controller: VisualController, d_guess: float, spee
                 deadline += period
                 await rig.clock.sleep_until(deadline)
                 state, result, _ = await _track_cycle(rig, controller)
-            elapsed = n * period
+            elapsed = state.timestamp - t_before
+            V_made, _ = controller.camera_twist(q_before, state.position, elapsed)  # the arm's, not the command
             A = fit_affine(before.control_points, result.contour.control_points).A
-            moves.append(CalibrationMove(V=V, duration=elapsed, invariants=invariants_of((A - np.eye(2)) / elapsed)))
+            moves.append(CalibrationMove(V=V_made, duration=elapsed, invariants=invariants_of((A - np.eye(2)) / elapsed)))
             if axis == 2 and sign > 0 and moves[-1].invariants[0] > 0:
-                d = 2.0 * V[2] / moves[-1].invariants[0]  # (12), for the fixation of the lateral moves
+                d = 2.0 * V_made[2] / moves[-1].invariants[0]  # (12), for the fixation of the lateral moves
         await rig.arm.stop()
-    estimate = calibrate_plane(moves)
+    limits = controller.config.estimator
+    estimate = calibrate_plane(moves, d_range=(limits.d_min, limits.d_max), max_slant_deg=limits.max_slant_deg)
     controller.set_plane(estimate)
     return estimate
 
@@ -203,10 +205,7 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
             state, result, measured = await _track_cycle(rig, controller)
             goal, M_plan = controller.plan_step(plan, initial, t)
             out = controller.command(t, result, measured, state.position, goal, M_plan)
-            await rig.arm.command_velocities(out.qdot)
-            report.cycles.append(out)
-            if on_cycle is not None:
-                on_cycle(out)
+            await _apply(rig, out, report, on_cycle)
             recent.append(out.shape_error_px)
             settled = _settled(recent, settings)
             if t >= settings.duration + settings.settle_time and settled:
@@ -220,6 +219,21 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
         await rig.arm.stop()
     report.plane = controller.estimator.estimate if controller.estimator else None
     return report
+
+
+BLOCKED_CYCLES = 10
+"""Cycles in a row the joint-limit guard may hold the arm still before a task gives up."""
+
+
+async def _apply(rig: Rig, out: CycleOutput, report: TaskReport, on_cycle: CycleHook | None) -> None:
+    """Send the cycle's joint rates, record the cycle, and end the task if a joint limit blocks it."""
+    await rig.arm.command_velocities(out.qdot)
+    report.cycles.append(out)
+    if on_cycle is not None:
+        on_cycle(out)
+    last = report.cycles[-BLOCKED_CYCLES:]
+    if len(last) == BLOCKED_CYCLES and all(c.rates.guarded and c.rates.scale == 0.0 for c in last):
+        raise TaskError(f"the arm is held at a joint limit (joint {out.rates.limiting_joint}) and cannot go on")
 
 
 def _settled(errors: deque[float], settings: PositionSettings) -> bool:
@@ -252,10 +266,7 @@ async def track(rig: Rig, controller: VisualController, duration: float,
             await rig.clock.sleep_until(deadline)
             state, result, measured = await _track_cycle(rig, controller)
             out = controller.command(rig.clock.now() - t0, result, measured, state.position, hold, np.zeros((2, 2)))
-            await rig.arm.command_velocities(out.qdot)
-            report.cycles.append(out)
-            if on_cycle is not None:
-                on_cycle(out)
+            await _apply(rig, out, report, on_cycle)
     except TaskError as err:
         report.converged, report.reason = False, str(err)
     finally:

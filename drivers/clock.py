@@ -79,10 +79,6 @@ class VirtualClock:
         self._callbacks: list[AdvanceCallback] = []
         self._advancing = False
 
-    @property
-    def tick(self) -> float | None:
-        return self._tick
-
     def now(self) -> float:
         return self._now
 

@@ -61,10 +61,6 @@ class Edges:
     confidence: FloatArray
     found: NDArray[np.bool_]
 
-    @property
-    def fraction_found(self) -> float:
-        return float(np.mean(self.found)) if self.found.size else 0.0
-
 
 def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
     """Bilinear samples of a 2-D image at ``(..., 2)`` pixel positions; NaN outside the image.

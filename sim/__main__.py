@@ -16,9 +16,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
-from sim.scenarios import PositionScenario, TrackScenario, run_position, run_track
+from sim.scenarios import BACKENDS, PositionScenario, TrackScenario, run_position, run_track
 from sim.spec import ViewSpec
 from sim.targets import TARGET_NAMES
 
@@ -41,8 +40,9 @@ def _fraction(text: str) -> float:
 
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
-    parser.add_argument("--frame-grabber", default="pybullet", help="frame-grabber backend (registry name)")
-    parser.add_argument("--arm", default="pybullet", help="arm backend (registry name)")
+    parser.add_argument("--frame-grabber", default="pybullet", choices=BACKENDS,
+                        help="frame-grabber backend around the simulated world")
+    parser.add_argument("--arm", default="pybullet", choices=BACKENDS, help="arm backend around the simulated world")
     parser.add_argument("--guess-error", type=_fraction, default=0.0,
                         help="scale the calibrated p, q, d by random factors within 1 +- E")
     parser.add_argument("--hand-eye-error", type=float, default=0.0, metavar="DEG",
@@ -112,7 +112,6 @@ def main(argv: list[str] | None = None) -> int:
             guess_error=args.guess_error,
             hand_eye_error_deg=args.hand_eye_error,
             seed=args.seed,
-            controller=ControllerConfig(),
         )
         report = asyncio.run(run_position(scenario))
     else:

@@ -201,8 +201,10 @@ class SimRig(Closing):
     def close(self) -> None:
         """Close both drivers, unhook and close the world; idempotent."""
         try:
-            self.arm.close()
-            self.grabber.close()
+            try:
+                self.arm.close()
+            finally:
+                self.grabber.close()
         finally:
             self._unhook_world()
             self.world.close()

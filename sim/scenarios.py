@@ -16,13 +16,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.controller import ControllerConfig, CycleOutput, VisualController
 from daemon.tasks import PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
 from protocol.contour import Contour
-from protocol.frames import inv_transform, rot_z, transform
+from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
 from sim.backend import SimRig
 from sim.spec import ViewSpec, pose_errors
 from sim.world import World, WorldConfig
@@ -77,10 +78,7 @@ def perturbed_hand_eye(fTc: FloatArray, error_deg: float, rng: np.random.Generat
     if error_deg == 0.0:
         return fTc.copy()
     axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    angle = np.radians(error_deg)
-    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    R = np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+    R = Rotation.from_rotvec(np.radians(error_deg) * axis / np.linalg.norm(axis)).as_matrix()
     return transform(fTc[:3, :3] @ R, fTc[:3, 3])
 
 
@@ -98,11 +96,11 @@ def _check_backends(frame_grabber: str, arm: str) -> None:
             raise ValueError(f"unknown {kind} backend {name!r} for a simulated run; available: {', '.join(BACKENDS)}")
 
 
-async def run_position(scenario: PositionScenario, world_config: WorldConfig | None = None) -> dict:
+async def run_position(scenario: PositionScenario) -> dict:
     """Run the positioning sequence and report ground-truth errors (see module docstring)."""
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
-    config = world_config or WorldConfig(seed=scenario.seed, target=scenario.target)
+    config = WorldConfig(seed=scenario.seed, target=scenario.target)
     async with SimRig(config) as sim:
         world = sim.world
         oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
@@ -178,10 +176,7 @@ def _oTc(world: World) -> FloatArray:
 def _true_plane(oTc: FloatArray) -> PlaneEstimate:
     """``p, q, d`` of the target plane (z = 0 of the target frame) seen from camera pose ``oTc``."""
     cTo = inv_transform(oTc)
-    n_c = cTo[:3, 2]
-    origin_c = cTo[:3, 3]
-    p, q = -n_c[0] / n_c[2], -n_c[1] / n_c[2]
-    return PlaneEstimate(float(p), float(q), float(n_c @ origin_c / n_c[2]))
+    return PlaneEstimate(*plane_from_normal(cTo[:3, 2], cTo[:3, 3]))
 
 
 def _plane_dict(plane: PlaneEstimate) -> dict[str, float]:
@@ -192,7 +187,7 @@ def _plane_dict(plane: PlaneEstimate) -> dict[str, float]:
 class TrackScenario:
     """Hold the view ``view`` while the object slides and turns on the table.
 
-    The disturbance is a smooth loop: the object's centre moves on a circle of radius ``shift_m``
+    The disturbance is a smooth loop: the object's centre moves on a circle of diameter ``shift_m``
     and its yaw swings by ``turn_deg``, with period ``period_s``, starting from rest.
     """
 
@@ -220,11 +215,11 @@ def disturbance(t: float, shift_m: float, turn_deg: float, period_s: float) -> F
     return transform(rot_z(np.radians(turn_deg) * ramp * np.sin(phase)), offset)
 
 
-async def run_track(scenario: TrackScenario, world_config: WorldConfig | None = None) -> dict:
+async def run_track(scenario: TrackScenario) -> dict:
     """Lock on and calibrate at ``view``, then hold it while the disturbance moves the object."""
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
-    config = world_config or WorldConfig(seed=scenario.seed, target=scenario.target)
+    config = WorldConfig(seed=scenario.seed, target=scenario.target)
     async with SimRig(config) as sim:
         world = sim.world
         oTc_view = scenario.view.oTc()
@@ -242,8 +237,7 @@ async def run_track(scenario: TrackScenario, world_config: WorldConfig | None = 
         t_start = sim.clock.now()
         unhook = sim.clock.on_advance(lambda _dt: world.set_object_pose(
             wTo0 @ disturbance(sim.clock.now() - t_start, scenario.shift_m, scenario.turn_deg, scenario.period_s)))
-        trace = Trace(template=controller.tracker.contour, first_image=world.render(),
-                      first_contour=controller.tracker.contour)
+        trace = Trace(template=template, first_image=world.render(), first_contour=controller.tracker.contour)
         try:
             report = await track(rig, controller, scenario.duration,
                                  on_cycle=lambda out: trace.record(out, _oTc(world), oTc_hold))

@@ -68,11 +68,15 @@ def _run_one(job: tuple[int, str, str]) -> dict[str, Any]:
     return report
 
 
-def run_sweep(quick: bool = False, as_json: bool = False, processes: int = 2) -> int:
+PROCESSES = 2
+"""Worker processes: one per core of this machine's two."""
+
+
+def run_sweep(quick: bool = False, as_json: bool = False) -> int:
     """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs()[: 6 if quick else None]
     jobs = [(i, str(s), str(g)) for i, (s, g) in enumerate(pairs)]
-    with multiprocessing.get_context("spawn").Pool(processes) as pool:
+    with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)
     if as_json:

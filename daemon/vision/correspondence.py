@@ -24,7 +24,7 @@ def _renumbered(contour: Contour, shift: int, backwards: bool) -> Contour:
 
 
 def rotation_angle(A: ArrayLike) -> float:
-    """Angle (rad, in (-pi, pi]) of the rotation in the polar decomposition ``A = R S`` (``det A > 0``)."""
+    """Angle (rad, in [-pi, pi]) of the rotation in the polar decomposition ``A = R S`` (``det A > 0``)."""
     M = np.asarray(A, dtype=float)
     return float(np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1]))
 

@@ -157,7 +157,7 @@ def fit_template(
             break
     s = space.contour(x).sample(space.n_samples)
     e = search_edges(image, s.points, s.normals, edge)
-    cost = float(np.mean(np.minimum(np.where(e.found, e.offsets, np.inf) ** 2, gate**2)))
+    cost = float(np.mean(np.minimum(np.where(e.found & np.isfinite(e.offsets), e.offsets, np.inf) ** 2, gate**2)))
     return x, cost
 
 

@@ -35,7 +35,7 @@ class ControllerConfig:
     """Everything the cycle needs to know that is not measured.
 
     Defaults chosen on the simulated sweep: a tracker inertia of 5 (planned motions accelerate the
-    contour by a few px/s^2, and a stiffer contour halves the jitter the servo turns into motion), and
+    contour by a few px/s^2, and a stiffer contour jitters less, jitter the servo turns into motion), and
     plane updates only while the camera translates at 3 percent of its distance per second or more
     (below, at rest on the goal, the invariants are the loop's own noise fed back, which biases p, q).
     """

@@ -18,7 +18,7 @@ from daemon.control.estimator import EstimatorConfig, PlaneEstimate, PlaneEstima
 from daemon.control.kinematics import ArmKinematics
 from daemon.control.planner import Plan
 from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController
-from daemon.control.servo import ServoConfig, ServoLaw
+from daemon.control.servo import PerspectiveTarget, ServoConfig, ServoLaw
 from daemon.vision.affine import fit_affine
 from daemon.vision.tracker import AffineTracker, TrackerConfig, TrackResult
 from drivers.edges import Edges
@@ -61,6 +61,17 @@ class CycleOutput:
     plane: PlaneEstimate
     rates: RateInfo
     shape_error_px: float
+
+
+@dataclass(frozen=True, slots=True)
+class PlanPoint:
+    """What the task wants now: the contour, its motion matrix ``M`` (1/s), and, for a projective
+    tracker, the perspective terms ``h`` and their rate ``dh`` (1/s)."""
+
+    contour: Contour
+    M: FloatArray
+    h: FloatArray
+    dh: FloatArray
 
 
 def shape_error_px(current: Contour, goal: Contour) -> float:
@@ -150,18 +161,20 @@ class VisualController:
         self._t_previous = float(t)
         return result, measured
 
-    def command(
-        self, t: float, result: TrackResult, measured: FloatArray, q: ArrayLike, goal: Contour, M_plan: ArrayLike
-    ) -> CycleOutput:
-        """Twist and joint rates that move the tracked contour towards ``goal`` along ``M_plan``.
+    def command(self, t: float, result: TrackResult, measured: FloatArray, q: ArrayLike, want: PlanPoint) -> CycleOutput:
+        """Twist and joint rates that move the tracked contour towards ``want``.
 
-        ``goal`` is the contour wanted now (the plan's, or the held one); the reported shape error is
+        ``want`` is what the plan (or the held view) asks for now; the reported shape error is
         measured against :attr:`goal` of the task.
         """
         if self.estimator is None:
             raise RuntimeError("set_plane() first: the control law needs an estimate of p, q, d")
         plane = self.estimator.estimate
-        out = self.servo.command(result.contour, goal, M_plan, (plane.p, plane.q, plane.d), goal.centroid())
+        h = self.tracker.perspective
+        perspective = None if h is None else PerspectiveTarget(h, want.h, want.dh, self.tracker.space.rms_radius)
+        out = self.servo.command(
+            result.contour, want.contour, want.M, (plane.p, plane.q, plane.d), want.contour.centroid(), perspective
+        )
         qdot, info = self.rate_control.joint_velocities(q, out.V, out.W)
         return CycleOutput(
             t=t,
@@ -176,13 +189,20 @@ class VisualController:
             shape_error_px=shape_error_px(result.contour, self.goal),
         )
 
-    def plan_step(self, plan: Plan, initial: Contour, t: float) -> tuple[Contour, FloatArray]:
-        """The planned contour and ``M_plan`` at plan time ``t`` (seconds since the plan started).
+    def plan_step(self, plan: Plan, initial: Contour, h_initial: FloatArray, t: float) -> PlanPoint:
+        """What the plan wants at plan time ``t`` (seconds since the plan started).
 
-        The planned shape ends on the template's exact shape (perspective residual blended in), and
-        its centroid moves from the initial to the template's along the same time law, so that
-        fixation ends where the template was taught.
+        The planned shape ends on the goal's exact shape (perspective residual blended in); its
+        centroid, and the perspective terms from ``h_initial`` to the goal's (zero: the goal is the
+        template), move along the same time law, so that fixation ends where the goal was taught.
         """
+        beta, rate = plan.progress(t)
         shape = plan.contour(initial, t, template=self.goal)
-        shift = plan.beta(t) * (self.goal.centroid() - initial.centroid())
-        return Contour(shape.control_points + shift), plan.M(t)
+        shift = beta * (self.goal.centroid() - initial.centroid())
+        return PlanPoint(Contour(shape.control_points + shift), plan.M(t), (1.0 - beta) * h_initial, -rate * h_initial)
+
+    def hold(self, contour: Contour) -> PlanPoint:
+        """What tracking wants: ``contour`` and the tracker's perspective terms now, still."""
+        h = self.tracker.perspective
+        h = np.zeros(2) if h is None else h
+        return PlanPoint(contour, np.zeros((2, 2)), h, np.zeros(2))

@@ -23,7 +23,7 @@ from daemon.control.servo import centroid_rates
 from daemon.controller import CycleOutput, VisualController
 from daemon.vision.affine import fit_affine, invariants_of
 from daemon.vision.silhouette import fit_template, init_contour, register_template
-from daemon.vision.tracker import ShapeSpace, TrackerConfig, TrackResult
+from daemon.vision.tracker import ProjectiveShapeSpace, ShapeSpace, TrackerConfig, TrackResult
 from drivers.base import Arm, FrameGrabber, JointState
 from drivers.clock import Clock
 from protocol.contour import Contour
@@ -116,8 +116,8 @@ async def teach(rig: Rig, n_control: int, tracker: TrackerConfig, n_frames: int 
     """
     frames = [(await rig.grabber.read_frame()).image.astype(np.float64) for _ in range(n_frames)]
     image = np.mean(frames, axis=0)
-    space = ShapeSpace(init_contour(image, n_control), tracker.n_samples)
-    X, _ = fit_template(space, np.zeros(6), image, edge=tracker.edge)
+    space = (ProjectiveShapeSpace if tracker.projective else ShapeSpace)(init_contour(image, n_control), tracker.n_samples)
+    X, _ = fit_template(space, np.zeros(space.dim), image, edge=tracker.edge)
     return space.contour(X)
 
 
@@ -191,6 +191,7 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
     """Plan A_T from the tracked contour to the template and servo along the plan until it matches."""
     period = controller.config.period
     initial = controller.tracker.contour
+    h_initial = controller.tracker.perspective if controller.tracker.perspective is not None else np.zeros(2)
     controller.goal = controller.template
     plan = make_plan(settings.plan, affine_in_the_large(initial, controller.goal), settings.duration, settings.law)
     report = TaskReport(converged=False, reason="timeout")
@@ -203,8 +204,8 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
             await rig.clock.sleep_until(deadline)
             t = rig.clock.now() - t0
             state, result, measured = await _track_cycle(rig, controller)
-            goal, M_plan = controller.plan_step(plan, initial, t)
-            out = controller.command(t, result, measured, state.position, goal, M_plan)
+            want = controller.plan_step(plan, initial, h_initial, t)
+            out = controller.command(t, result, measured, state.position, want)
             await _apply(rig, out, report, on_cycle)
             recent.append(out.shape_error_px)
             settled = _settled(recent, settings)
@@ -257,6 +258,7 @@ async def track(rig: Rig, controller: VisualController, duration: float,
     period = controller.config.period
     hold = controller.tracker.contour
     controller.goal = hold
+    want = controller.hold(hold)
     report = TaskReport(converged=True, reason="held")
     t0 = rig.clock.now()
     deadline = t0
@@ -265,7 +267,7 @@ async def track(rig: Rig, controller: VisualController, duration: float,
             deadline += period
             await rig.clock.sleep_until(deadline)
             state, result, measured = await _track_cycle(rig, controller)
-            out = controller.command(rig.clock.now() - t0, result, measured, state.position, hold, np.zeros((2, 2)))
+            out = controller.command(rig.clock.now() - t0, result, measured, state.position, want)
             await _apply(rig, out, report, on_cycle)
     except TaskError as err:
         report.converged, report.reason = False, str(err)

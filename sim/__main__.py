@@ -16,6 +16,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
 from sim.scenarios import BACKENDS, PositionScenario, TrackScenario, run_position, run_track
 from sim.spec import ViewSpec
@@ -47,6 +48,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
                         help="scale the calibrated p, q, d by random factors within 1 +- E")
     parser.add_argument("--hand-eye-error", type=float, default=0.0, metavar="DEG",
                         help="rotate the hand-eye transform the controller believes by DEG about a random axis")
+    parser.add_argument("--tracker", default="affine", choices=("affine", "projective"),
+                        help="shape space of the contour tracker; projective also steers by perspective")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG plots into DIR")
@@ -75,7 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
     swp = sub.add_parser("sweep", help="a fixed, seeded set of positioning runs and a summary table")
     swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
     swp.add_argument("--json", action="store_true")
+    swp.add_argument("--tracker", default="affine", choices=("affine", "projective"))
     return parser
+
+
+def _controller_config(tracker: str) -> ControllerConfig:
+    default = ControllerConfig()
+    return replace(default, tracker=replace(default.tracker, projective=tracker == "projective"))
 
 
 def _print(report: dict, as_json: bool) -> None:
@@ -99,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "sweep":
         from sim.sweep import run_sweep
 
-        return run_sweep(quick=args.quick, as_json=args.json)
+        return run_sweep(quick=args.quick, as_json=args.json, projective=args.tracker == "projective")
     if args.command == "position":
         scenario = PositionScenario(
             start=args.start,
@@ -112,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             guess_error=args.guess_error,
             hand_eye_error_deg=args.hand_eye_error,
             seed=args.seed,
+            controller=_controller_config(args.tracker),
         )
         report = asyncio.run(run_position(scenario))
     else:
@@ -119,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
             view=args.view, target=args.object, frame_grabber=args.frame_grabber, arm=args.arm,
             duration=args.duration, shift_m=args.shift, turn_deg=args.turn,
             guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error, seed=args.seed,
+            controller=_controller_config(args.tracker),
         )
         report = asyncio.run(run_track(scenario))
     if args.plot is not None:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
 from sim.scenarios import PositionScenario, run_position
 from sim.spec import ViewSpec
@@ -52,12 +53,14 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
     return pairs
 
 
-def _run_one(job: tuple[int, str, str]) -> dict[str, Any]:
-    index, start, goal = job
+def _run_one(job: tuple[int, str, str, bool]) -> dict[str, Any]:
+    index, start, goal, projective = job
+    default = ControllerConfig()
     scenario = PositionScenario(
         start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET,
         settings=replace(PositionSettings(), timeout=60.0),
         guess_error=GUESS_ERROR, hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index,
+        controller=replace(default, tracker=replace(default.tracker, projective=projective)),
     )
     try:
         report = asyncio.run(run_position(scenario))
@@ -72,10 +75,10 @@ PROCESSES = 2
 """Worker processes: one per core of this machine's two."""
 
 
-def run_sweep(quick: bool = False, as_json: bool = False) -> int:
+def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = False) -> int:
     """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs()[: 6 if quick else None]
-    jobs = [(i, str(s), str(g)) for i, (s, g) in enumerate(pairs)]
+    jobs = [(i, str(s), str(g), projective) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)

@@ -68,22 +68,58 @@ def fixation_rates(V: ArrayLike, d: float) -> FloatArray:
     return np.array([Vy / d, -Vx / d])
 
 
+def perspective_rates(V: ArrayLike, p: float, q: float, d: float, rho_over_f: float) -> FloatArray:
+    """``dh/dt`` (1/s) of the perspective terms of the contour under a fixating translation ``V``.
+
+    Second order of the motion field above: the quadratic terms are those of a homography
+    ``x -> x / (1 + h . x)``, with ``dh/dt = (Vz (p, q) - (Vx, Vy)) / d`` in normalized coordinates
+    when ``(Wx, Wy)`` fixate. The tracker's ``h`` (:class:`daemon.vision.tracker.ProjectiveShapeSpace`)
+    is per rms radius ``rho`` (px), so it is that times ``rho / f``. Unlike (8), it does not vanish for
+    a fronto-parallel plane: lateral translation always shows in perspective, with weight ``rho / f``.
+    """
+    Vx, Vy, Vz = np.asarray(V, dtype=float)
+    return rho_over_f * (Vz * np.array([p, q]) - np.array([Vx, Vy])) / d
+
+
 def twist_from_invariants(
-    invariants: ArrayLike, p: float, q: float, d: float, slant_damping: float = DEFAULT_SLANT_DAMPING
+    invariants: ArrayLike,
+    p: float,
+    q: float,
+    d: float,
+    slant_damping: float = DEFAULT_SLANT_DAMPING,
+    perspective: tuple[ArrayLike, float, float] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Camera twist ``(V, W)`` producing the invariants, with the fixation rotations (5) included.
 
     Damped least squares on (8): ``(Vx, Vy) = d [[p, q], [-q, p]] (def1, def2) / (p^2 + q^2 + lambda^2)``
     with ``lambda = slant_damping``; exact when ``lambda = 0`` and the plane is slanted.
+
+    With ``perspective = (dh_dt, rho_over_f, weight)`` the wanted rates of the perspective terms join
+    the least squares, two equations of :func:`perspective_rates` beside the two of (8), in the same
+    units (relative displacement at the rms radius per second) times ``weight = w``. (6) stays exact:
+    with ``Vz = (d div - g . V) / 2``, ``g = (p, q)``, the perspective equations read
+    ``-(k / d) B V = dh_dt - k div g / 2`` with ``B = I + g g^T / 2`` and ``k = rho / f``, and
+
+        V = d (G^T G + lambda^2 I + w^2 k^2 B^T B)^-1 (G^T (def1, def2) - w^2 k B^T (dh_dt - k div g / 2))
+
+    for the lateral ``V = (Vx, Vy)``, ``G = [[p, -q], [q, p]]``. It is regular at ``p = q = 0``, where
+    (8) says nothing and perspective steers alone. ``w > 1`` trusts perspective over (8), whose ``p, q``
+    are only estimates and whose signal is of second order near the normal.
     """
     div, curl, def1, def2 = np.asarray(invariants, dtype=float)
     if d <= 0:
         raise ValueError(f"depth d must be positive, got {d}")
-    g2 = p * p + q * q + slant_damping * slant_damping
-    if g2 <= 0:
+    g = np.array([p, q])
+    normal = (p * p + q * q + slant_damping * slant_damping) * np.eye(2)  # G^T G + lambda^2 I
+    rhs = np.array([p * def1 + q * def2, -q * def1 + p * def2])  # G^T (def1, def2)
+    if perspective is not None:
+        dh_dt, k, w = np.asarray(perspective[0], dtype=float), float(perspective[1]), float(perspective[2])
+        B = np.eye(2) + 0.5 * np.outer(g, g)
+        normal = normal + (w * k) ** 2 * B.T @ B
+        rhs = rhs - w * w * k * B.T @ (dh_dt - 0.5 * k * div * g)
+    if np.linalg.det(normal) <= 0:
         raise ValueError("fronto-parallel plane with no damping: lateral translation undetermined")
-    Vx = d * (p * def1 + q * def2) / g2
-    Vy = d * (-q * def1 + p * def2) / g2
+    Vx, Vy = d * np.linalg.solve(normal, rhs)
     Vz = 0.5 * (d * div - p * Vx - q * Vy)
     Wz = 0.5 * ((p * Vy - q * Vx) / d - curl)
     Wx, Wy = fixation_rates((Vx, Vy, Vz), d)

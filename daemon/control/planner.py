@@ -143,7 +143,7 @@ class Plan(ABC):
     def time_law(self) -> TimeLaw:
         return self._law
 
-    def _beta_rate(self, t: float) -> tuple[float, float]:
+    def progress(self, t: float) -> tuple[float, float]:
         """``(beta, d beta/dt)`` at time ``t`` (s); ``d beta/dt`` in 1/s."""
         tau = min(max(float(t) / self._T, 0.0), 1.0)
         return self._law.beta(tau), self._law.alpha(tau) / self._T
@@ -155,10 +155,6 @@ class Plan(ABC):
     @abstractmethod
     def M(self, t: float) -> FloatArray:
         """Planned motion matrix ``dA/dt A^-1`` (2x2, 1/s)."""
-
-    def beta(self, t: float) -> float:
-        """Progress ``beta`` in ``[0, 1]`` of the time law at ``t`` (s)."""
-        return self._beta_rate(t)[0]
 
     def contour(self, initial: Contour, t: float, template: Contour | None = None) -> Contour:
         """The planned contour at ``t``: ``initial`` mapped by ``A(t)`` about its (fixed) centroid.
@@ -176,7 +172,7 @@ class Plan(ABC):
             raise ValueError(f"contours need the same number of control points, got {initial.n} and {template.n}")
         X0 = initial.control_points - initial.centroid()
         residual = template.control_points - template.centroid() - X0 @ self._A_T.T
-        return Contour(planned.control_points + self.beta(t) * residual)
+        return Contour(planned.control_points + self.progress(t)[0] * residual)
 
     def invariants(self, t: float) -> FloatArray:
         """Planned ``(div, curl, def1, def2)`` (1/s) at ``t``."""
@@ -225,11 +221,11 @@ class PaperPlan(Plan):
         return min(self._det(b) for b in candidates)
 
     def A(self, t: float) -> FloatArray:
-        beta, _ = self._beta_rate(t)
+        beta, _ = self.progress(t)
         return np.eye(2) + beta * (self._A_T - np.eye(2))
 
     def M(self, t: float) -> FloatArray:
-        beta, rate = self._beta_rate(t)
+        beta, rate = self.progress(t)
         return rate * (self._A_T + (beta * self._gamma - 1.0) * np.eye(2)) / self._det(beta)
 
 
@@ -265,12 +261,12 @@ class DecomposedPlan(Plan):
         return self._S
 
     def A(self, t: float) -> FloatArray:
-        beta, _ = self._beta_rate(t)
+        beta, _ = self.progress(t)
         stretch = self._V @ np.diag(self._s**beta) @ self._V.T
         return rotation_2d(beta * self._theta) @ stretch
 
     def M(self, t: float) -> FloatArray:
-        beta, rate = self._beta_rate(t)
+        beta, rate = self.progress(t)
         R = rotation_2d(beta * self._theta)
         return rate * (self._theta * J + R @ self._L @ R.T)
 

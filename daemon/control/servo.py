@@ -60,7 +60,8 @@ class ServoConfig:
     ``servo_gain`` (1/s) scales the shape feedback, ``centroid_gain`` (1/s) the fixation feedback;
     ``f_guess`` is a rough focal length (pixels); ``slant_damping`` damps the inversion of (8) near a
     fronto-parallel plane (a depth gradient); ``max_linear_speed`` (m/s) and ``max_angular_speed``
-    (rad/s) bound ``|V|`` and ``|W|``.
+    (rad/s) bound ``|V|`` and ``|W|``. ``perspective_weight`` weighs the perspective terms against (8)
+    when a projective tracker provides them (:func:`daemon.control.geometry.twist_from_invariants`).
     """
 
     servo_gain: float = 1.0
@@ -69,14 +70,29 @@ class ServoConfig:
     slant_damping: float = float(DEFAULT_SLANT_DAMPING)
     max_linear_speed: float = 0.1
     max_angular_speed: float = 0.5
+    perspective_weight: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("servo_gain", "centroid_gain", "slant_damping"):
+        for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
         for name in ("f_guess", "max_linear_speed", "max_angular_speed"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True, slots=True)
+class PerspectiveTarget:
+    """Where the contour's perspective terms are and should be (a projective tracker's ``h``).
+
+    ``h`` and ``h_planned`` (2,) are relative to the template, per rms radius ``rho_px`` (pixels);
+    ``dh_planned`` (2,) is the plan's rate (1/s).
+    """
+
+    h: FloatArray
+    h_planned: FloatArray
+    dh_planned: FloatArray
+    rho_px: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,12 +124,17 @@ class ServoLaw:
         M_plan: ArrayLike,
         plane: tuple[float, float, float],
         centroid_target: ArrayLike,
+        perspective: PerspectiveTarget | None = None,
     ) -> ServoOutput:
         """The twist for this cycle.
 
         ``current``: tracked contour; ``planned``: the plan's contour now (homologous control points);
         ``M_plan``: the plan's motion matrix now (2x2, 1/s); ``plane``: estimate ``(p, q, d)`` of
         ``Z = pX + qY + d`` (d in metres); ``centroid_target``: where the centroid should be (pixels).
+        ``perspective``, from a projective tracker, adds the same feed-forward plus integral feedback
+        on the perspective terms, which steer the lateral translation where (8) cannot: near a
+        fronto-parallel plane, and against poses whose affine image matches the plan's but whose
+        perspective does not.
 
         The twist is saturated by one common factor for ``V`` and ``W``, so that its direction, and with
         it the fixation relation (5) between ``V`` and ``(Wx, Wy)``, is kept.
@@ -123,7 +144,11 @@ class ServoLaw:
         M_p = np.asarray(M_plan, dtype=float)
         M_s = servo_matrix(current, planned, cfg.servo_gain)
         inv_total = invariants_of(M_p + M_s)
-        V, W = twist_from_invariants(inv_total, p, q, d, cfg.slant_damping)
+        steer = None
+        if perspective is not None:
+            dh = perspective.dh_planned - cfg.servo_gain * (perspective.h - perspective.h_planned)
+            steer = (dh, perspective.rho_px / cfg.f_guess, cfg.perspective_weight)
+        V, W = twist_from_invariants(inv_total, p, q, d, cfg.slant_damping, steer)
         error = current.centroid() - np.asarray(centroid_target, dtype=float)
         W = W + centroid_rates(error, cfg.centroid_gain, cfg.f_guess)
         speed_v = float(np.linalg.norm(V))

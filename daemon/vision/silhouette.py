@@ -131,11 +131,11 @@ def fit_template(
     gate: float = 3.0,
     tolerance: float = 1e-3,
 ) -> tuple[FloatArray, float]:
-    """Gauss-Newton fit of the shape state ``X`` (6,) to the image edges along the template's normals.
+    """Gauss-Newton fit of the shape state ``X`` (``space.dim``,) to the image edges along the template's normals.
 
-    Weighted least squares over the affine shape space (rows of :meth:`ShapeSpace.rows`); an offset
-    more than 3 robust standard deviations (1.4826 MAD, at least ``gate / 3`` px) from the median is
-    dropped. Stops when no sample moves more than ``tolerance`` px. Returns the state and its cost:
+    Weighted least squares over the shape space (rows of :meth:`ShapeSpace.rows` at the current state);
+    an offset more than 3 robust standard deviations (1.4826 MAD, at least ``gate / 3`` px) from the
+    median is dropped. Stops when no control point moves more than ``tolerance`` px. Returns the state and its cost:
     the mean over all samples of the squared edge offset truncated at ``gate`` px (a sample with no
     edge costs ``gate^2``), in px^2, so that fits of different starts compare.
     """
@@ -149,11 +149,10 @@ def fit_template(
         nu = e.offsets[use]
         spread = max(1.4826 * float(np.median(np.abs(nu - np.median(nu)))), gate / 3.0)
         keep = np.abs(nu - np.median(nu)) <= 3.0 * spread
-        S, z = information(space.rows(s.normals)[use][keep], nu[keep], e.confidence[use][keep])
-        dx = np.linalg.lstsq(S, z, rcond=None)[0]
-        x += dx
-        A_step, t_step = affine_of(dx)
-        if np.max(np.linalg.norm(t_step + space.g @ (A_step - np.eye(2)).T, axis=1)) < tolerance:
+        S, z = information(space.rows(s.normals, x)[use][keep], nu[keep], e.confidence[use][keep])
+        before = space.control_points(x)
+        x += np.linalg.lstsq(S, z, rcond=None)[0]
+        if np.max(np.linalg.norm(space.control_points(x) - before, axis=1)) < tolerance:
             break
     s = space.contour(x).sample(space.n_samples)
     e = search_edges(image, s.points, s.normals, edge)

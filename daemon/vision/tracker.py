@@ -15,6 +15,12 @@ so the edge offset ``nu_k`` found along the predicted normal ``n_k`` measures ``
 driven by random accelerations. The measurement update is in information form: the ``K`` edge
 offsets collapse into a 6x6 information matrix and a 6-vector, ``O(K 36)``, and one 6x6 solve
 follows, whatever ``K``. Control points enter only through ``g_k``, built once per template.
+
+With ``TrackerConfig(projective=True)`` the shape space is 8-D (:class:`ProjectiveShapeSpace`): two
+perspective terms join the affine six, the rows are taken at the current state, and the filter is an
+extended Kalman filter. The paper's affine camera holds for objects small against their distance;
+a book at half a metre is not, and its perspective is then both a bias of the affine fit and the
+only first-order signal of orientation near a fronto-parallel view.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from .affine import fit_affine
 FloatArray = NDArray[np.float64]
 
 N_SHAPE = 6
+N_PROJECTIVE = 8
 
 
 def state_of(A: ArrayLike, t: ArrayLike) -> FloatArray:
@@ -72,8 +79,14 @@ class ShapeSpace:
     def contour(self, X: ArrayLike) -> Contour:
         return Contour(self.control_points(X))
 
-    def rows(self, normals: ArrayLike) -> FloatArray:
-        """Measurement rows ``h_k = n_k^T dr_k/dX`` (K, 6) for unit normals ``n_k`` (K, 2)."""
+    dim = N_SHAPE
+    """Length of the shape state ``X``."""
+
+    def rows(self, normals: ArrayLike, X: ArrayLike | None = None) -> FloatArray:
+        """Measurement rows ``h_k = n_k^T dr_k/dX`` (K, 6) for unit normals ``n_k`` (K, 2).
+
+        The affine space is linear, so the rows do not depend on the state ``X``.
+        """
         n = np.asarray(normals, dtype=float)
         gx, gy = self.g[:, 0], self.g[:, 1]
         nx, ny = n[:, 0], n[:, 1]
@@ -94,6 +107,49 @@ class ShapeSpace:
         return state_of(fit.A, fit.dst_centroid - self.centroid)
 
 
+class ProjectiveShapeSpace(ShapeSpace):
+    """The template's images under a plane projective map (a homography), 8-D.
+
+    ``X = (tx, ty, a11 - 1, a12, a21, a22 - 1, h1, h2)``: each control point ``Q0_i`` maps to
+    ``c0 + t + A g_i / (1 + h . g_i / rho)``, ``g_i = Q0_i - c0``, ``rho`` the template's rms radius
+    (so ``h`` is the relative magnification across the contour). ``h = 0`` is the affine space. A
+    camera with a planar object a sizeable fraction of its distance away sees such a map: the affine
+    camera of the paper is its first-order part. Mapping the control points rather than the curve is
+    exact for the affine part and a close approximation for the projective one. Not linear in ``X``:
+    the rows are those at the current state (an extended Kalman filter).
+    """
+
+    dim = N_PROJECTIVE
+
+    def control_points(self, X: ArrayLike) -> FloatArray:
+        x = np.asarray(X, dtype=float)
+        A, t = affine_of(x[:N_SHAPE])
+        denom = 1.0 + self.offsets @ x[N_SHAPE:] / self.rms_radius
+        if np.any(denom <= 0.1):
+            raise ValueError("projective state folds the contour over its horizon")
+        return self.centroid + t + (self.offsets @ A.T) / denom[:, None]
+
+    def rows(self, normals: ArrayLike, X: ArrayLike | None = None) -> FloatArray:
+        x = np.zeros(N_PROJECTIVE) if X is None else np.asarray(X, dtype=float)
+        A, _ = affine_of(x[:N_SHAPE])
+        g = self.offsets  # (N, 2)
+        s = 1.0 + g @ x[N_SHAPE:] / self.rms_radius  # (N,)
+        Ag = g @ A.T  # (N, 2)
+        J = np.zeros((g.shape[0], 2, N_PROJECTIVE))  # dQ_i / dX
+        J[:, 0, 0] = 1.0
+        J[:, 1, 1] = 1.0
+        J[:, 0, 2] = g[:, 0] / s
+        J[:, 0, 3] = g[:, 1] / s
+        J[:, 1, 4] = g[:, 0] / s
+        J[:, 1, 5] = g[:, 1] / s
+        J[:, :, 6:] = -(Ag / s[:, None] ** 2)[:, :, None] * (g / self.rms_radius)[:, None, :]
+        Jr = np.einsum("kn,nij->kij", basis_matrix(self.template.n, self.n_samples), J)  # dr_k / dX
+        return np.einsum("ki,kij->kj", np.asarray(normals, dtype=float), Jr)
+
+    def state_of_contour(self, contour: Contour, tolerance: float) -> FloatArray:
+        return np.concatenate([super().state_of_contour(contour, tolerance), np.zeros(N_PROJECTIVE - N_SHAPE)])
+
+
 def information(rows: FloatArray, offsets: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``(S, z) = (sum w_k h_k^T h_k, sum w_k h_k^T nu_k)``: the 6x6 information matrix and vector of
     ``K`` normal offsets ``nu_k`` (px) with weights ``w_k`` (1/px^2)."""
@@ -112,11 +168,14 @@ class TrackerConfig:
     one edge offset at confidence 1; lower confidence scales its variance up by ``1/confidence``.
     A found edge is rejected when its offset is more than ``gate_sigmas`` standard deviations from the
     prediction. The track is ``lost`` after ``lost_frames`` consecutive updates with fewer than a
-    ``lost_quality`` fraction of samples accepted.
+    ``lost_quality`` fraction of samples accepted. ``projective`` tracks in the 8-D space of
+    :class:`ProjectiveShapeSpace` (the two perspective terms take the translation's process noise
+    per rms radius) instead of the 6-D affine one.
     """
 
     n_samples: int = 64
     edge: EdgeSearch = field(default_factory=EdgeSearch)
+    projective: bool = False
     accel_translation: float = 100.0
     accel_shape: float = 100.0
     inertia: float = 1.0
@@ -168,12 +227,13 @@ class AffineTracker:
 
     def __init__(self, template: Contour, config: TrackerConfig = TrackerConfig()) -> None:
         self.config = config
-        self.space = ShapeSpace(template, config.n_samples)
+        self.space = (ProjectiveShapeSpace if config.projective else ShapeSpace)(template, config.n_samples)
         rho = self.space.rms_radius
-        # Per-component scale from pixels at the rms radius to state units (px for t, 1 for A).
-        self._unit = np.array([1.0, 1.0, 1.0 / rho, 1.0 / rho, 1.0 / rho, 1.0 / rho])
-        self._x = np.zeros(2 * N_SHAPE)
-        self._P = np.zeros((2 * N_SHAPE, 2 * N_SHAPE))
+        n = self._n = self.space.dim
+        # Per-component scale from pixels at the rms radius to state units (px for t, 1 for A and h).
+        self._unit = np.array([1.0, 1.0] + [1.0 / rho] * (n - 2))
+        self._x = np.zeros(2 * n)
+        self._P = np.zeros((2 * n, 2 * n))
         self._low_quality_updates = 0
         self.reset(template)
 
@@ -183,23 +243,29 @@ class AffineTracker:
 
     @property
     def state(self) -> FloatArray:
-        """Filter state ``[X, dX/dt]`` (12,), a copy; ``dX/dt`` in px/s and 1/s."""
+        """Filter state ``[X, dX/dt]`` (12 or 16,), a copy; ``dX/dt`` in px/s and 1/s."""
         return self._x.copy()
 
     @property
     def covariance(self) -> FloatArray:
-        """Filter covariance (12, 12), a copy."""
+        """Filter covariance (12, 12) or (16, 16), a copy."""
         return self._P.copy()
 
     @property
     def contour(self) -> Contour:
         """The current contour (predicted or updated, whichever came last)."""
-        return self.space.contour(self._x[:N_SHAPE])
+        return self.space.contour(self._x[: self._n])
 
     @property
     def affine(self) -> tuple[FloatArray, FloatArray]:
-        """``(A, t)``: the current contour is ``template.transformed(A, t)`` (about the template centroid)."""
+        """``(A, t)``: the current contour is ``template.transformed(A, t)`` (about the template centroid),
+        but for the perspective terms of a projective tracker."""
         return affine_of(self._x[:N_SHAPE])
+
+    @property
+    def perspective(self) -> FloatArray | None:
+        """The perspective terms ``h`` (2,) of a projective tracker's current contour, else None."""
+        return self._x[N_SHAPE : self._n].copy() if self._n > N_SHAPE else None
 
     @property
     def lost(self) -> bool:
@@ -214,7 +280,7 @@ class AffineTracker:
         """
         cfg = self.config
         X = self.space.state_of_contour(contour, cfg.reset_tolerance)
-        self._x = np.concatenate([X, np.zeros(N_SHAPE)])
+        self._x = np.concatenate([X, np.zeros(self._n)])
         sd = np.concatenate([cfg.reset_sigma * self._unit, cfg.reset_velocity_sigma * self._unit])
         self._P = np.diag(sd**2)
         self._low_quality_updates = 0
@@ -226,10 +292,11 @@ class AffineTracker:
         cfg = self.config
         decay = np.exp(-cfg.damping * dt)
         drift = dt if cfg.damping == 0 else (1.0 - decay) / cfg.damping
-        I = np.eye(N_SHAPE)
-        F = np.block([[I, drift * I], [np.zeros((N_SHAPE, N_SHAPE)), decay * I]])
-        accel = np.array([cfg.accel_translation] * 2 + [cfg.accel_shape] * 4) * self._unit / cfg.inertia
-        G = np.concatenate([0.5 * dt**2 * np.diag(accel), dt * np.diag(accel)])  # (12, 6)
+        n = self._n
+        I = np.eye(n)
+        F = np.block([[I, drift * I], [np.zeros((n, n)), decay * I]])
+        accel = np.array([cfg.accel_translation] * 2 + [cfg.accel_shape] * (n - 2)) * self._unit / cfg.inertia
+        G = np.concatenate([0.5 * dt**2 * np.diag(accel), dt * np.diag(accel)])  # (2n, n)
         self._x = F @ self._x
         self._P = F @ self._P @ F.T + G @ G.T
 
@@ -247,7 +314,7 @@ class AffineTracker:
         offsets = np.asarray(edges.offsets, dtype=float)
         if offsets.shape != (K,):
             raise ValueError(f"expected {K} edge offsets, got shape {offsets.shape}")
-        H = self.space.rows(self.samples().normals)
+        H = self.space.rows(self.samples().normals, self._x[: self._n])
         found = np.asarray(edges.found, dtype=bool) & np.isfinite(offsets)
         found &= np.asarray(edges.confidence, dtype=float) > 0
         nu = np.where(found, offsets, 0.0)
@@ -260,6 +327,8 @@ class AffineTracker:
         if n_accepted:
             dx, self._P = self._posterior(H, nu, weights, accepted)
             self._x = self._x + dx
+            if self._n > N_SHAPE:
+                self._limit_perspective()
             innovation_rms = float(np.sqrt(np.mean(nu[accepted] ** 2)))
         else:
             innovation_rms = float("nan")
@@ -279,10 +348,16 @@ class AffineTracker:
             innovation_rms=innovation_rms,
         )
 
-    @staticmethod
-    def _predicted_var(H: FloatArray, P: FloatArray) -> FloatArray:
+    def _limit_perspective(self) -> None:
+        """Keep the perspective terms from folding the contour: at most a factor of 2 across it."""
+        h = self._x[N_SHAPE : self._n]
+        reach = float(np.max(np.abs(self.space.offsets @ h))) / self.space.rms_radius
+        if reach > 0.5:
+            self._x[N_SHAPE : self._n] *= 0.5 / reach
+
+    def _predicted_var(self, H: FloatArray, P: FloatArray) -> FloatArray:
         """Variance (px^2) of each sample's normal position under the shape covariance in ``P``."""
-        return np.einsum("ki,ij,kj->k", H, P[:N_SHAPE, :N_SHAPE], H)
+        return np.einsum("ki,ij,kj->k", H, P[: self._n, : self._n], H)
 
     def _posterior(
         self, H: FloatArray, nu: FloatArray, weights: FloatArray, use: NDArray[np.bool_]
@@ -290,11 +365,12 @@ class AffineTracker:
         """State correction (12,) and posterior covariance (12, 12) from the prior and the ``use`` samples.
 
         Information form: with ``(S, z)`` the summed information of the samples and ``H = [I 0]``,
-        ``P+ = P - P H^T (I + S Pxx)^-1 S H P`` and ``dx = P H^T (I + S Pxx)^-1 z``: one 6x6 solve.
+        ``P+ = P - P H^T (I + S Pxx)^-1 S H P`` and ``dx = P H^T (I + S Pxx)^-1 z``: one 6x6 (8x8) solve.
         """
+        n = self._n
         S, z = information(H[use], nu[use], weights[use])
-        PHt = self._P[:, :N_SHAPE]
-        gain = np.linalg.solve(np.eye(N_SHAPE) + S @ self._P[:N_SHAPE, :N_SHAPE], np.column_stack([z, S]))
+        PHt = self._P[:, :n]
+        gain = np.linalg.solve(np.eye(n) + S @ self._P[:n, :n], np.column_stack([z, S]))
         P = self._P - PHt @ gain[:, 1:] @ PHt.T
         return PHt @ gain[:, 0], 0.5 * (P + P.T)
 

@@ -10,6 +10,7 @@ measured motion matrix ``(A - I) / dt`` must approach the affine-camera predicti
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
@@ -18,10 +19,13 @@ from daemon.control.geometry import (
     fixation_rates,
     invariants_from_twist,
     motion_matrix_from_twist,
+    perspective_rates,
     plane_rates,
     twist_from_invariants,
 )
 from daemon.vision.affine import fit_affine, invariants_of
+from daemon.vision.tracker import ProjectiveShapeSpace
+from protocol.contour import Contour
 from protocol.frames import project
 from tests import perspective as ps
 
@@ -277,3 +281,65 @@ def test_fixated_point_stays_at_principal_point_in_pixels() -> None:
     """Sanity of the fixture: the object origin is imaged at the principal point before any motion."""
     cTo = ps.object_pose(35.0, 10.0, 0.6)
     assert_allclose(project(cTo[:3, 3], ps.INTRINSICS), ps.INTRINSICS.centre, atol=1e-12)
+
+
+def _fit_projective(space: ProjectiveShapeSpace, points: np.ndarray) -> np.ndarray:
+    """Gauss-Newton fit of the projective state whose control points best match ``points`` (N, 2)."""
+    x = np.zeros(space.dim)
+    for _ in range(30):
+        Q = space.control_points(x)
+        J = np.zeros((Q.size, space.dim))
+        for j in range(space.dim):
+            dx = np.zeros(space.dim)
+            dx[j] = 1e-7
+            J[:, j] = (space.control_points(x + dx) - Q).ravel() / 1e-7
+        step = np.linalg.lstsq(J, (points - Q).ravel(), rcond=None)[0]
+        x += step
+        if np.max(np.abs(step)) < 1e-13:
+            break
+    return x
+
+
+@pytest.mark.parametrize("slant, tilt", [(0.0, 0.0), (10.0, 30.0), (30.0, 120.0)])
+def test_perspective_rates_match_the_perspective_image(slant: float, tilt: float) -> None:
+    """The projective terms of a plane's image move as perspective_rates says, even fronto-parallel.
+
+    Ground truth: the outline projected through a full pinhole before and after an exact fixating
+    translation; the tracker's projective shape space is fitted to both.
+    """
+    p, q = ps.gradient_of(slant, tilt)
+    d = 0.6
+    cTo = ps.object_pose(slant, tilt, d, spin_deg=20.0)
+    P = ps.blob(20, 0.15)
+    space = ProjectiveShapeSpace(Contour(ps.image(cTo, P)), 80)
+    k = space.rms_radius / ps.INTRINSICS.f
+    dt = 1e-4
+    for V in (np.array([0.05, 0.0, 0.0]), np.array([0.0, 0.05, 0.0]), np.array([0.0, 0.0, 0.05])):
+        W = np.r_[fixation_rates(V, d), 0.0]
+        x = _fit_projective(space, ps.image(ps.move_camera(cTo, V, W, dt), P))
+        assert_allclose(x[6:] / dt, perspective_rates(V, p, q, d, k), atol=2e-4)
+
+
+def test_perspective_steers_lateral_motion_at_the_singularity_of_8() -> None:
+    """With p = q = 0, (8) says nothing; the perspective terms recover the lateral speed exactly."""
+    d, k = 0.5, 0.2
+    V = np.array([0.03, -0.02, 0.01])
+    W = np.r_[fixation_rates(V, d), 0.0]
+    inv = invariants_from_twist(V, W, 0.0, 0.0, d)
+    dh = perspective_rates(V, 0.0, 0.0, d, k)
+    V_damped, _ = twist_from_invariants(inv, 0.0, 0.0, d)
+    V_steered, W_steered = twist_from_invariants(inv, 0.0, 0.0, d, slant_damping=0.0, perspective=(dh, k, 1.0))
+    assert np.linalg.norm(V_damped[:2]) < 1e-12  # the paper's inversion cannot move laterally here
+    assert_allclose(V_steered, V, atol=1e-12)
+    assert_allclose(W_steered, W, atol=1e-12)
+
+
+def test_perspective_and_8_agree_on_a_slanted_plane() -> None:
+    """Given consistent rates, the joint least squares returns the twist that produced them."""
+    p, q, d, k = 0.3, -0.4, 0.7, 0.15
+    V = np.array([-0.02, 0.04, 0.015])
+    W = np.array([*fixation_rates(V, d), 0.1])
+    inv = invariants_from_twist(V, W, p, q, d)
+    V_out, W_out = twist_from_invariants(inv, p, q, d, 0.0, (perspective_rates(V, p, q, d, k), k, 3.0))
+    assert_allclose(V_out, V, atol=1e-9)
+    assert_allclose(W_out, W, atol=1e-9)

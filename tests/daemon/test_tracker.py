@@ -280,3 +280,42 @@ def test_inertia_scales_process_noise() -> None:
         added.append(tracker.covariance - F @ before @ F.T)
     assert_allclose(added[1], added[0] / 4.0, rtol=1e-9, atol=1e-15)
     assert np.all(np.diag(added[0]) > 0)
+
+
+def test_projective_tracker_follows_perspective_that_the_affine_one_cannot() -> None:
+    """A contour whose perspective grows over 40 frames, as a close, slanting planar object's does.
+
+    Ground truth: the arrow's outline warped by a 3x3 homography with OpenCV and drawn; the error is
+    the distance of the tracked samples to that drawn outline. Measured (seed 1): projective 0.55 px,
+    affine 1.57 px rms over the last 10 frames (the arrow's 20-point spline alone is 0.52 px off).
+    """
+    import cv2
+
+    shape = arrow_polygon() + 128.0
+    template = fit_control_points(shape, 20)
+    c0 = template.centroid()
+    rho = float(np.sqrt(np.mean(np.sum((template.points(K) - c0) ** 2, axis=1))))
+    rng = np.random.default_rng(1)
+
+    def warped(k: int) -> np.ndarray:
+        s = k / 40.0
+        h = np.array([0.12, -0.08]) * s / rho
+        H = np.array([[1.0, 0.0, 3.0 * s], [0.0, 1.0, -2.0 * s], [0.0, 0.0, 1.0]]) @ np.array(
+            [[1.0, 0.0, c0[0]], [0.0, 1.0, c0[1]], [0.0, 0.0, 1.0]]
+        ) @ np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [h[0], h[1], 1.0]]) @ np.array(
+            [[1.0, 0.0, -c0[0]], [0.0, 1.0, -c0[1]], [0.0, 0.0, 1.0]]
+        )
+        return cv2.perspectiveTransform(shape[None].astype(np.float64), H)[0]
+
+    frames = [(k, render([(warped(k), DARK)], rng=rng)) for k in range(1, 41)]
+    errors = {}
+    for projective in (True, False):
+        tracker = AffineTracker(template, TrackerConfig(n_samples=K, projective=projective))
+        distances = []
+        for k, image in frames:
+            result = tracker.step(image, DT)
+            distances.append(rms(segment_distance(result.contour.points(K), warped(k))))
+        errors[projective] = rms(np.array(distances[-10:]))
+    print(f"projective {errors[True]:.3f} px, affine {errors[False]:.3f} px")
+    assert errors[True] < 0.7
+    assert errors[True] < 0.6 * errors[False]

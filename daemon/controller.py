@@ -72,6 +72,7 @@ class PlanPoint:
     M: FloatArray
     h: FloatArray
     dh: FloatArray
+    perspective_weight: float | None = None
 
 
 def shape_error_px(current: Contour, goal: Contour) -> float:
@@ -103,6 +104,7 @@ class VisualController:
         self._previous: Contour | None = None
         self._q_previous: FloatArray | None = None
         self._t_previous = 0.0
+        self._crossing = False
 
     def lock_on(self, contour: Contour, q: ArrayLike, t: float) -> None:
         """Start tracking from ``contour`` (an affine image of the template) at joints ``q``, time ``t`` (s)."""
@@ -171,7 +173,11 @@ class VisualController:
             raise RuntimeError("set_plane() first: the control law needs an estimate of p, q, d")
         plane = self.estimator.estimate
         h = self.tracker.perspective
-        perspective = None if h is None else PerspectiveTarget(h, want.h, want.dh, self.tracker.space.rms_radius)
+        perspective = (
+            None
+            if h is None
+            else PerspectiveTarget(h, want.h, want.dh, self._perspective_radius(), want.perspective_weight)
+        )
         out = self.servo.command(
             result.contour, want.contour, want.M, (plane.p, plane.q, plane.d), want.contour.centroid(), perspective
         )
@@ -189,6 +195,36 @@ class VisualController:
             shape_error_px=shape_error_px(result.contour, self.goal),
         )
 
+    def _perspective_radius(self) -> float:
+        """The rms radius (px) that scales the perspective terms now: the template's, times the scale
+        of the current contour relative to it (``h`` is per template radius, the image's perspective
+        per image radius)."""
+        A, _ = self.tracker.affine
+        return self.tracker.space.rms_radius * float(np.sqrt(abs(np.linalg.det(A))))
+
+    def plan_crossing(self, crossing: bool) -> None:
+        """Steer the coming plan mostly by perspective (``crossing``) or by (8) and perspective together."""
+        self._crossing = crossing
+
+    def crosses_normal(self, h_initial: FloatArray) -> bool:
+        """Whether the goal's view lies across the object's normal from the current one, or near it.
+
+        To first order lateral motion changes ``h`` as ``k`` times the plane's gradient (``dh/dt =
+        -k V / d`` while ``d(p, q)/dt = -V / d`` under fixation), so the goal's gradient is about
+        ``(p, q) - h / k`` (``h`` relative to the goal's template, ``k = rho / f`` with ``rho`` the
+        current contour's radius, :meth:`_perspective_radius`). When it points
+        clearly against the current one, the path crosses the normal, where (8) is singular and the
+        affine contour cannot tell the goal from its mirror image. "Clearly": its component along the
+        current gradient below minus half of it, since ``f`` is only a rough guess and a goal on the
+        same side at a smaller slant must not be taken for one across.
+        """
+        if self.estimator is None:
+            return False
+        g = np.array([self.estimator.estimate.p, self.estimator.estimate.q])
+        k = self._perspective_radius() / self.config.servo.f_guess
+        g_goal = g - np.asarray(h_initial, dtype=float) / k
+        return bool(g @ g_goal < -0.5 * (g @ g))
+
     def plan_step(self, plan: Plan, initial: Contour, h_initial: FloatArray, t: float) -> PlanPoint:
         """What the plan wants at plan time ``t`` (seconds since the plan started).
 
@@ -199,7 +235,10 @@ class VisualController:
         beta, rate = plan.progress(t)
         shape = plan.contour(initial, t, template=self.goal)
         shift = beta * (self.goal.centroid() - initial.centroid())
-        return PlanPoint(Contour(shape.control_points + shift), plan.M(t), (1.0 - beta) * h_initial, -rate * h_initial)
+        weight = self.config.servo.crossing_perspective_weight if self._crossing else None
+        return PlanPoint(
+            Contour(shape.control_points + shift), plan.M(t), (1.0 - beta) * h_initial, -rate * h_initial, weight
+        )
 
     def hold(self, contour: Contour) -> PlanPoint:
         """What tracking wants: ``contour`` and the tracker's perspective terms now, still."""

@@ -191,7 +191,9 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
     """Plan A_T from the tracked contour to the template and servo along the plan until it matches."""
     period = controller.config.period
     initial = controller.tracker.contour
-    h_initial = controller.tracker.perspective if controller.tracker.perspective is not None else np.zeros(2)
+    h_initial = controller.tracker.perspective
+    controller.plan_crossing(h_initial is not None and controller.crosses_normal(h_initial))
+    h_initial = np.zeros(2) if h_initial is None else h_initial
     controller.goal = controller.template
     plan = make_plan(settings.plan, affine_in_the_large(initial, controller.goal), settings.duration, settings.law)
     report = TaskReport(converged=False, reason="timeout")

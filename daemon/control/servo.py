@@ -61,7 +61,9 @@ class ServoConfig:
     ``f_guess`` is a rough focal length (pixels); ``slant_damping`` damps the inversion of (8) near a
     fronto-parallel plane (a depth gradient); ``max_linear_speed`` (m/s) and ``max_angular_speed``
     (rad/s) bound ``|V|`` and ``|W|``. ``perspective_weight`` weighs the perspective terms against (8)
-    when a projective tracker provides them (:func:`daemon.control.geometry.twist_from_invariants`).
+    when a projective tracker provides them (:func:`daemon.control.geometry.twist_from_invariants`);
+    ``crossing_perspective_weight`` replaces it for a task whose goal lies across, or near, the
+    object's normal, where (8) fails or points to the goal's mirror image.
     """
 
     servo_gain: float = 1.0
@@ -71,9 +73,10 @@ class ServoConfig:
     max_linear_speed: float = 0.1
     max_angular_speed: float = 0.5
     perspective_weight: float = 2.0
+    crossing_perspective_weight: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight"):
+        for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight", "crossing_perspective_weight"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
         for name in ("f_guess", "max_linear_speed", "max_angular_speed"):
@@ -93,6 +96,8 @@ class PerspectiveTarget:
     h_planned: FloatArray
     dh_planned: FloatArray
     rho_px: float
+    weight: float | None = None
+    """Weight of perspective against (8) for this task; None takes :attr:`ServoConfig.perspective_weight`."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,7 +152,8 @@ class ServoLaw:
         steer = None
         if perspective is not None:
             dh = perspective.dh_planned - cfg.servo_gain * (perspective.h - perspective.h_planned)
-            steer = (dh, perspective.rho_px / cfg.f_guess, cfg.perspective_weight)
+            weight = cfg.perspective_weight if perspective.weight is None else perspective.weight
+            steer = (dh, perspective.rho_px / cfg.f_guess, weight)
         V, W = twist_from_invariants(inv_total, p, q, d, cfg.slant_damping, steer)
         error = current.centroid() - np.asarray(centroid_target, dtype=float)
         W = W + centroid_rates(error, cfg.centroid_gain, cfg.f_guess)

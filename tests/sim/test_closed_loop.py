@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
 from sim.scenarios import PositionScenario, TrackScenario, disturbance, run_position, run_track
 from sim.spec import ViewSpec, pose_errors
@@ -46,3 +48,23 @@ def test_tracking_follows_a_moving_object() -> None:
     unfollowed = pose_errors(np.linalg.inv(moved) @ oTc_hold, oTc_hold)
     assert report["final_error"]["position_mm"] < 0.5 * unfollowed["position_mm"]
     assert report["final_error"]["roll_deg"] == pytest.approx(0.0, abs=0.5 * scenario.turn_deg)
+
+
+def test_projective_tracker_reaches_a_goal_across_the_normal() -> None:
+    """Slant 25 at tilt 0 to slant 35 at tilt 180: the path crosses the normal, where (8) is singular
+    and the affine contour cannot tell the goal from its mirror image (slant 35 at tilt 0)."""
+    default = ControllerConfig()
+    scenario = PositionScenario(
+        start=ViewSpec.parse("d=0.6,slant=25,tilt=0"),
+        goal=ViewSpec.parse("d=0.6,slant=35,tilt=180"),
+        target="ell",
+        settings=PositionSettings(timeout=40.0),
+        guess_error=0.4,
+        hand_eye_error_deg=5.0,
+        controller=replace(default, tracker=replace(default.tracker, projective=True)),
+    )
+    report = asyncio.run(run_position(scenario))
+    err = report["final_error"]
+    print("across the normal:", err)
+    assert report["converged"], report["reason"]
+    assert err["orientation_deg"] < 1.0 and err["distance_mm"] < 2.0

@@ -202,21 +202,23 @@ class VisualController:
         A, _ = self.tracker.affine
         return self.tracker.space.rms_radius * float(np.sqrt(abs(np.linalg.det(A))))
 
-    def plan_crossing(self, crossing: bool) -> None:
-        """Steer the coming plan mostly by perspective (``crossing``) or by (8) and perspective together."""
-        self._crossing = crossing
+    def begin_plan(self, h_initial: FloatArray | None) -> bool:
+        """Decide how the coming plan steers: mostly by perspective if it crosses the object's normal
+        (:meth:`crosses_normal`), else by (8) and perspective together. Returns whether it crosses."""
+        self._crossing = h_initial is not None and self.crosses_normal(h_initial)
+        return self._crossing
 
     def crosses_normal(self, h_initial: FloatArray) -> bool:
-        """Whether the goal's view lies across the object's normal from the current one, or near it.
+        """Whether the goal's view lies across the object's normal from the current one.
 
         To first order lateral motion changes ``h`` as ``k`` times the plane's gradient (``dh/dt =
         -k V / d`` while ``d(p, q)/dt = -V / d`` under fixation), so the goal's gradient is about
         ``(p, q) - h / k`` (``h`` relative to the goal's template, ``k = rho / f`` with ``rho`` the
-        current contour's radius, :meth:`_perspective_radius`). When it points
-        clearly against the current one, the path crosses the normal, where (8) is singular and the
-        affine contour cannot tell the goal from its mirror image. "Clearly": its component along the
-        current gradient below minus half of it, since ``f`` is only a rough guess and a goal on the
-        same side at a smaller slant must not be taken for one across.
+        current contour's radius, :meth:`_perspective_radius`). When it points clearly against the
+        current one, the path crosses the normal, where (8) is singular and the affine contour cannot
+        tell the goal from its mirror image. "Clearly": its component along the current gradient is
+        below minus half of it, since ``f`` is only a rough guess and a goal on the same side at a
+        smaller slant must not be taken for one across.
         """
         if self.estimator is None:
             return False

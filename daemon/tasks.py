@@ -192,7 +192,7 @@ async def position(rig: Rig, controller: VisualController, settings: PositionSet
     period = controller.config.period
     initial = controller.tracker.contour
     h_initial = controller.tracker.perspective
-    controller.plan_crossing(h_initial is not None and controller.crosses_normal(h_initial))
+    controller.begin_plan(h_initial)
     h_initial = np.zeros(2) if h_initial is None else h_initial
     controller.goal = controller.template
     plan = make_plan(settings.plan, affine_in_the_large(initial, controller.goal), settings.duration, settings.law)

@@ -12,6 +12,8 @@ searches, no simulated time).
 from __future__ import annotations
 
 import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,21 +98,31 @@ def _check_backends(frame_grabber: str, arm: str) -> None:
             raise ValueError(f"unknown {kind} backend {name!r} for a simulated run; available: {', '.join(BACKENDS)}")
 
 
-async def run_position(scenario: PositionScenario) -> dict:
-    """Run the positioning sequence and report ground-truth errors (see module docstring)."""
+@asynccontextmanager
+async def _staged(
+    scenario: PositionScenario | TrackScenario, oTc_views: list[FloatArray], at: int
+) -> AsyncIterator[tuple[SimRig, Rig, float]]:
+    """A started rig whose object is placed so that every view is reachable, the arm at view ``at``.
+
+    Yields the rig, its drivers and clock, and the wall time the placement took (IK searches).
+    """
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
-    config = WorldConfig(seed=scenario.seed, target=scenario.target)
-    async with SimRig(config) as sim:
-        world = sim.world
-        oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
-        world.place_object_for([oTc_start, oTc_goal])
-        q_start, q_goal = world.placement_joints  # the arm configurations placement checked along the path
+    async with SimRig(WorldConfig(seed=scenario.seed, target=scenario.target)) as sim:
+        sim.world.place_object_for(oTc_views)
+        sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path
         setup_s = time.perf_counter() - wall0
-        wall0 = time.perf_counter()
-        world.reset_joints(q_goal)
         await sim.start()
-        rig = Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock)
+        yield sim, Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock), setup_s
+
+
+async def run_position(scenario: PositionScenario) -> dict:
+    """Run the positioning sequence and report ground-truth errors (see module docstring)."""
+    oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
+    async with _staged(scenario, [oTc_start, oTc_goal], at=1) as (sim, rig, setup_s):
+        wall0 = time.perf_counter()
+        world, config = sim.world, sim.world.config
+        q_start = world.placement_joints[0]
         virtual0 = sim.clock.now()
 
         oTc_taught = _oTc(world)
@@ -217,17 +229,9 @@ def disturbance(t: float, shift_m: float, turn_deg: float, period_s: float) -> F
 
 async def run_track(scenario: TrackScenario) -> dict:
     """Lock on and calibrate at ``view``, then hold it while the disturbance moves the object."""
-    _check_backends(scenario.frame_grabber, scenario.arm)
-    wall0 = time.perf_counter()
-    config = WorldConfig(seed=scenario.seed, target=scenario.target)
-    async with SimRig(config) as sim:
-        world = sim.world
-        oTc_view = scenario.view.oTc()
-        world.place_object_for([oTc_view])  # leaves the arm at the view
-        setup_s = time.perf_counter() - wall0
+    async with _staged(scenario, [scenario.view.oTc()], at=0) as (sim, rig, setup_s):
         wall0 = time.perf_counter()
-        await sim.start()
-        rig = Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock)
+        world, config = sim.world, sim.world.config
         virtual0 = sim.clock.now()
         template = await teach(rig, scenario.n_control, scenario.controller.tracker)
         controller, calibrated = await _lock_on_and_calibrate(rig, template, config, scenario)

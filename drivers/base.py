@@ -412,7 +412,7 @@ class FrameGrabber(Driver):
         caps = self.capabilities
         if not caps.full_frames:
             raise DriverCapabilityError(f"{type(self).__name__} delivers no full frames, only edges")
-        image, timestamp = await self._call("read_frame", _READABLE, self._read_frame)
+        image, timestamp = self._pair("read_frame", await self._call("read_frame", _READABLE, self._read_frame))
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.shape != (caps.height, caps.width):
             raise self._fault(
@@ -438,14 +438,22 @@ class FrameGrabber(Driver):
             frame = await self.read_frame()
             found = edge_kernel.search_edges(frame.image, points, normals, params)
             return EdgeReport(edges=found, timestamp=frame.timestamp, seq=frame.seq)
-        found, timestamp = await self._call(
-            "search_edges", _READABLE, self._search_edges, Samples(points, normals), params
+        found, timestamp = self._pair(
+            "search_edges", await self._call("search_edges", _READABLE, self._search_edges, Samples(points, normals), params)
         )
+        if not isinstance(found, edge_kernel.Edges):
+            raise self._fault(DriverError(f"{type(self).__name__}: edge reply is a {type(found).__name__}, not Edges"))
         k = len(points)
         shapes = {a.shape for a in (found.offsets, found.strength, found.confidence, found.found)}
         if shapes != {(k,)}:
             raise self._fault(DriverError(f"{type(self).__name__}: edge reply has shapes {shapes}, expected ({k},)"))
         return EdgeReport(edges=found, timestamp=self._next_timestamp("search_edges", timestamp), seq=self._next_seq())
+
+    def _pair(self, action: str, reply: Any) -> tuple[Any, float]:
+        """A hook's ``(data, timestamp)`` reply, or a fault: a malformed reply puts the driver in ERROR."""
+        if not (isinstance(reply, tuple) and len(reply) == 2):
+            raise self._fault(DriverError(f"{type(self).__name__}: {action} reply {reply!r:.60} is not (data, timestamp)"))
+        return reply
 
     def _next_timestamp(self, action: str, timestamp: float) -> float:
         t = self._check_timestamp(action, timestamp, after=self._last_timestamp)
@@ -482,6 +490,8 @@ class Arm(Driver):
     async def read_state(self) -> JointState:
         """Joint positions (rad) and velocities (rad/s) now (``CONFIGURED`` or ``ACTIVE``)."""
         state = await self._call("read_state", _READABLE, self._read_state)
+        if not isinstance(state, JointState):
+            raise self._fault(DriverError(f"{type(self).__name__}: joint state reply is a {type(state).__name__}"))
         n = self.capabilities.joint_count
         finite = np.all(np.isfinite(state.position)) and np.all(np.isfinite(state.velocity))
         if state.position.shape != (n,) or not finite:

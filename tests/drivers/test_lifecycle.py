@@ -26,6 +26,7 @@ from drivers.base import (
     FrameGrabberCapabilities,
     JointState,
     LifecycleState,
+    PixelFormat,
 )
 from drivers.clock import Clock, MonotonicClock, VirtualClock
 from drivers.edges import Edges, EdgeSearch
@@ -615,3 +616,50 @@ def test_monotonic_clock_sleeps_until_its_deadline() -> None:
     deadline = clock.now() + 0.02
     run(clock.sleep_until(deadline))
     assert clock.now() >= deadline
+
+
+def test_malformed_hook_replies_put_the_driver_in_error() -> None:
+    """A reply of the wrong kind is a fault of the device, reported as a DriverError, not a crash."""
+
+    class BadGrabber(FrameGrabber):
+        @property
+        def capabilities(self) -> FrameGrabberCapabilities:
+            return FrameGrabberCapabilities(width=4, height=4, full_frames=True, onboard_edge_search=False,
+                                            pixel_format=PixelFormat.MONO8)
+
+        async def _on_configure(self) -> None:
+            pass
+
+        def _on_close(self) -> None:
+            pass
+
+        async def _read_frame(self):  # type: ignore[override]
+            return np.zeros((4, 4), np.uint8)  # no timestamp
+
+    class BadArm(Arm):
+        @property
+        def capabilities(self) -> ArmCapabilities:
+            return ArmCapabilities(joint_count=1, velocity_limits=np.ones(1), position_lower=-np.ones(1),
+                                   position_upper=np.ones(1), feedback_rate=100.0, command_timeout=None)
+
+        async def _on_configure(self) -> None:
+            pass
+
+        def _on_close(self) -> None:
+            pass
+
+        async def _read_state(self):  # type: ignore[override]
+            return (np.zeros(1), np.zeros(1), 0.0)  # not a JointState
+
+        async def _command_velocities(self, qdot) -> None:  # type: ignore[override]
+            pass
+
+    async def main() -> None:
+        for driver, call in ((BadGrabber(clock=VirtualClock()), "read_frame"), (BadArm(clock=VirtualClock()), "read_state")):
+            await driver.configure()
+            with pytest.raises(DriverError, match="reply"):
+                await getattr(driver, call)()
+            assert driver.state is LifecycleState.ERROR
+            driver.close()
+
+    asyncio.run(main())

@@ -163,7 +163,8 @@ class TrackerConfig:
 
     Accelerations are standard deviations of the random acceleration held over one step, in px/s^2:
     ``accel_translation`` for the centroid, ``accel_shape`` for the linear part measured as the motion
-    it causes at the template's rms radius. ``inertia`` divides both: a higher inertia smooths out
+    it causes at the template's rms radius, ``accel_perspective`` likewise for the perspective terms
+    of a projective tracker (they change slowly: the view's slant, not its position). ``inertia`` divides both: a higher inertia smooths out
     jolts and makes the contour less reactive (paper, 3.2). ``measurement_sigma`` (px) is the noise of
     one edge offset at confidence 1; lower confidence scales its variance up by ``1/confidence``.
     A found edge is rejected when its offset is more than ``gate_sigmas`` standard deviations from the
@@ -178,6 +179,7 @@ class TrackerConfig:
     projective: bool = False
     accel_translation: float = 100.0
     accel_shape: float = 100.0
+    accel_perspective: float = 30.0
     inertia: float = 1.0
     damping: float = 0.5
     measurement_sigma: float = 1.0
@@ -195,7 +197,7 @@ class TrackerConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
-        for name in ("accel_translation", "accel_shape", "damping", "reset_velocity_sigma"):
+        for name in ("accel_translation", "accel_shape", "accel_perspective", "damping", "reset_velocity_sigma"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must not be negative")
         if not 0 <= self.lost_quality <= 1 or self.lost_frames < 1:
@@ -295,7 +297,9 @@ class AffineTracker:
         n = self._n
         I = np.eye(n)
         F = np.block([[I, drift * I], [np.zeros((n, n)), decay * I]])
-        accel = np.array([cfg.accel_translation] * 2 + [cfg.accel_shape] * (n - 2)) * self._unit / cfg.inertia
+        accel = np.array(
+            [cfg.accel_translation] * 2 + [cfg.accel_shape] * (N_SHAPE - 2) + [cfg.accel_perspective] * (n - N_SHAPE)
+        ) * self._unit / cfg.inertia
         G = np.concatenate([0.5 * dt**2 * np.diag(accel), dt * np.diag(accel)])  # (2n, n)
         self._x = F @ self._x
         self._P = F @ self._P @ F.T + G @ G.T

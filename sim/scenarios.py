@@ -36,22 +36,28 @@ BACKENDS = ("pybullet",)
 """Backends a scenario can build around its world today; more arrive with the VME and CAN issues."""
 
 
-@dataclass(frozen=True)
-class PositionScenario:
-    """One positioning run: where the camera starts and must end, and what the controller gets wrong."""
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """What every simulated run has: the scene, the backends, and what the controller gets wrong."""
 
-    start: ViewSpec
-    goal: ViewSpec
     target: str = "book"
     frame_grabber: str = "pybullet"
     arm: str = "pybullet"
-    settings: PositionSettings = PositionSettings()
     guess_error: float = 0.0
     hand_eye_error_deg: float = 0.0
     d_guess: float = 0.6
     seed: int = 0
     n_control: int = 20
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PositionScenario(Scenario):
+    """One positioning run: where the camera starts and must end."""
+
+    start: ViewSpec
+    goal: ViewSpec
+    settings: PositionSettings = PositionSettings()
 
 
 @dataclass
@@ -100,7 +106,7 @@ def _check_backends(frame_grabber: str, arm: str) -> None:
 
 @asynccontextmanager
 async def _staged(
-    scenario: PositionScenario | TrackScenario, oTc_views: list[FloatArray], at: int
+    scenario: Scenario, oTc_views: list[FloatArray], at: int
 ) -> AsyncIterator[tuple[SimRig, Rig, float]]:
     """A started rig whose object is placed so that every view is reachable, the arm at view ``at``.
 
@@ -166,7 +172,7 @@ async def run_position(scenario: PositionScenario) -> dict:
 
 
 async def _lock_on_and_calibrate(
-    rig: Rig, template: Contour, config: WorldConfig, scenario: PositionScenario | TrackScenario
+    rig: Rig, template: Contour, config: WorldConfig, scenario: Scenario
 ) -> tuple[VisualController, PlaneEstimate]:
     """The controller as the scenario has it believe (hand-eye error), locked on, and its plane
     calibrated and then spoiled by the scenario's guess error; returns it and the calibrated plane."""
@@ -195,8 +201,8 @@ def _plane_dict(plane: PlaneEstimate) -> dict[str, float]:
     return {"p": plane.p, "q": plane.q, "d": plane.d, "slant_deg": plane.slant_deg, "tilt_deg": plane.tilt_deg}
 
 
-@dataclass(frozen=True)
-class TrackScenario:
+@dataclass(frozen=True, kw_only=True)
+class TrackScenario(Scenario):
     """Hold the view ``view`` while the object slides and turns on the table.
 
     The disturbance is a smooth loop: the object's centre moves on a circle of diameter ``shift_m``
@@ -204,19 +210,10 @@ class TrackScenario:
     """
 
     view: ViewSpec
-    target: str = "book"
-    frame_grabber: str = "pybullet"
-    arm: str = "pybullet"
     duration: float = 20.0
     shift_m: float = 0.05
     turn_deg: float = 15.0
     period_s: float = 20.0
-    guess_error: float = 0.0
-    hand_eye_error_deg: float = 0.0
-    d_guess: float = 0.6
-    seed: int = 0
-    n_control: int = 20
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
 
 
 def disturbance(t: float, shift_m: float, turn_deg: float, period_s: float) -> FloatArray:

@@ -44,9 +44,10 @@ from __future__ import annotations
 import abc
 import asyncio
 import contextlib
+import inspect
 import math
 import warnings
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum
 from types import TracebackType
@@ -236,6 +237,21 @@ class Driver(Closing):
         self.clock = clock
         self.timeout = float(timeout)
         self._last_error: DriverError | None = None
+
+    @classmethod
+    def from_options(cls, clock: Clock, options: Mapping[str, Any]) -> Self:
+        """The driver built from its configuration table (``[arm.options]`` of ``contourd.toml``).
+
+        The daemon builds every backend this way: the keys are the constructor's keyword arguments
+        besides ``clock``. A backend whose construction needs more than its arguments (a shared
+        simulated world, say) overrides this. Unknown or missing keys are a
+        :class:`~drivers.errors.DriverConfigError` naming them.
+        """
+        try:
+            inspect.signature(cls).bind(clock=clock, **options)
+        except TypeError as err:
+            raise DriverConfigError(f"{cls.__name__}: bad options {dict(options)!r}: {err}") from None
+        return cls(clock=clock, **options)
 
     # -- state ---------------------------------------------------------------------------------
 

@@ -663,3 +663,14 @@ def test_malformed_hook_replies_put_the_driver_in_error() -> None:
             driver.close()
 
     asyncio.run(main())
+
+
+def test_from_options_builds_with_keywords_and_names_bad_keys():
+    clock = VirtualClock()
+    arm = LoopbackArm.from_options(clock, {"timeout": 0.25})
+    assert arm.timeout == 0.25 and arm.clock is clock
+    arm.close()
+    with pytest.raises(DriverConfigError, match="speed"):
+        LoopbackArm.from_options(clock, {"speed": 3})
+    with pytest.raises(DriverConfigError, match="timeout must be positive"):
+        LoopbackArm.from_options(clock, {"timeout": -1.0})

@@ -18,8 +18,8 @@ from pathlib import Path
 
 from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
+from protocol.views import ViewSpec
 from sim.scenarios import BACKENDS, PositionScenario, TrackScenario, run_position, run_track
-from sim.spec import ViewSpec
 from sim.targets import TARGET_NAMES
 
 _DEFAULTS = PositionSettings()

@@ -26,8 +26,9 @@ from daemon.controller import ControllerConfig, CycleOutput, VisualController
 from daemon.tasks import PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
 from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
+from protocol.views import ViewSpec
 from sim.backend import SimRig
-from sim.spec import ViewSpec, pose_errors
+from sim.spec import pose_errors
 from sim.world import World, WorldConfig
 
 FloatArray = NDArray[np.float64]

@@ -20,8 +20,8 @@ from tqdm import tqdm
 
 from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
+from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, run_position
-from sim.spec import ViewSpec
 
 SWEEP_SEED = 2024
 N_PAIRS = 30

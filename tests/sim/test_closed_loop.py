@@ -11,7 +11,8 @@ import pytest
 from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
 from sim.scenarios import PositionScenario, TrackScenario, disturbance, run_position, run_track
-from sim.spec import ViewSpec, pose_errors
+from protocol.views import ViewSpec
+from sim.spec import pose_errors
 
 
 def test_positioning_converges_to_the_taught_view() -> None:

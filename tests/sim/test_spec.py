@@ -9,7 +9,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from protocol.frames import Intrinsics, inv_transform, project, rot_x, rot_y, rot_z, transform
-from sim.spec import ViewSpec, pose_errors
+from protocol.views import ViewSpec
+from sim.spec import pose_errors
 
 INTR = Intrinsics.from_fov(256, 256, 45.0)
 

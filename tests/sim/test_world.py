@@ -24,7 +24,8 @@ from numpy.testing import assert_allclose
 
 from drivers.edges import EdgeSearch, search_edges
 from protocol.frames import inv_transform, project, rot_x, rot_y, rot_z, transform
-from sim.spec import ViewSpec, pose_errors
+from protocol.views import ViewSpec
+from sim.spec import pose_errors
 from sim.targets import TARGET_NAMES, make_target, polygon_area_centroid, prism_mesh, triangulate
 from sim.world import LIFT, UnreachableError, World, WorldConfig, rotation_angle
 

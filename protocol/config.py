@@ -1,0 +1,199 @@
+"""The daemon's configuration: a TOML file, ``CONTOUR_*`` environment variables, command-line flags.
+
+Precedence, highest first: flags (passed as keyword overrides), environment (``CONTOUR_ROBOT_ID``,
+nested fields with ``__``: ``CONTOUR_TASK__DURATION=15``), the file, the defaults below. Everything
+is validated at start; :func:`load` raises :class:`ConfigError` with one line per bad field
+(``where: why (got value)``) and the daemon does not start.
+
+Which settings change live is declared here, not in the daemon: :data:`RELOADABLE` lists the
+sections a SIGHUP applies; a reload that changes anything else is refused for those fields (they
+need a restart) and says so.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from contextvars import ContextVar
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+from protocol.messages import RobotId, describe
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message names each bad field, its value and why."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Backend(_Section):
+    """A driver by registry name (``drivers.registry``) and the keyword options it is built with."""
+
+    backend: Annotated[str, Field(min_length=1)] = "pybullet"
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class Zenoh(_Section):
+    """The zenoh session. ``config_file`` (JSON5) is passed through unchanged and applied first; the
+    fields here then set mode, endpoints and scouting unless the file sets them itself."""
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = Field(default_factory=lambda: [DEFAULT_LISTEN])
+    connect: list[str] = Field(default_factory=list)
+    multicast_scouting: bool = False
+    config_file: Path | None = None
+
+
+class Vision(_Section):
+    control_points: Annotated[int, Field(ge=6, le=40)] = 20
+    tracker: Literal["affine", "projective"] = "affine"
+
+
+class Task(_Section):
+    """How tasks run (reloadable). A positioning plans over ``duration`` s and may take
+    ``settle_timeout`` s more to settle under ``tolerance_px``. ``goal_distance`` and
+    ``goal_max_slant_deg`` bound the view SPECs a positioning request may ask for."""
+
+    plan: Literal["decomposed", "paper"] = "decomposed"
+    law: Literal["quintic", "cubic"] = "quintic"
+    duration: Annotated[float, Field(gt=0.5, le=600.0)] = 20.0
+    tolerance_px: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
+    settle_timeout: Annotated[float, Field(gt=1.0, le=3600.0)] = 40.0
+    d_guess: Annotated[float, Field(gt=0.05, le=5.0)] = 0.6
+    calibration_speed: Annotated[float, Field(gt=0.0, le=0.2)] = 0.03
+    goal_distance: tuple[float, float] = (0.25, 1.5)
+    goal_max_slant_deg: Annotated[float, Field(gt=0.0, lt=80.0)] = 60.0
+    move_speed_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.3
+
+    @field_validator("goal_distance")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not 0 < v[0] < v[1]:
+            raise ValueError(f"must be two distances 0 < near < far (m), got {list(v)}")
+        return v
+
+
+class Limits(_Section):
+    """Speed limits of the camera, applied before any command reaches the arm (reloadable)."""
+
+    max_linear_speed: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
+    max_angular_speed: Annotated[float, Field(gt=0.0, le=3.0)] = 0.5
+
+
+class Model(_Section):
+    """What the controller believes of the arm: its URDF (and the link the camera is fixed to), and
+    the camera's pose in that link's frame (4x4, metres). Unset, they come from the arm backend, if
+    it declares them (the simulated arm does); a real arm's configuration must say them."""
+
+    urdf: Path | None = None
+    tool_link: str = "link6"
+    scale: Annotated[float, Field(gt=0.0)] = 1.0
+    hand_eye: list[list[float]] | None = None
+
+    @field_validator("hand_eye")
+    @classmethod
+    def _rigid(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        if v is None:
+            return v
+        if len(v) != 4 or any(len(row) != 4 for row in v) or v[3] != [0.0, 0.0, 0.0, 1.0]:
+            raise ValueError("must be a 4x4 homogeneous transform (last row 0, 0, 0, 1)")
+        return v
+
+
+class Sim(_Section):
+    """The in-process world of ``contourd --sim``: the object, the views the arm must reach (the arm
+    starts at the first; each is a named configuration ``view0``, ``view1``, ...), and the pace of
+    virtual time (1 = real time; 0 = as fast as the machine goes)."""
+
+    object: str = "book"
+    views: list[str] = Field(default_factory=lambda: ["d=0.5,slant=15,tilt=0,roll=0",
+                                                        "d=0.58,slant=30,tilt=40,roll=12"])
+    speed: Annotated[float, Field(ge=0.0, le=100.0)] = 1.0
+    seed: int = 0
+
+
+_FILE_DATA: ContextVar[dict[str, Any] | None] = ContextVar("contourd_config_file", default=None)
+"""The table of the file :func:`load` reads, for the duration of one load."""
+
+
+class _FileTable(PydanticBaseSettingsSource):
+    """The configuration file's table as the lowest-precedence settings source."""
+
+    def __init__(self, settings_cls: type[BaseSettings], data: dict[str, Any]) -> None:
+        super().__init__(settings_cls)
+        self.data = data
+
+    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
+        return self.data.get(field_name), field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        return dict(self.data)
+
+
+class DaemonConfig(BaseSettings):
+    """All of ``contourd``'s settings (see the module docstring for where they come from)."""
+
+    model_config = SettingsConfigDict(env_prefix="CONTOUR_", env_nested_delimiter="__", extra="forbid")
+
+    robot_id: RobotId = "robot"
+    data_dir: Path = Path("~/.local/share/contourservo")
+    rate_hz: Annotated[float, Field(gt=0.5, le=100.0)] = 10.0
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+    record: Path | None = Field(None, description="an MCAP file to record state, events and images into")
+    frame_grabber: Backend = Field(default_factory=Backend)
+    arm: Backend = Field(default_factory=Backend)
+    zenoh: Zenoh = Field(default_factory=Zenoh)
+    vision: Vision = Field(default_factory=Vision)
+    task: Task = Field(default_factory=Task)
+    limits: Limits = Field(default_factory=Limits)
+    model: Model = Field(default_factory=Model)
+    sim: Sim | None = Field(None, description="run on the in-process simulated world (contourd --sim)")
+
+    @model_validator(mode="after")
+    def _sim_backends(self) -> DaemonConfig:
+        if self.sim is not None and (self.frame_grabber.backend, self.arm.backend) != ("pybullet", "pybullet"):
+            raise ValueError("with [sim] both backends are the in-process world's: frame_grabber and arm "
+                             "must be 'pybullet'")
+        return self
+
+    @classmethod
+    def settings_customise_sources(cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
+                                   env_settings: PydanticBaseSettingsSource, dotenv_settings: PydanticBaseSettingsSource,
+                                   file_secret_settings: PydanticBaseSettingsSource,
+                                   ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return init_settings, env_settings, _FileTable(settings_cls, _FILE_DATA.get() or {})
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+RELOADABLE = ("task", "limits", "log_level")
+"""Settings a SIGHUP applies to a running daemon; the rest need a restart."""
+
+
+def load(path: Path | None, **overrides: Any) -> DaemonConfig:
+    """The configuration from ``path`` (TOML, optional), the environment and ``overrides``."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except OSError as err:
+            raise ConfigError(f"{path}: cannot read: {err.strerror or err}") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    token = _FILE_DATA.set(data)
+    try:
+        return DaemonConfig(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as err:
+        where = f"{path}: " if path is not None else ""
+        raise ConfigError(where + describe(err).replace("; ", f"\n{where}")) from None
+    finally:
+        _FILE_DATA.reset(token)

@@ -1,0 +1,211 @@
+"""What crosses zenoh under ``contour/<robot-id>/``: state, events, command requests and replies.
+
+Every payload is JSON made from these pydantic models, so both ends validate the same schema and a
+request that does not fit is refused with pydantic's own account of the field and why. Requests
+forbid unknown fields: a misspelt option is an error, never silently ignored.
+
+Keys (``<id>`` is the robot id):
+
+- ``contour/<id>/state``: :class:`State`, published every control cycle;
+- ``contour/<id>/event``: :class:`Event`, on every phase transition, fault, refusal of a running
+  task, limit hit and reload;
+- ``contour/<id>/cmd/<verb>``: queryables; the query's payload is the verb's request model (an empty
+  payload means the defaults), the reply a :class:`Reply` (an error reply for a refusal);
+- ``contour/<id>``: the daemon's liveliness token.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
+
+from protocol.views import ViewSpec
+
+ROOT = "contour"
+
+RobotId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+"""A robot id is one key chunk: no ``/``, no wildcards, nothing zenoh would read as syntax."""
+
+TemplateName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$", strict=True)]
+"""Template names become file names in the data directory: no path separators, no leading dot tricks."""
+
+
+def state_key(robot_id: str) -> str:
+    return f"{ROOT}/{robot_id}/state"
+
+
+def event_key(robot_id: str) -> str:
+    return f"{ROOT}/{robot_id}/event"
+
+
+def command_key(robot_id: str, verb: str) -> str:
+    return f"{ROOT}/{robot_id}/cmd/{verb}"
+
+
+def liveliness_key(robot_id: str) -> str:
+    return f"{ROOT}/{robot_id}"
+
+
+class Phase(str, Enum):
+    """The daemon's phases (see :mod:`daemon.phases` for the legal transitions)."""
+
+    IDLE = "idle"
+    INITIALIZING = "initializing"
+    TEACHING = "teaching"
+    CALIBRATING = "calibrating"
+    MOVING = "moving"
+    TRACKING = "tracking"
+    POSITIONING = "positioning"
+    HOLDING = "holding"
+    LOST = "lost"
+    FAULT = "fault"
+    ESTOP = "estop"
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Timing(_Message):
+    """Timing of one control cycle on the daemon's clock (s)."""
+
+    index: int
+    t: float
+    period_s: float = Field(description="time since the previous cycle started")
+    compute_s: float = Field(description="time the cycle took from its deadline to the arm command")
+    lateness_s: float = Field(description="how late the cycle started after its deadline")
+    overruns: int = Field(description="cycles so far that missed their deadline")
+
+
+class Plane(_Message):
+    p: float
+    q: float
+    d: float
+
+
+class State(_Message):
+    """Everything a cycle knows, published every cycle."""
+
+    robot_id: str
+    phase: Phase
+    task: str | None = Field(None, description="what the phase is doing, e.g. the goal being reached")
+    timing: Timing
+    control_points: list[tuple[float, float]] | None = None
+    centroid: tuple[float, float] | None = None
+    invariants_measured: tuple[float, float, float, float] | None = Field(None, description="div, curl, def1, def2 (1/s)")
+    invariants_planned: tuple[float, float, float, float] | None = None
+    twist: tuple[float, float, float, float, float, float] | None = Field(None, description="Vx Vy Vz (m/s) Wx Wy Wz (rad/s)")
+    joint_positions: list[float]
+    joint_velocities: list[float]
+    commanded_velocities: list[float]
+    plane: Plane | None = None
+    quality: float | None = Field(None, description="tracker quality in [0, 1]")
+    shape_error_px: float | None = None
+    progress: float | None = Field(None, description="fraction of the plan's time elapsed")
+
+
+class Event(_Message):
+    """A phase transition, a fault, a refusal, a limit hit, a reload."""
+
+    robot_id: str
+    t: float
+    kind: Literal["transition", "fault", "refused", "limit", "reload", "info"]
+    phase: Phase
+    previous: Phase | None = None
+    message: str
+
+
+class Reply(_Message):
+    """A command's answer. ``ok`` is False in error replies; ``error`` says what was wrong."""
+
+    ok: bool
+    error: str | None = None
+    data: dict[str, Any] = Field(default_factory=dict)
+
+
+# -- requests, one per verb ---------------------------------------------------------------------
+
+
+class Empty(_Message):
+    """Verbs that take no arguments."""
+
+
+class Teach(_Message):
+    name: TemplateName
+
+
+class Init(_Message):
+    template: TemplateName | None = Field(None, description="lock on to this template's shape; default: the "
+                                          "silhouette as it is")
+
+
+class Position(_Message):
+    goal: Annotated[str, StringConstraints(min_length=1, max_length=200, strict=True)] = Field(
+        description="a stored template's name, or a view SPEC such as d=0.5,slant=15,tilt=0,roll=0")
+    duration: float | None = Field(None, gt=0.5, le=600.0, description="the plan's T (s)")
+
+    def view(self) -> ViewSpec | None:
+        """The goal as a view SPEC, or None if it names a template (anything with no ``=``)."""
+        return ViewSpec.parse(self.goal) if "=" in self.goal else None
+
+
+class Move(_Message):
+    """A joint-space move without vision, to a named configuration or to joint positions (rad)."""
+
+    to: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$", strict=True)] | None = None
+    joints: list[float] | None = None
+
+
+class ConfigGet(_Message):
+    key: str | None = Field(None, description="a dotted path into the configuration; default: all of it")
+
+
+REQUESTS: dict[str, type[_Message]] = {
+    "init": Init,
+    "teach": Teach,
+    "calibrate": Empty,
+    "track": Empty,
+    "position": Position,
+    "move": Move,
+    "stop": Empty,
+    "estop": Empty,
+    "reset": Empty,
+    "status": Empty,
+    "templates": Empty,
+    "config": ConfigGet,
+}
+"""Every verb the daemon serves and the model its request must fit."""
+
+
+def parse_request(verb: str, payload: bytes) -> _Message:
+    """The request of ``verb`` from a query's payload; ``ValueError`` saying why it is refused."""
+    model = REQUESTS.get(verb)
+    if model is None:
+        raise ValueError(f"unknown verb {verb!r}; verbs: {', '.join(REQUESTS)}")
+    if not payload.strip():
+        payload = b"{}"
+    try:
+        request = model.model_validate_json(payload)
+    except ValidationError as err:
+        raise ValueError(f"{verb}: {describe(err)}") from None
+    if isinstance(request, Position):
+        try:
+            request.view()
+        except ValueError as err:
+            raise ValueError(f"position: goal: {err}") from None
+    if isinstance(request, Move) and (request.to is None) == (request.joints is None):
+        raise ValueError("move: give exactly one of 'to' (a named configuration) and 'joints'")
+    return request
+
+
+def describe(err: ValidationError) -> str:
+    """A pydantic error as one line per field: ``where: why (got value)``."""
+    parts = []
+    for e in err.errors(include_url=False):
+        where = ".".join(str(x) for x in e["loc"]) or "payload"
+        got = e.get("input")
+        shown = repr(got) if not isinstance(got, dict) or len(repr(got)) < 80 else "{...}"
+        parts.append(f"{where}: {e['msg']} (got {shown})")
+    return "; ".join(parts)

@@ -113,6 +113,16 @@ class VisualController:
         self._q_previous = np.asarray(q, dtype=float).copy()
         self._t_previous = float(t)
 
+    @property
+    def locked(self) -> bool:
+        """Whether a contour is being tracked (:meth:`lock_on` was called and :meth:`unlock` was not since)."""
+        return self._previous is not None
+
+    def unlock(self) -> None:
+        """Stop tracking: the view is about to change without vision (a joint move), or was lost."""
+        self._previous = None
+        self._q_previous = None
+
     def set_plane(self, estimate: PlaneEstimate) -> None:
         """Start (or restart) the plane estimator from ``estimate``."""
         self.estimator = PlaneEstimator(estimate, config=self.config.estimator)

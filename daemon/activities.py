@@ -1,0 +1,413 @@
+"""The paper's steps as per-cycle state machines: teach, initialize, move, calibrate, position, track.
+
+An :class:`Activity` does not own a loop. Whoever owns the control cycle (the daemon's 10 Hz loop, or
+:func:`daemon.tasks.run` for scenarios) senses once per cycle (:func:`sense`: joints, and edges around
+the predicted contour or a full frame, as the activity asks), calls :meth:`Activity.step` with what
+it sensed, and sends the joint rates the step returns. So one cycle does one thing at one rate
+whatever the phase, and a command that arrives between cycles changes the activity, never the loop.
+
+Work too slow for a cycle (finding a silhouette, registering a template) goes to an
+:class:`~concurrent.futures.Executor`; the activity holds the arm still and polls the future each
+cycle. The daemon passes a thread pool; lockstep scenarios pass :class:`Inline`, which runs the work
+at once, so that virtual time does not depend on how fast the machine computes.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Executor, Future
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from daemon.control.estimator import CalibrationMove, PlaneEstimate
+from daemon.control.estimator import calibrate as calibrate_plane
+from daemon.control.geometry import fixation_rates
+from daemon.control.planner import affine_in_the_large, make_plan
+from daemon.control.servo import centroid_rates
+from daemon.controller import CycleOutput, VisualController
+from daemon.vision.affine import fit_affine, invariants_of
+from daemon.vision.silhouette import fit_template, init_contour, register_template
+from daemon.vision.tracker import ProjectiveShapeSpace, ShapeSpace, TrackerConfig, TrackResult
+from drivers.base import Arm, Frame, FrameGrabber, JointState
+from protocol.contour import Contour
+from protocol.messages import Phase
+
+FloatArray = NDArray[np.float64]
+R = TypeVar("R")
+
+
+class TaskError(RuntimeError):
+    """A task could not go on: the contour was lost, or the arm did not get where it was sent."""
+
+
+class ContourLost(TaskError):
+    """The tracker lost the contour; the arm must stop in the same cycle."""
+
+
+class Inline(Executor):
+    """An executor that runs the work when it is submitted (for lockstep virtual time)."""
+
+    def submit(self, fn: Callable[..., R], /, *args: Any, **kwargs: Any) -> Future[R]:
+        future: Future[R] = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except Exception as err:  # handed to whoever reads the future, as a thread pool would
+            future.set_exception(err)
+        return future
+
+
+@dataclass(frozen=True, slots=True)
+class Sensed:
+    """What one cycle read: the joints; the tracked contour, if tracking; a frame, if the activity asked
+    for one or the host searched the edges in one."""
+
+    t: float
+    joints: JointState
+    track: TrackResult | None = None
+    measured: FloatArray | None = None
+    frame: Frame | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    """What an activity decided this cycle: joint rates (None: hold still), and whether it is done."""
+
+    qdot: FloatArray | None = None
+    out: CycleOutput | None = None
+    done: bool = False
+    converged: bool = True
+    reason: str = ""
+    result: Any = None
+
+
+async def sense(grabber: FrameGrabber, arm: Arm, controller: VisualController | None,
+                wants_frame: bool, tracks: bool, t: float) -> Sensed:
+    """Read the joints, then a frame or the edges around the predicted contour, and track.
+
+    Raises :class:`ContourLost` when the tracker loses the contour: the caller stops the arm.
+    """
+    joints = await arm.read_state()
+    frame = await grabber.read_frame() if wants_frame else None
+    if not (tracks and controller is not None and controller.locked):
+        return Sensed(t, joints, frame=frame)
+    samples = controller.predict_samples(joints.timestamp)
+    report = await grabber.search_edges(samples, controller.config.tracker.edge)
+    result, measured = controller.observe(report.edges, joints.position, joints.timestamp)
+    if result.lost:
+        raise ContourLost(f"contour lost (quality {result.quality:.2f})")
+    return Sensed(t, joints, result, measured, frame if frame is not None else report.frame)
+
+
+class Activity(abc.ABC):
+    """One step of the sequence, advanced once per cycle. ``t0`` is the clock time it started at."""
+
+    phase: Phase
+    tracks = True
+    """Whether the cycle must track the contour for it (every servoing step does)."""
+
+    def __init__(self, t0: float) -> None:
+        self.t0 = t0
+
+    @property
+    def wants_frame(self) -> bool:
+        """Whether the next cycle must read a full frame for it."""
+        return False
+
+    @abc.abstractmethod
+    def step(self, sensed: Sensed) -> Step:
+        """Advance by one cycle; raise :class:`TaskError` if the step cannot go on."""
+
+
+class Teach(Activity):
+    """The template: the silhouette found automatically in the current view, as the tracker sees it.
+
+    The arm is still, so ``n_frames`` frames are averaged first: the template's own noise is a fixed
+    error of every goal reached later, and averaging cuts it by ``sqrt(n_frames)``. The free-form
+    contour of :func:`init_contour` is then moved to the tracker's own fixed point on that image (the
+    affine fit, with the tracker's samples and edge search, to the edges along its normals): a spline
+    never sits exactly on a polygon's corners, and without this the residue there would bias the
+    tracker's affine fit at the goal, which the servo would then turn into a pose error.
+    """
+
+    phase = Phase.TEACHING
+    tracks = False
+
+    def __init__(self, t0: float, n_control: int, tracker: TrackerConfig, executor: Executor, n_frames: int = 16) -> None:
+        super().__init__(t0)
+        self.n_control, self.tracker, self.executor, self.n_frames = n_control, tracker, executor, n_frames
+        self._frames: list[NDArray[np.float64]] = []
+        self._fit: Future[Contour] | None = None
+
+    @property
+    def wants_frame(self) -> bool:
+        return len(self._frames) < self.n_frames
+
+    def step(self, sensed: Sensed) -> Step:
+        if sensed.frame is not None:
+            self._frames.append(sensed.frame.image.astype(np.float64))
+        if self._fit is None and len(self._frames) == self.n_frames:
+            self._fit = self.executor.submit(template_from_image, np.mean(self._frames, axis=0), self.n_control,
+                                             self.tracker)
+        if self._fit is None or not self._fit.done():
+            return Step()
+        return Step(done=True, reason="taught", result=_outcome(self._fit, "no silhouette to teach"))
+
+
+def template_from_image(image: NDArray[np.float64], n_control: int, tracker: TrackerConfig) -> Contour:
+    """The silhouette in ``image`` moved to the tracker's own fixed point (see :class:`Teach`)."""
+    space = (ProjectiveShapeSpace if tracker.projective else ShapeSpace)(init_contour(image, n_control), tracker.n_samples)
+    X, _ = fit_template(space, np.zeros(space.dim), image, edge=tracker.edge)
+    return space.contour(X)
+
+
+class Initialize(Activity):
+    """Find the contour in the current view: the template's shape if one is given (homologous control
+    points), else the silhouette as it is. The result is ``(contour, joints)`` of the frame it was
+    found in, for :meth:`~daemon.controller.VisualController.lock_on`."""
+
+    phase = Phase.INITIALIZING
+    tracks = False
+
+    def __init__(self, t0: float, executor: Executor, template: Contour | None, n_control: int) -> None:
+        super().__init__(t0)
+        self.executor, self.template, self.n_control = executor, template, n_control
+        self._find: Future[Contour] | None = None
+        self._joints: JointState | None = None
+
+    @property
+    def wants_frame(self) -> bool:
+        return self._find is None
+
+    def step(self, sensed: Sensed) -> Step:
+        if self._find is None and sensed.frame is not None:
+            image = sensed.frame.image
+            self._joints = sensed.joints
+            if self.template is None:
+                self._find = self.executor.submit(init_contour, image.astype(np.float64), self.n_control)
+            else:
+                self._find = self.executor.submit(register_template, self.template, image)
+        if self._find is None or not self._find.done():
+            return Step()
+        contour = _outcome(self._find, "no object found in the view")
+        return Step(done=True, reason="contour found", result=(contour, self._joints))
+
+
+def _outcome(future: Future[R], what: str) -> R:
+    try:
+        return future.result()
+    except (ValueError, RuntimeError) as err:
+        raise TaskError(f"{what}: {err}") from err
+
+
+class MoveJoints(Activity):
+    """Joint-space move without vision (proportional on the joint error, speed-limited), then stop."""
+
+    phase = Phase.MOVING
+    tracks = False
+
+    def __init__(self, t0: float, arm: Arm, q_target: ArrayLike, gain: float = 1.5, speed_fraction: float = 0.3,
+                 tolerance: float = 1e-3, timeout: float = 60.0) -> None:
+        super().__init__(t0)
+        self.target = np.asarray(q_target, dtype=float)
+        self.vmax = speed_fraction * np.asarray(arm.capabilities.velocity_limits, dtype=float)
+        self.gain, self.tolerance, self.timeout = gain, tolerance, timeout
+
+    def step(self, sensed: Sensed) -> Step:
+        error = self.target - sensed.joints.position
+        worst = float(np.max(np.abs(error)))
+        if worst < self.tolerance:
+            return Step(done=True, reason="arrived")
+        if sensed.t - self.t0 > self.timeout:
+            raise TaskError(f"joint move did not converge within {self.timeout} s (error {worst:.4f} rad)")
+        qdot = self.gain * error
+        scale = float(np.max(np.abs(qdot) / self.vmax))
+        return Step(qdot=qdot / scale if scale > 1.0 else qdot)
+
+
+class Calibrate(Activity):
+    """The three fixating translations of (12): along the camera's z, x and y axes, each out and back.
+
+    Each leg translates at ``speed`` (m/s) for ``move_time`` s with the fixation rotations (5) for the
+    current depth estimate plus centroid feedback. The six legs, with the invariants measured over each,
+    go to :func:`daemon.control.estimator.calibrate`, which fits the plane through the exact model of
+    the moves; the result is the plane at the end, which is where the positioning starts.
+    """
+
+    phase = Phase.CALIBRATING
+    LEGS = ((2, 1.0), (2, -1.0), (0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))
+
+    def __init__(self, t0: float, controller: VisualController, d_guess: float, speed: float = 0.03,
+                 move_time: float = 1.5) -> None:
+        super().__init__(t0)
+        self.controller, self.d, self.speed = controller, d_guess, speed
+        self.cycles_per_leg = max(1, int(round(move_time / controller.config.period)))
+        self.centre = controller.tracker.contour.centroid()
+        self.moves: list[CalibrationMove] = []
+        self._leg = -1
+        self._count = 0
+        self._before: Sensed | None = None
+
+    def step(self, sensed: Sensed) -> Step:
+        assert sensed.track is not None, "calibration tracks the contour"
+        if self._leg >= 0 and self._count == self.cycles_per_leg:
+            self._close_leg(sensed)
+        if self._leg < 0 or self._count == self.cycles_per_leg:
+            self._leg += 1
+            self._count, self._before = 0, sensed
+            if self._leg == len(self.LEGS):
+                limits = self.controller.config.estimator
+                estimate = calibrate_plane(self.moves, d_range=(limits.d_min, limits.d_max),
+                                           max_slant_deg=limits.max_slant_deg)
+                self.controller.set_plane(estimate)
+                return Step(done=True, reason="calibrated", result=estimate)
+        axis, sign = self.LEGS[self._leg]
+        V = np.zeros(3)
+        V[axis] = sign * self.speed
+        servo = self.controller.config.servo
+        W = np.r_[fixation_rates(V, self.d), 0.0] + centroid_rates(
+            sensed.track.contour.centroid() - self.centre, servo.centroid_gain, servo.f_guess
+        )
+        qdot, _ = self.controller.rate_control.joint_velocities(sensed.joints.position, V, W)
+        self._count += 1
+        return Step(qdot=qdot)
+
+    def _close_leg(self, sensed: Sensed) -> None:
+        before = self._before
+        assert before is not None and before.track is not None and sensed.track is not None
+        elapsed = sensed.joints.timestamp - before.joints.timestamp
+        V_made, _ = self.controller.camera_twist(before.joints.position, sensed.joints.position, elapsed)
+        A = fit_affine(before.track.contour.control_points, sensed.track.contour.control_points).A
+        self.moves.append(CalibrationMove(V=V_made, duration=elapsed, invariants=invariants_of((A - np.eye(2)) / elapsed)))
+        if self.LEGS[self._leg] == (2, 1.0) and self.moves[-1].invariants[0] > 0:
+            self.d = 2.0 * V_made[2] / self.moves[-1].invariants[0]  # (12), for the fixation of the lateral moves
+
+
+BLOCKED_CYCLES = 10
+"""Cycles in a row the joint-limit guard may hold the arm still before a task gives up."""
+
+
+@dataclass(frozen=True, slots=True)
+class PositionSettings:
+    """How a positioning task is planned and when it is done.
+
+    ``duration`` is the plan's T (s). The camera lags the plan by the servo's time constant and the
+    arm's response, so the loop servos on the template for at least ``settle_time`` s more, then until
+    the RMS control-point error, averaged over windows of ``settle_cycles`` cycles (the tracker jitters
+    by a few hundredths of a pixel), is under ``tolerance_px`` and has stopped falling, or ``timeout``
+    (s, from the start) passes. ``plan`` names the
+    law of :func:`daemon.control.planner.make_plan`: the decomposed law keeps large rolls from making
+    the camera retreat (the paper's law stays available as ``"paper"``).
+    """
+
+    plan: str = "decomposed"
+    law: str = "quintic"
+    duration: float = 20.0
+    tolerance_px: float = 0.1
+    settle_cycles: int = 20
+    settle_time: float = 5.0
+    timeout: float = 60.0
+
+
+class _Servoing(Activity):
+    """Shared by the steps that servo on the contour: the record of cycles and the joint-limit check."""
+
+    def __init__(self, t0: float, controller: VisualController) -> None:
+        super().__init__(t0)
+        self.controller = controller
+        self.cycles: list[CycleOutput] = []
+
+    def _record(self, out: CycleOutput) -> None:
+        self.cycles.append(out)
+        last = self.cycles[-BLOCKED_CYCLES:]
+        if len(last) == BLOCKED_CYCLES and all(c.rates.guarded and c.rates.scale == 0.0 for c in last):
+            raise TaskError(f"the arm is held at a joint limit (joint {out.rates.limiting_joint}) and cannot go on")
+
+
+class Position(_Servoing):
+    """Plan A_T from the tracked contour to the goal (the template) and servo along the plan until it
+    matches (see :class:`PositionSettings`); ``progress`` is the fraction of the plan's time elapsed."""
+
+    phase = Phase.POSITIONING
+
+    def __init__(self, t0: float, controller: VisualController, settings: PositionSettings = PositionSettings(),
+                 goal: Contour | None = None) -> None:
+        super().__init__(t0, controller)
+        self.settings = settings
+        self.initial = controller.tracker.contour
+        h = controller.tracker.perspective
+        controller.begin_plan(h)
+        self.h_initial = np.zeros(2) if h is None else h
+        controller.goal = controller.template if goal is None else goal
+        self.plan = make_plan(settings.plan, affine_in_the_large(self.initial, controller.goal), settings.duration,
+                              settings.law)
+        self._recent: deque[float] = deque(maxlen=2 * settings.settle_cycles)
+        self.progress = 0.0
+
+    def step(self, sensed: Sensed) -> Step:
+        assert sensed.track is not None and sensed.measured is not None
+        t = sensed.t - self.t0
+        want = self.controller.plan_step(self.plan, self.initial, self.h_initial, t)
+        out = self.controller.command(t, sensed.track, sensed.measured, sensed.joints.position, want)
+        self._record(out)
+        self.progress = min(1.0, t / self.settings.duration)
+        self._recent.append(out.shape_error_px)
+        if t >= self.settings.duration + self.settings.settle_time and _settled(self._recent, self.settings):
+            return Step(qdot=out.qdot, out=out, done=True, reason="converged")
+        if t >= self.settings.timeout:
+            return Step(qdot=out.qdot, out=out, done=True, converged=False,
+                        reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s")
+        return Step(qdot=out.qdot, out=out)
+
+
+def _settled(errors: deque[float], settings: PositionSettings) -> bool:
+    """Whether the shape error has stopped falling, under ``tolerance_px``.
+
+    Compares the mean of the last ``settle_cycles`` errors with that of the ``settle_cycles`` before:
+    once it falls by less than a fifth per window, the loop is at the floor the image noise sets, and
+    servoing longer only moves the camera about that floor.
+    """
+    n = settings.settle_cycles
+    if len(errors) < 2 * n:
+        return False
+    values = list(errors)
+    before, now = sum(values[:n]) / n, sum(values[n:]) / n
+    return now < settings.tolerance_px and now > 0.8 * before
+
+
+class Track(_Servoing):
+    """Hold a view of the object: the tracking task (a plan with one, static, target).
+
+    Holds the view tracked when it starts, or ``contour`` (the goal, once a positioning is done: the
+    ``holding`` phase), for ``duration`` s or until stopped.
+    """
+
+    def __init__(self, t0: float, controller: VisualController, contour: Contour | None = None,
+                 duration: float | None = None, phase: Phase = Phase.TRACKING) -> None:
+        super().__init__(t0, controller)
+        self.phase = phase
+        self.duration = duration
+        controller.goal = controller.tracker.contour if contour is None else contour
+        self.want = controller.hold(controller.goal)
+
+    def step(self, sensed: Sensed) -> Step:
+        assert sensed.track is not None and sensed.measured is not None
+        out = self.controller.command(sensed.t - self.t0, sensed.track, sensed.measured, sensed.joints.position,
+                                      self.want)
+        self._record(out)
+        done = self.duration is not None and sensed.t - self.t0 >= self.duration
+        return Step(qdot=out.qdot, out=out, done=done, reason="held")
+
+
+@dataclass
+class TaskReport:
+    """What a closed-loop task did, cycle by cycle."""
+
+    converged: bool
+    reason: str
+    cycles: list[CycleOutput] = field(default_factory=list)
+    plane: PlaneEstimate | None = None

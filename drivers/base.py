@@ -48,7 +48,7 @@ import inspect
 import math
 import warnings
 from collections.abc import Awaitable, Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 from types import TracebackType
 from typing import Any, Self, TypeVar
@@ -123,7 +123,11 @@ class ArmCapabilities:
     """What an arm declares. Per joint, shape ``(joint_count,)``: ``velocity_limits`` (rad/s, > 0),
     ``position_lower`` / ``position_upper`` (rad). ``feedback_rate``: how often fresh joint states
     exist (Hz). ``command_timeout``: seconds without a command after which the backend stops the arm
-    by itself, or None if it has no such watchdog."""
+    by itself, or None if it has no such watchdog.
+
+    What a backend may know of its arm's model, for a daemon whose configuration does not say it:
+    ``description`` (path of its URDF) and ``description_scale``; ``camera_mount``, the nominal 4x4
+    pose of the camera in the flange frame; ``poses``, named joint configurations (``home``, ...)."""
 
     joint_count: int
     velocity_limits: FloatArray
@@ -131,6 +135,10 @@ class ArmCapabilities:
     position_upper: FloatArray
     feedback_rate: float
     command_timeout: float | None
+    description: str | None = None
+    description_scale: float = 1.0
+    camera_mount: FloatArray | None = None
+    poses: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = self.joint_count
@@ -151,6 +159,14 @@ class ArmCapabilities:
             math.isfinite(self.command_timeout) and self.command_timeout > 0
         ):
             raise DriverConfigError(f"command_timeout must be positive seconds or None, got {self.command_timeout}")
+        if self.camera_mount is not None:
+            mount = _readonly(self.camera_mount)
+            if mount.shape != (4, 4):
+                raise DriverConfigError(f"camera_mount must be a 4x4 transform, got shape {mount.shape}")
+            object.__setattr__(self, "camera_mount", mount)
+        for name, q in self.poses.items():
+            if len(q) != n:
+                raise DriverConfigError(f"pose {name!r} has {len(q)} joints, the arm {n}")
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -174,11 +190,13 @@ class Frame:
 @dataclass(frozen=True, slots=True, eq=False)
 class EdgeReport:
     """Edges found along the normals of ``K`` contour samples (:class:`drivers.edges.Edges`), in the
-    frame exposed at ``timestamp`` (s) with sequence number ``seq``."""
+    frame exposed at ``timestamp`` (s) with sequence number ``seq``. ``frame`` is that frame when the
+    host searched it (free to record); a board that searches on board sends no frame."""
 
     edges: edge_kernel.Edges
     timestamp: float
     seq: int
+    frame: Frame | None = None
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -453,7 +471,7 @@ class FrameGrabber(Driver):
         if not self.capabilities.onboard_edge_search:
             frame = await self.read_frame()
             found = edge_kernel.search_edges(frame.image, points, normals, params)
-            return EdgeReport(edges=found, timestamp=frame.timestamp, seq=frame.seq)
+            return EdgeReport(edges=found, timestamp=frame.timestamp, seq=frame.seq, frame=frame)
         found, timestamp = self._pair(
             "search_edges", await self._call("search_edges", _READABLE, self._search_edges, Samples(points, normals), params)
         )

@@ -4,7 +4,8 @@ The daemon and the drivers depend only on the narrow :class:`Clock` port: ``now(
 ``sleep_until(t)`` for deadline scheduling (a fixed-rate loop does ``next += period; await
 clock.sleep_until(next)``, which never drifts).
 
-:class:`MonotonicClock` is ``time.monotonic`` and ``asyncio.sleep``.
+:class:`MonotonicClock` is ``time.monotonic`` and ``asyncio.sleep``. :class:`PacedClock` is virtual
+time held to a pace of the wall clock, for a simulated rig that serves a daemon in real time.
 
 :class:`VirtualClock` is lockstep virtual time. Time only moves when its owner moves it, either
 explicitly (:meth:`VirtualClock.advance`, :meth:`VirtualClock.advance_to`) or by sleeping:
@@ -50,6 +51,11 @@ class Clock(Protocol):
         """Return once ``now() >= t``; return after a yield to the loop if ``t`` has passed."""
         ...
 
+    def wall_time(self, t: float) -> float | None:
+        """The ``time.monotonic()`` at which clock time ``t`` is due, or None if the clock is not
+        tied to wall time (free-running virtual time): what a real-time loop measures its jitter by."""
+        ...
+
 
 class MonotonicClock:
     """Wall time from ``time.monotonic`` (the same base as asyncio's loop on Linux)."""
@@ -59,6 +65,9 @@ class MonotonicClock:
 
     async def sleep_until(self, t: float) -> None:
         await asyncio.sleep(max(0.0, t - time.monotonic()))
+
+    def wall_time(self, t: float) -> float:
+        return t
 
 
 class VirtualClock:
@@ -135,5 +144,44 @@ class VirtualClock:
             self.advance_to(t)
         await asyncio.sleep(0)
 
+    def wall_time(self, t: float) -> None:
+        return None
+
     def __repr__(self) -> str:
         return f"VirtualClock(now={self._now:.6f}, tick={self._tick})"
+
+
+class PacedClock(VirtualClock):
+    """Lockstep virtual time that also keeps pace with the wall: ``speed`` virtual seconds per wall
+    second (1: real time, for a simulated rig a daemon serves commands on; 0: free-running).
+
+    ``sleep_until`` advances virtual time first (the physics steps run then) and waits for the wall
+    after, so the cost of stepping the world is absorbed by the wait instead of delaying the deadline.
+    A machine too slow for the pace falls behind; the wall-time lateness of each deadline then shows
+    it (:meth:`wall_time`), and nothing tries to catch up in a burst.
+    """
+
+    def __init__(self, start: float = 0.0, tick: float | None = None, speed: float = 1.0) -> None:
+        super().__init__(start, tick)
+        if not (math.isfinite(speed) and speed >= 0):
+            raise ValueError(f"speed must be >= 0 (virtual seconds per wall second), got {speed}")
+        self.speed = float(speed)
+        self._origin: tuple[float, float] | None = None  # (virtual, wall) at the first sleep
+
+    def wall_time(self, t: float) -> float | None:
+        if self.speed == 0.0:
+            return None
+        if self._origin is None:
+            self._origin = (self.now(), time.monotonic())
+        return self._origin[1] + (t - self._origin[0]) / self.speed
+
+    async def sleep_until(self, t: float) -> None:
+        if self._origin is None:
+            self._origin = (self.now(), time.monotonic())  # setting up the world before this is free
+        if t > self.now():
+            self.advance_to(t)
+        due = self.wall_time(t)
+        await asyncio.sleep(0.0 if due is None else max(0.0, due - time.monotonic()))
+
+    def __repr__(self) -> str:
+        return f"PacedClock(now={self.now():.6f}, speed={self.speed})"

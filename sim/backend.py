@@ -13,18 +13,25 @@ virtual time that passes, and nothing here sleeps in wall time.
   ``command_timeout`` seconds of virtual time while the arm moves, it commands zero velocity itself.
   The watchdog is an advance callback, checked after every physics tick.
 
-The drivers do not own the world: closing them stops the arm but leaves the world to its owner.
+The drivers do not own a world they are given: closing them stops the arm but leaves the world to
+its owner. Built by name from a configuration (:meth:`PyBulletArm.from_options`, as ``contourd
+--sim`` does), the two drivers on one clock share one world made from their options (``object``,
+``views``, ``seed``), which the last of them to close closes.
 """
 
 from __future__ import annotations
 
+import inspect
 import logging
 import math
-from collections.abc import Callable
-from typing import Self
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Self
 
 import numpy as np
 import pybullet as p
+import pybullet_data
 from numpy.typing import NDArray
 
 from drivers.base import (
@@ -36,13 +43,97 @@ from drivers.base import (
     JointState,
     PixelFormat,
 )
-from drivers.clock import VirtualClock
+from drivers.clock import Clock, VirtualClock
 from drivers.errors import DriverConfigError, DriverConnectionError
-from sim.world import World, WorldConfig
+from protocol.views import ViewSpec
+from sim.world import URDF, World, WorldConfig
 
 FloatArray = NDArray[np.float64]
 
 log = logging.getLogger(__name__)
+
+
+WORLD_OPTIONS = ("object", "views", "seed")
+"""Options that describe the shared world rather than one driver."""
+
+
+@dataclass
+class _Shared:
+    world: World
+    key: tuple[Any, ...]
+    users: int
+    unhook: Callable[[], None]
+
+
+_SHARED: dict[int, _Shared] = {}  # by id() of the clock that steps the world
+
+
+def _attach(clock: Clock, object: str = "book", views: Sequence[str] = ("d=0.5,slant=15",), seed: int = 0) -> World:
+    """The world stepped by ``clock``, made (object placed so every view is reachable, the arm at the
+    first view) by the first driver that asks."""
+    if not isinstance(clock, VirtualClock):
+        raise DriverConfigError("the pybullet backend steps its world on a virtual clock (contourd --sim); "
+                                f"got {type(clock).__name__}")
+    try:
+        specs = tuple(ViewSpec.parse(v) for v in views)
+    except ValueError as err:
+        raise DriverConfigError(f"pybullet: views: {err}") from None
+    if not specs:
+        raise DriverConfigError("pybullet: views must name at least one view (the arm starts at the first)")
+    key = (object, tuple(str(v) for v in specs), int(seed))
+    shared = _SHARED.get(id(clock))
+    if shared is not None:
+        if shared.key != key:
+            raise DriverConfigError(f"pybullet: both drivers share one world; options differ: {shared.key} vs {key}")
+        shared.users += 1
+        return shared.world
+    try:
+        world = World(WorldConfig(seed=int(seed), target=object))
+    except ValueError as err:
+        raise DriverConfigError(f"pybullet: {err}") from None
+    try:
+        world.place_object_for([v.oTc() for v in specs])
+        world.reset_joints(world.placement_joints[0])
+    except BaseException:
+        world.close()
+        raise
+    _SHARED[id(clock)] = _Shared(world, key, 1, clock.on_advance(world.step))
+    return world
+
+
+def _release(driver: PyBulletFrameGrabber | PyBulletArm) -> None:
+    """Let go of the shared world if ``driver`` was built from options (once)."""
+    if driver._owns_share:
+        driver._owns_share = False
+        _detach(driver.clock)
+
+
+def _detach(clock: Clock) -> None:
+    shared = _SHARED.get(id(clock))
+    if shared is None:
+        return
+    shared.users -= 1
+    if shared.users == 0:
+        del _SHARED[id(clock)]
+        shared.unhook()
+        shared.world.close()
+
+
+def _build(cls: type[Any], clock: Clock, options: Mapping[str, Any]) -> Any:
+    opts = dict(options)
+    world_options = {k: opts.pop(k) for k in WORLD_OPTIONS if k in opts}
+    try:
+        inspect.signature(cls).bind(None, clock, **opts)
+    except TypeError as err:
+        raise DriverConfigError(f"{cls.__name__}: bad options {dict(options)!r}: {err}") from None
+    world = _attach(clock, **world_options)
+    try:
+        driver = cls(world, clock, **opts)
+    except BaseException:
+        _detach(clock)
+        raise
+    driver._owns_share = True
+    return driver
 
 
 def _check_connected(world: World, who: str) -> None:
@@ -62,6 +153,7 @@ class PyBulletFrameGrabber(FrameGrabber):
         if not (math.isfinite(frame_rate) and frame_rate > 0):
             raise DriverConfigError(f"frame_rate must be positive (Hz), got {frame_rate}")
         self.world = world
+        self._owns_share = False
         self.frame_rate = float(frame_rate)
         self._last_exposure: float | None = None
         self._capabilities = FrameGrabberCapabilities(
@@ -80,8 +172,20 @@ class PyBulletFrameGrabber(FrameGrabber):
         _check_connected(self.world, type(self).__name__)
         self._last_exposure = None
 
+    @classmethod
+    def from_options(cls, clock: Clock, options: Mapping[str, Any]) -> Self:
+        """The grabber on the world shared by the drivers of ``clock`` (see the module docstring)."""
+        return _build(cls, clock, options)
+
     def _on_close(self) -> None:
-        """Nothing to release: the world belongs to its owner."""
+        """Nothing to release: the world is its owner's, or shared (released by :meth:`close`)."""
+
+    def close(self) -> None:
+        """Close, then let go of a shared world (not in ``_on_close``: a reconfigure keeps the world)."""
+        try:
+            super().close()
+        finally:
+            _release(self)
 
     async def _read_frame(self) -> tuple[NDArray[np.uint8], float]:
         _check_connected(self.world, type(self).__name__)
@@ -106,6 +210,7 @@ class PyBulletArm(Arm):
     ) -> None:
         super().__init__(clock=clock, timeout=timeout)
         self.world = world
+        self._owns_share = False
         lower, upper, vmax = world.joint_limits()
         self._capabilities = ArmCapabilities(
             joint_count=len(world.joint_indices),
@@ -114,6 +219,10 @@ class PyBulletArm(Arm):
             position_upper=upper,
             feedback_rate=world.config.physics_hz,
             command_timeout=command_timeout,
+            description=str(Path(pybullet_data.getDataPath()) / URDF),
+            description_scale=world.config.arm_scale,
+            camera_mount=world.fTc,
+            poses={f"view{i}": tuple(float(v) for v in q) for i, q in enumerate(world.placement_joints)},
         )
         self.watchdog_trips = 0
         self._last_command_time = 0.0
@@ -130,12 +239,25 @@ class PyBulletArm(Arm):
         if self._capabilities.command_timeout is not None and self._unhook_watchdog is None:
             self._unhook_watchdog = self.clock.on_advance(self._watchdog)
 
+    @classmethod
+    def from_options(cls, clock: Clock, options: Mapping[str, Any]) -> Self:
+        """The arm of the world shared by the drivers of ``clock`` (see the module docstring); its
+        ``poses`` are ``view0``, ``view1``, ... of the ``views`` option."""
+        return _build(cls, clock, options)
+
     def _on_close(self) -> None:
         if self._unhook_watchdog is not None:
             self._unhook_watchdog()
         self._unhook_watchdog = None
         if p.getConnectionInfo(physicsClientId=self.world.client)["isConnected"]:
             self._halt()
+
+    def close(self) -> None:
+        """Close, then let go of a shared world (not in ``_on_close``: a reconfigure keeps the world)."""
+        try:
+            super().close()
+        finally:
+            _release(self)
 
     async def _read_state(self) -> JointState:
         _check_connected(self.world, type(self).__name__)

@@ -1,18 +1,298 @@
-"""``contourctl``: the command-line client of ``contourd`` over zenoh (not built yet: it needs the daemon)."""
+"""``contourctl``: command a ``contourd`` over zenoh.
+
+    contourctl [--connect ENDPOINT] [--robot ID] [--json] [--timeout S] VERB ...
+
+Verbs: ``robots`` (every daemon alive, by its liveliness token), ``status``, ``watch``, ``init
+[--template NAME]``, ``teach NAME``, ``calibrate``, ``track``, ``move NAME | --joints Q,...``,
+``position NAME|SPEC [--duration T]``, ``stop``, ``estop``, ``reset``, ``templates``, ``config get
+[KEY]``. ``--wait`` (init, teach, calibrate, move, position) blocks until the task is done (back in
+idle; for position, holding the goal) with progress on stderr, or failed.
+
+Exit status: 0 done; 1 refused (the daemon's error reply, or a ``--wait`` that ended in failure);
+3 unreachable (no daemon answered in time: zenoh gives no error for a key nobody serves); 2 bad
+usage. Errors are one line on stderr; ``--json`` prints the daemon's reply (or the final state) on
+stdout as JSON.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import queue
 import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from importlib.metadata import version
+from typing import Any
+
+import zenoh
+
+from protocol import messages as m
+
+OK, REFUSED, USAGE, UNREACHABLE = 0, 1, 2, 3
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+class Unreachable(RuntimeError):
+    """No daemon answered."""
+
+
+class Refused(RuntimeError):
+    """The daemon answered with an error."""
+
+
+@contextmanager
+def session(connect: list[str]) -> Iterator[zenoh.Session]:
+    """A client session to ``connect`` only (no scouting: we talk to whom we are told)."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("client"))
+    config.insert_json5("connect/endpoints", json.dumps(connect))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    try:
+        s = zenoh.open(config)
+    except zenoh.ZError as err:
+        raise Unreachable(f"cannot open a zenoh session to {', '.join(connect)}: {err}") from None
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def request(s: zenoh.Session, robot: str, verb: str, body: dict[str, Any] | bytes | None = None,
+            timeout: float = 5.0) -> m.Reply:
+    """Send one command and return the daemon's reply; :class:`Refused` for an error reply."""
+    payload = body if isinstance(body, bytes) else json.dumps(body or {}).encode()
+    for reply in s.get(m.command_key(robot, verb), payload=payload, timeout=timeout):
+        if reply.ok is not None:
+            return m.Reply.model_validate_json(reply.ok.payload.to_bytes())
+        raw = reply.err.payload.to_bytes()
+        try:
+            answer = m.Reply.model_validate_json(raw)
+        except ValueError:
+            raise Refused(raw.decode(errors="replace")) from None
+        raise Refused(answer.error or "refused")
+    raise Unreachable(f"no reply from robot {robot!r} to {verb!r} within {timeout:g} s (is contourd running, "
+                      "and is this the right --connect and --robot?)")
+
+
+def robots(s: zenoh.Session, timeout: float = 2.0) -> list[str]:
+    """The ids of every daemon whose liveliness token is visible."""
+    found = []
+    for reply in s.liveliness().get(f"{m.ROOT}/*", timeout=timeout):
+        if reply.ok is not None:
+            found.append(str(reply.ok.key_expr).split("/", 1)[1])
+    return sorted(found)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="contourctl", description="Command a contourd daemon over zenoh.")
+    parser.add_argument("--version", action="version", version=f"contourctl {version('contourservo')}")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help=f"zenoh endpoint of the daemon or a router (default {DEFAULT_CONNECT})")
+    parser.add_argument("--robot", default="robot", metavar="ID", help="the robot id (default: robot)")
+    parser.add_argument("--json", action="store_true", help="print the reply as JSON on stdout")
+    parser.add_argument("--timeout", type=float, default=5.0, metavar="S", help="how long to wait for a reply")
+    sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+    sub.add_parser("robots", help="list the daemons alive")
+    sub.add_parser("status", help="phase, contour, plane estimate, timing")
+    watch = sub.add_parser("watch", help="a live view of the state")
+    watch.add_argument("--count", type=int, help="stop after this many states")
+    init = sub.add_parser("init", help="find the contour in the current view")
+    init.add_argument("--template", metavar="NAME", help="lock on to this template's shape")
+    teach = sub.add_parser("teach", help="teach the current view as a template")
+    teach.add_argument("name")
+    calibrate = sub.add_parser("calibrate", help="the three fixating translations: estimate p, q, d")
+    for verb in (init, teach, calibrate):
+        verb.add_argument("--wait", action="store_true", help="return when it is done (back in idle)")
+    sub.add_parser("track", help="hold the current view of the object")
+    move = sub.add_parser("move", help="joint-space move without vision")
+    move.add_argument("to", nargs="?", metavar="NAME", help="a named configuration of the arm")
+    move.add_argument("--joints", metavar="Q,...", help="joint positions (rad), comma-separated")
+    move.add_argument("--wait", action="store_true", help="return when the move is done")
+    position = sub.add_parser("position", help="plan and servo to a template or a view")
+    position.add_argument("goal", metavar="NAME|SPEC", help="a template's name or a view like d=0.5,slant=15")
+    position.add_argument("--duration", type=float, metavar="T", help="the plan's duration (s)")
+    position.add_argument("--wait", action="store_true", help="block until holding (0) or a failure (1)")
+    for verb in ("stop", "estop", "reset", "templates"):
+        sub.add_parser(verb)
+    config = sub.add_parser("config", help="the daemon's configuration")
+    config.add_argument("action", choices=("get",))
+    config.add_argument("key", nargs="?", help="a dotted key, e.g. task.duration")
+    return parser
+
+
+def _body(args: argparse.Namespace) -> dict[str, Any]:
+    if args.verb == "init":
+        return {"template": args.template} if args.template else {}
+    if args.verb == "teach":
+        return {"name": args.name}
+    if args.verb == "position":
+        return {"goal": args.goal} | ({"duration": args.duration} if args.duration else {})
+    if args.verb == "move":
+        if (args.to is None) == (args.joints is None):
+            raise SystemExit("contourctl move: give a configuration NAME or --joints, not both")
+        if args.joints is not None:
+            try:
+                return {"joints": [float(v) for v in args.joints.split(",")]}
+            except ValueError:
+                raise SystemExit(f"contourctl move: --joints must be numbers, got {args.joints!r}") from None
+        return {"to": args.to}
+    if args.verb == "config":
+        return {"key": args.key} if args.key else {}
+    return {}
+
+
+def _print(args: argparse.Namespace, data: Any, text: str) -> None:
+    print(json.dumps(data) if args.json else text)
+
+
+def _summary(state: dict[str, Any]) -> str:
+    t = state["timing"]
+    parts = [f"phase {state['phase']}", f"cycle {t['index']}", f"overruns {t['overruns']}"]
+    if state.get("task"):
+        parts.append(f"task {state['task']}")
+    if state.get("progress") is not None:
+        parts.append(f"progress {100 * state['progress']:.0f}%")
+    if state.get("shape_error_px") is not None:
+        parts.append(f"shape error {state['shape_error_px']:.3f} px")
+    if state.get("plane"):
+        p = state["plane"]
+        parts.append(f"plane p={p['p']:.3f} q={p['q']:.3f} d={p['d']:.3f} m")
+    return ", ".join(parts)
+
+
+def _watch(s: zenoh.Session, args: argparse.Namespace) -> int:
+    """Print every state (JSON lines) or a one-screen view, until Ctrl-C or ``--count``."""
+    inbox: queue.Queue[bytes] = queue.Queue(maxsize=100)
+
+    def keep(sample: zenoh.Sample) -> None:
+        try:
+            inbox.put_nowait(sample.payload.to_bytes())
+        except queue.Full:
+            pass
+
+    sub = s.declare_subscriber(m.state_key(args.robot), keep)
+    events = s.declare_subscriber(m.event_key(args.robot), keep)
+    seen, last_event = 0, ""
+    try:
+        while args.count is None or seen < args.count:
+            try:
+                raw = inbox.get(timeout=args.timeout)
+            except queue.Empty:
+                print(f"contourctl: no state from robot {args.robot!r} for {args.timeout:g} s", file=sys.stderr)
+                return UNREACHABLE
+            data = json.loads(raw)
+            if "kind" in data:
+                last_event = f"{data['kind']}: {data['message']}"
+                continue
+            seen += 1
+            if args.json:
+                print(json.dumps(data), flush=True)
+                continue
+            inv = data.get("invariants_measured")
+            lines = [f"robot {data['robot_id']}  {_summary(data)}",
+                     f"timing  period {1e3 * data['timing']['period_s']:.1f} ms  compute "
+                     f"{1e3 * data['timing']['compute_s']:.1f} ms  late {1e3 * data['timing']['lateness_s']:.1f} ms",
+                     "invariants measured " + ("-" if not inv else " ".join(f"{v:+.4f}" for v in inv)),
+                     "joints " + " ".join(f"{v:+.3f}" for v in data["joint_positions"]),
+                     "rates  " + " ".join(f"{v:+.3f}" for v in data["commanded_velocities"]),
+                     f"last event: {last_event or '-'}"]
+            sys.stdout.write("\x1b[H\x1b[2J" + "\n".join(lines) + "\n")
+            sys.stdout.flush()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()
+        events.undeclare()
+    return OK
+
+
+def _wait(s: zenoh.Session, args: argparse.Namespace, send: Any, success: tuple[str, ...],
+          deadline_s: float = 3600.0) -> int:
+    """Send the command, then follow state and events until the phase is one of ``success`` (0) or
+    the task ends otherwise (1), printing progress on stderr once a second."""
+    inbox: queue.Queue[bytes] = queue.Queue(maxsize=1000)
+
+    def keep(sample: zenoh.Sample) -> None:
+        try:
+            inbox.put_nowait(sample.payload.to_bytes())
+        except queue.Full:
+            pass
+
+    sub = s.declare_subscriber(m.state_key(args.robot), keep)
+    events = s.declare_subscriber(m.event_key(args.robot), keep)
+    try:
+        reply = send()
+        started, last_print = time.monotonic(), 0.0
+        working = {p.value for p in m.Phase} - {"idle", "lost", "fault", "estop"}
+        armed = False  # a sample from before the command may still arrive: judge only after a working phase
+        while time.monotonic() - started < deadline_s:
+            try:
+                data = json.loads(inbox.get(timeout=args.timeout))
+            except queue.Empty:
+                print(f"contourctl: robot {args.robot!r} went silent", file=sys.stderr)
+                return UNREACHABLE
+            phase, is_event = data["phase"], "kind" in data
+            if is_event and data["kind"] not in ("transition", "fault"):
+                continue
+            if is_event:
+                print(f"[{phase}] {data['message']}", file=sys.stderr)
+                if data["kind"] == "fault":
+                    _print(args, {"reply": reply.model_dump(), "event": data}, f"failed: {data['message']}")
+                    return REFUSED
+            if phase in working and phase not in success:
+                armed = True
+            elif armed and phase in success:
+                _print(args, {"reply": reply.model_dump(), ("event" if is_event else "state"): data},
+                       data["message"] if is_event else _summary(data))
+                return OK
+            elif armed and phase not in working:
+                _print(args, {"reply": reply.model_dump(), "state": data}, f"ended in {phase}")
+                return REFUSED
+            if not is_event and time.monotonic() - last_print > 1.0:
+                last_print = time.monotonic()
+                print(_summary(data), file=sys.stderr)
+        print("contourctl: gave up waiting", file=sys.stderr)
+        return REFUSED
+    finally:
+        sub.undeclare()
+        events.undeclare()
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="contourctl", description="Command a contourd daemon over zenoh.")
-    parser.add_argument("--version", action="version", version=f"contourctl {version('contourservo')}")
-    parser.parse_args(argv)
-    print("contourctl: the zenoh interface of contourd is not built yet", file=sys.stderr)
-    return 2
+    args = build_parser().parse_args(argv)
+    connect = args.connect or [DEFAULT_CONNECT]
+    zenoh.init_log_from_env_or("error")
+    try:
+        with session(connect) as s:
+            if args.verb == "robots":
+                found = robots(s, args.timeout)
+                _print(args, found, "\n".join(found) if found else "no robots")
+                return OK if found else UNREACHABLE
+            if args.verb == "watch":
+                return _watch(s, args)
+            body = _body(args)
+            if getattr(args, "wait", False):
+                success = ("holding",) if args.verb == "position" else ("idle",)
+                return _wait(s, args, lambda: request(s, args.robot, args.verb, body, args.timeout), success)
+            reply = request(s, args.robot, args.verb, body, args.timeout)
+            if args.verb == "status":
+                text = _summary(reply.data["state"])
+            elif args.verb == "templates":
+                text = "\n".join(reply.data["templates"]) or "no templates"
+            elif args.verb == "config":
+                text = json.dumps(reply.data["value"], indent=2)
+            else:
+                text = ", ".join(f"{k} {v}" for k, v in reply.data.items()) or "ok"
+            _print(args, reply.model_dump(), text)
+            return OK
+    except Refused as err:
+        print(f"contourctl: {args.verb} refused: {err}", file=sys.stderr)
+        return REFUSED
+    except Unreachable as err:
+        print(f"contourctl: {err}", file=sys.stderr)
+        return UNREACHABLE
 
 
 if __name__ == "__main__":

@@ -1,31 +1,238 @@
-"""``contourd``: the contourservo daemon.
+"""``contourd``: the contourservo control daemon.
 
-What runs today is the backend registry (``contourd --list-backends``). The asyncio service, its
-zenoh interface and systemd operation are the next piece of work; until then the closed loop runs
-from ``python -m sim position`` on the same controller and task code.
+    contourd [--config FILE] [--sim] [--robot-id ID] [--zenoh-config FILE] [--listen ENDPOINT]
+             [--connect ENDPOINT] [--record FILE.mcap] [--data-dir DIR] [--list-backends]
+
+Starts the drivers named in the configuration (or, with ``--sim``, the in-process simulated world),
+opens the zenoh session, tells systemd it is ready, and runs the control loop until SIGTERM or
+SIGINT, which stop the arm and close the drivers before it exits. SIGHUP reloads the configuration
+file and applies what can change live (:data:`protocol.config.RELOADABLE`), saying what it did.
+
+Exit status: 0 after a clean stop; 78 (``EX_CONFIG``) for a configuration that is refused, before
+anything starts (the unit file does not restart on it); 1 when the drivers or zenoh cannot start.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import logging
+import signal
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from importlib.metadata import version
+from pathlib import Path
+from typing import Any
 
-from drivers.registry import available
+import numpy as np
+import zenoh
+
+from daemon import logs
+from daemon.bus import Bus
+from daemon.control.kinematics import ArmKinematics
+from daemon.notify import Notifier
+from daemon.recording import Recorder
+from daemon.service import Outputs, Service
+from daemon.templates import TemplateStore
+from drivers.base import Arm, Driver, FrameGrabber
+from drivers.clock import Clock, MonotonicClock, PacedClock
+from drivers.errors import DriverError
+from drivers.registry import available, get_arm_class, get_frame_grabber_class
+from protocol.config import ConfigError, DaemonConfig, load
+
+EX_CONFIG = 78
+log = logging.getLogger("contourd")
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="contourd", description="The contourservo control daemon.")
     parser.add_argument("--version", action="version", version=f"contourd {version('contourservo')}")
     parser.add_argument("--list-backends", action="store_true", help="print the registered backends and their roles")
-    args = parser.parse_args(argv)
+    parser.add_argument("--config", type=Path, metavar="FILE", help="TOML configuration")
+    parser.add_argument("--sim", action="store_true", help="run on the in-process simulated world")
+    parser.add_argument("--robot-id", metavar="ID", help="robot id: zenoh keys live under contour/<ID>/")
+    parser.add_argument("--zenoh-config", type=Path, metavar="FILE", help="zenoh JSON5 configuration, used unchanged")
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on (repeat)")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeat)")
+    parser.add_argument("--record", type=Path, metavar="FILE.mcap", help="record state, events and images (MCAP)")
+    parser.add_argument("--data-dir", type=Path, metavar="DIR", help="where taught templates are kept")
+    return parser
+
+
+def configuration(args: argparse.Namespace) -> DaemonConfig:
+    """The configuration from the file, the environment and the flags (flags win)."""
+    zenoh_flags: dict[str, Any] = {}
+    if args.zenoh_config is not None:
+        zenoh_flags["config_file"] = args.zenoh_config
+    if args.listen:
+        zenoh_flags["listen"] = args.listen
+    if args.connect:
+        zenoh_flags["connect"] = args.connect
+    overrides: dict[str, Any] = {"robot_id": args.robot_id, "record": args.record, "data_dir": args.data_dir}
+    if zenoh_flags:
+        overrides["zenoh"] = zenoh_flags  # merged into the file's [zenoh] table, field by field
+    if args.sim:
+        overrides["sim"] = {}  # the file's [sim] table if it has one, else the defaults
+    return load(args.config, **overrides)
+
+
+def make_clock(config: DaemonConfig) -> Clock:
+    if config.sim is not None:
+        return PacedClock(speed=config.sim.speed)
+    return MonotonicClock()
+
+
+def make_drivers(config: DaemonConfig, clock: Clock) -> tuple[FrameGrabber, Arm]:
+    """Both drivers by registry name, built from their option tables (the [sim] table adds the world's)."""
+    world = {} if config.sim is None else {"object": config.sim.object, "views": config.sim.views,
+                                           "seed": config.sim.seed}
+    grabber = get_frame_grabber_class(config.frame_grabber.backend).from_options(
+        clock, world | config.frame_grabber.options)
+    try:
+        arm = get_arm_class(config.arm.backend).from_options(clock, world | config.arm.options)
+    except BaseException:
+        grabber.close()
+        raise
+    return grabber, arm
+
+
+def arm_model(config: DaemonConfig, arm: Arm) -> tuple[ArmKinematics, np.ndarray]:
+    """The kinematics and hand-eye transform the controller believes: configured, else the arm's own."""
+    caps = arm.capabilities
+    urdf = config.model.urdf or caps.description
+    hand_eye = config.model.hand_eye if config.model.hand_eye is not None else caps.camera_mount
+    if urdf is None or hand_eye is None:
+        raise ConfigError("model: the arm backend declares no "
+                          + " and no ".join(w for w, v in (("URDF", urdf), ("camera mount", hand_eye)) if v is None)
+                          + "; set [model] urdf and hand_eye")
+    scale = config.model.scale if "scale" in config.model.model_fields_set else caps.description_scale
+    try:
+        return ArmKinematics(urdf, config.model.tool_link, scale=scale), np.asarray(hand_eye, dtype=float)
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"model: cannot load the URDF {urdf}: {err}") from None
+
+
+async def serve(config: DaemonConfig, config_path: Path | None, args: argparse.Namespace) -> int:
+    notifier = Notifier()
+    clock = make_clock(config)
+    loop = asyncio.get_running_loop()
+    executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="contourd-work")
+    drivers: list[Driver] = []
+    bus: Bus | None = None
+    recorder: Recorder | None = None
+    try:
+        grabber, arm = make_drivers(config, clock)
+        drivers = [grabber, arm]
+        for driver in drivers:
+            await driver.configure()
+            await driver.activate()
+        kinematics, hand_eye = arm_model(config, arm)
+        recorder = Recorder(config.record) if config.record is not None else None
+        outputs = Outputs()
+        service = Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(config.data_dir),
+                          executor, outputs)
+        bus = Bus(config.zenoh, config.robot_id, loop, service.handle)
+        _wire(outputs, bus, recorder, notifier, clock)
+        _say_where(config)
+        stop = _signals(loop, service, notifier, config_path, args)
+        notifier.ready(f"{config.robot_id}: idle, {config.frame_grabber.backend}/{config.arm.backend}")
+        log.info("ready", extra={"fields": {"event": "ready", "robot": config.robot_id}})
+        try:
+            await service.run()
+        finally:
+            stop()
+            notifier.stopping()
+        return 0
+    except ConfigError as err:
+        print(f"contourd: {err}", file=sys.stderr)
+        return EX_CONFIG
+    except (DriverError, zenoh.ZError, OSError) as err:
+        log.error("cannot start: %s", err, extra={"fields": {"event": "fault"}})
+        return 1
+    finally:
+        for driver in reversed(drivers):
+            try:
+                await driver.aclose()
+            except DriverError as err:
+                log.error("closing %s: %s", type(driver).__name__, err)
+        if bus is not None:
+            bus.close()
+        if recorder is not None:
+            recorder.close()
+        executor.shutdown(wait=False, cancel_futures=True)
+        notifier.close()
+
+
+def _wire(outputs: Outputs, bus: Bus, recorder: Recorder | None, notifier: Notifier, clock: Clock) -> None:
+    """Every cycle's state and every event to zenoh and the recording; the phase into systemd's STATUS."""
+    def state(s: Any) -> None:
+        bus.publish_state(s)
+        if recorder is not None:
+            recorder.state(s.timing.t, s)
+
+    def event(e: Any) -> None:
+        bus.publish_event(e)
+        if recorder is not None:
+            recorder.event(e.t, e)
+        if e.kind in ("transition", "fault"):
+            notifier.status(f"{e.robot_id}: {e.phase.value}: {e.message}"[:200])
+
+    outputs.state, outputs.event, outputs.tick = state, event, notifier.tick
+    if recorder is not None:
+        outputs.image = recorder.image
+
+
+def _say_where(config: DaemonConfig) -> None:
+    z = config.zenoh
+    if z.config_file is None:
+        loopback = all("127.0.0.1" in e or "[::1]" in e or "localhost" in e for e in z.listen)
+        note = "loopback only, no authentication or access control" if loopback else \
+            "NOT loopback, and no authentication or access control: pass --zenoh-config to secure it"
+        log.info("zenoh %s listening on %s (%s)", z.mode, ", ".join(z.listen) or "nothing", note,
+                 extra={"fields": {"event": "zenoh"}})
+    else:
+        log.info("zenoh configured by %s", z.config_file, extra={"fields": {"event": "zenoh"}})
+
+
+def _signals(loop: asyncio.AbstractEventLoop, service: Service, notifier: Notifier, config_path: Path | None,
+             args: argparse.Namespace) -> Any:
+    def terminate(signame: str) -> None:
+        log.info("%s: stopping the arm and closing the drivers", signame, extra={"fields": {"event": "signal"}})
+        service.shutdown()
+
+    def reload() -> None:
+        notifier.reloading()
+        try:
+            notes = service.reload(configuration(args))
+        except ConfigError as err:
+            log.error("SIGHUP: configuration refused, nothing changed: %s", err, extra={"fields": {"event": "reload"}})
+            notes = ["refused"]
+        notifier.reloaded(f"{service.config.robot_id}: reloaded ({'; '.join(notes)})"[:200])
+
+    loop.add_signal_handler(signal.SIGTERM, terminate, "SIGTERM")
+    loop.add_signal_handler(signal.SIGINT, terminate, "SIGINT")
+    loop.add_signal_handler(signal.SIGHUP, reload)
+
+    def remove() -> None:
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            loop.remove_signal_handler(sig)
+    return remove
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.list_backends:
         for name, roles in sorted(available().items()):
             print(f"{name}: {', '.join(roles)}")
         return 0
-    print("contourd: the service loop is not built yet; run 'python -m sim position' for the simulated task",
-          file=sys.stderr)
-    return 2
+    try:
+        config = configuration(args)
+    except ConfigError as err:
+        print(f"contourd: configuration refused: {err}", file=sys.stderr)
+        return EX_CONFIG
+    logs.setup(config.log_level)
+    zenoh.init_log_from_env_or("error")
+    return asyncio.run(serve(config, args.config, args))
 
 
 if __name__ == "__main__":

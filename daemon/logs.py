@@ -1,0 +1,45 @@
+"""Structured logs: one line per record, ``key=value`` pairs, journald-friendly.
+
+No timestamps (journald and most collectors add their own), a syslog priority prefix ``<N>`` when
+stderr is connected to the journal (``$JOURNAL_STREAM``), so ``journalctl -p warning`` filters
+properly, and fields a script can grep: ``level``, ``logger``, ``msg`` and any ``extra`` the caller
+passes as ``fields``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+
+_PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+
+
+def _quote(value: object) -> str:
+    text = str(value)
+    if text and all(c.isalnum() or c in "._-/:+" for c in text):
+        return text
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+
+
+class LogfmtFormatter(logging.Formatter):
+    def __init__(self, journal: bool) -> None:
+        super().__init__()
+        self.journal = journal
+
+    def format(self, record: logging.LogRecord) -> str:
+        fields = {"level": record.levelname.lower(), "logger": record.name, "msg": record.getMessage()}
+        fields.update(getattr(record, "fields", {}))
+        if record.exc_info:
+            fields["exc"] = self.formatException(record.exc_info)
+        line = " ".join(f"{k}={_quote(v)}" for k, v in fields.items())
+        return f"<{_PRIORITY.get(record.levelno, 6)}>{line}" if self.journal else line
+
+
+def setup(level: str) -> None:
+    """Route every logger to stderr in this format at ``level``."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(LogfmtFormatter(journal=bool(os.environ.get("JOURNAL_STREAM"))))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())

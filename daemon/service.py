@@ -1,0 +1,614 @@
+"""The control service of one robot: its drivers, the 10 Hz loop, the phases, and the command verbs.
+
+One asyncio task owns the loop (:meth:`Service.run`). Each cycle, at its deadline on the clock:
+
+1. read the joints, and the edges around the predicted contour (or a full frame, if the activity
+   asks for one); track, and fold the measured motion into the plane estimate;
+2. step the activity of the phase (:mod:`daemon.activities`);
+3. command the arm: the activity's joint rates in a motion phase, zero otherwise;
+4. publish the state (and events), ping systemd's watchdog.
+
+A lost contour stops the arm in the cycle it is lost in (phase ``lost``); a driver error stops it
+(``fault``). Commands (:meth:`Service.handle`) run on the loop's thread between cycles, are
+validated against :mod:`protocol.messages` and the phase table (:mod:`daemon.phases`), and only
+change what the next cycle does: they never touch a driver themselves, so a driver serves one call
+at a time and a bad request cannot disturb the cycle. The one exception to "the next cycle" is
+slow: a reset from ``fault`` reconfigures the drivers inside a cycle and answers when done.
+
+Timing is measured against the wall (the clock's :meth:`~drivers.clock.Clock.wall_time`): lateness
+of each cycle's start after its deadline, compute time from its start to the arm command, and
+overruns (a cycle that ends after the next deadline). A cycle more than a period late skips the
+deadlines it missed, counting them, instead of running a burst of late cycles.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daemon import phases
+from daemon.activities import (
+    Activity,
+    Calibrate,
+    ContourLost,
+    Initialize,
+    MoveJoints,
+    Position,
+    PositionSettings,
+    Sensed,
+    Step,
+    TaskError,
+    Teach,
+    Track,
+    sense,
+)
+from daemon.control.goals import affine_goal, template_for_view
+from daemon.control.kinematics import ArmKinematics
+from daemon.control.servo import ServoConfig
+from daemon.controller import ControllerConfig, CycleOutput, VisualController
+from daemon.templates import TemplateStore
+from daemon.vision.tracker import TrackerConfig
+from drivers.base import Arm, FrameGrabber, JointState, LifecycleState
+from drivers.clock import Clock
+from drivers.errors import DriverError
+from protocol import messages as m
+from protocol.config import RELOADABLE, DaemonConfig
+from protocol.contour import Contour
+from protocol.messages import Phase
+
+log = logging.getLogger("contourd")
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class Outputs:
+    """Where a cycle's state and the events go (zenoh, the recording, tests); each may be None."""
+
+    state: Callable[[m.State], None] | None = None
+    event: Callable[[m.Event], None] | None = None
+    image: Callable[[float, NDArray[np.uint8], FloatArray | None], None] | None = None
+    tick: Callable[[], None] | None = None
+
+
+@dataclass
+class _Chain:
+    """The activities a command queued: started one after the other as each finishes."""
+
+    goal: str
+    todo: list[Callable[[], Activity]] = field(default_factory=list)
+
+
+class Service:
+    """The daemon's core, free of zenoh and signals (``daemon.contourd`` wires those)."""
+
+    def __init__(self, config: DaemonConfig, clock: Clock, grabber: FrameGrabber, arm: Arm,
+                 kinematics: ArmKinematics, hand_eye: FloatArray, store: TemplateStore, executor: Executor,
+                 outputs: Outputs | None = None) -> None:
+        self.config = config
+        self.clock, self.grabber, self.arm = clock, grabber, arm
+        self.kinematics, self.hand_eye = kinematics, np.asarray(hand_eye, dtype=float)
+        self.store, self.executor = store, executor
+        self.outputs = outputs or Outputs()
+        self.phase = Phase.IDLE
+        self.controller: VisualController | None = None
+        self.template_name: str | None = None
+        self.activity: Activity | None = None
+        self._chain: _Chain | None = None
+        self._task: str | None = None
+        self._zero = np.zeros(arm.capabilities.joint_count)
+        self._commanded = self._zero
+        self._joints: JointState | None = None
+        self._last_out: CycleOutput | None = None
+        self._sensed: Sensed | None = None
+        self._reset_waiters: list[asyncio.Future[m.Reply]] = []
+        self._init_template: tuple[str | None, Contour] | None = None
+        self.cycle_index = 0
+        self.overruns = 0
+        self.missed = 0
+        self._last_start: float | None = None
+        self._last_timing: m.Timing | None = None
+        self._stop = asyncio.Event()
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Cycle at the configured rate until :meth:`shutdown`; the arm is stopped on the way out."""
+        period = self.config.period
+        deadline = self.clock.now()
+        try:
+            while not self._stop.is_set():
+                deadline += period
+                await self.clock.sleep_until(deadline)
+                if self._stop.is_set():
+                    break
+                deadline = self._skip_missed(deadline, period)
+                await self._cycle(deadline, period)
+        finally:
+            if await self._stop_arm():
+                self._emit("info", "shutting down: zero velocity sent to the arm")
+
+    def shutdown(self) -> None:
+        """Make :meth:`run` return after the current cycle (with the arm stopped)."""
+        self._stop.set()
+
+    def _skip_missed(self, deadline: float, period: float) -> float:
+        due = self.clock.wall_time(deadline)
+        if due is None:
+            return deadline
+        late = time.monotonic() - due
+        if late > period:
+            skipped = int(late // period)
+            self.missed += skipped
+            log.warning("cycle %d started %.0f ms late: skipping %d deadlines", self.cycle_index, 1e3 * late, skipped,
+                        extra={"fields": {"event": "overrun"}})
+            return deadline + skipped * period
+        return deadline
+
+    async def _cycle(self, deadline: float, period: float) -> None:
+        wall_start = time.monotonic()
+        due = self.clock.wall_time(deadline)
+        lateness = max(0.0, wall_start - due) if due is not None else 0.0
+        t = self.clock.now()
+        qdot = self._zero
+        if self._reset_waiters and self.phase is Phase.FAULT:
+            await self._recover()
+        if self.phase is not Phase.FAULT:
+            try:
+                qdot = await self._sense_and_step(t)
+                await self._command(qdot)
+            except DriverError as err:
+                await self._fault(f"{type(err).__name__}: {err}")
+                qdot = self._zero
+            except Exception as err:  # a bug: stop the arm and say so, but keep the loop (and zenoh) alive
+                log.exception("cycle %d failed", self.cycle_index)
+                await self._fault(f"internal error: {type(err).__name__}: {err}")
+                qdot = self._zero
+        compute = time.monotonic() - wall_start
+        if due is not None and wall_start + compute > due + period:
+            self.overruns += 1
+        period_s = period if self._last_start is None or due is None else wall_start - self._last_start
+        self._last_start = wall_start
+        self._last_timing = m.Timing(index=self.cycle_index, t=t, period_s=period_s, compute_s=compute,
+                                     lateness_s=lateness, overruns=self.overruns + self.missed)
+        self._publish_state(qdot)
+        self.cycle_index += 1
+        if self.outputs.tick is not None:
+            self.outputs.tick()
+
+    async def _sense_and_step(self, t: float) -> FloatArray:
+        """One cycle's I/O and decision; returns the joint rates to command."""
+        activity = self.activity
+        wants_frame = activity is not None and activity.wants_frame
+        tracks = activity.tracks if activity is not None else self.phase is Phase.IDLE
+        if self.phase in (Phase.LOST, Phase.ESTOP):
+            tracks = False
+        try:
+            sensed = await sense(self.grabber, self.arm, self.controller, wants_frame, tracks, t)
+        except ContourLost as err:
+            await self._stop_arm()
+            self._lost(str(err))
+            return self._zero
+        self._joints, self._sensed = sensed.joints, sensed
+        self._record_image(sensed)
+        if activity is None:
+            return self._zero
+        try:
+            step = activity.step(sensed)
+        except TaskError as err:
+            await self._stop_arm()
+            self._end_chain(Phase.IDLE, f"{activity.phase.value} failed: {err}", kind="fault")
+            return self._zero
+        if step.out is not None:
+            self._last_out = step.out
+        if step.done:
+            await self._finish(activity, step)
+        if step.qdot is None or self.phase not in phases.MOTION or self.activity is None:
+            return self._zero
+        return step.qdot
+
+    async def _command(self, qdot: FloatArray) -> None:
+        if self.phase is Phase.ESTOP:
+            await self._stop_arm()  # latched: the arm gets nothing but stop until reset
+            return
+        self._commanded = qdot
+        await self.arm.command_velocities(qdot)
+
+    async def _stop_arm(self) -> bool:
+        """Zero velocity to the arm, whatever state it is in; False if it could not be sent (logged)."""
+        self._commanded = self._zero
+        if self.arm.state not in (LifecycleState.CONFIGURED, LifecycleState.ACTIVE, LifecycleState.ERROR):
+            return False
+        try:
+            await self.arm.stop()
+        except DriverError as err:
+            log.error("cannot stop the arm: %s", err, extra={"fields": {"event": "fault"}})
+            return False
+        return True
+
+    # -- phases --------------------------------------------------------------------------------
+
+    def _transition(self, target: Phase, message: str, kind: str = "transition") -> None:
+        previous = self.phase
+        phases.check(previous, target)
+        self.phase = target
+        self._emit(kind, message, previous)
+
+    def _emit(self, kind: str, message: str, previous: Phase | None = None) -> None:
+        event = m.Event(robot_id=self.config.robot_id, t=self.clock.now(), kind=kind, phase=self.phase,
+                        previous=previous, message=message)
+        level = logging.WARNING if kind in ("fault", "refused", "limit") else logging.INFO
+        log.log(level, message, extra={"fields": {"event": kind, "phase": self.phase.value,
+                                                  **({"from": previous.value} if previous else {})}})
+        if self.outputs.event is not None:
+            self.outputs.event(event)
+
+    def _lost(self, why: str) -> None:
+        if self.controller is not None:
+            self.controller.unlock()
+        self.activity, self._chain, self._task = None, None, None
+        self._transition(Phase.LOST, why + "; the arm is stopped")
+
+    async def _fault(self, why: str) -> None:
+        await self._stop_arm()
+        self.activity, self._chain, self._task = None, None, None
+        if self.controller is not None:
+            self.controller.unlock()
+        if self.phase is not Phase.FAULT:
+            self._transition(Phase.FAULT, why + "; the arm is stopped", kind="fault")
+
+    def _end_chain(self, phase: Phase, message: str, kind: str = "transition") -> None:
+        self.activity, self._chain, self._task = None, None, None
+        self._transition(phase, message, kind)
+
+    def _start(self, activity: Activity, message: str) -> None:
+        self._transition(activity.phase, message)
+        self.activity = activity
+        self._last_out = None
+
+    async def _finish(self, activity: Activity, step: Step) -> None:
+        """What follows a finished activity: its result applied, then the chain's next or idle."""
+        if isinstance(activity, Teach):
+            self._taught(step.result)
+        elif isinstance(activity, Initialize):
+            contour, joints = step.result
+            self._locked_on(contour, joints)
+        elif isinstance(activity, Position):
+            if not step.converged:
+                await self._stop_arm()
+                self._end_chain(Phase.IDLE, f"positioning did not converge: {step.reason}", kind="fault")
+                return
+            assert self.controller is not None
+            goal = self._chain.goal if self._chain else "the goal"
+            error = step.out.shape_error_px if step.out else float("nan")
+            self._transition(Phase.HOLDING, f"{goal} reached: shape error {error:.3f} px")
+            self.activity = Track(self.clock.now(), self.controller, self.controller.goal, phase=Phase.HOLDING)
+            return
+        chain = self._chain
+        if chain is not None and chain.todo:
+            try:
+                nxt = chain.todo.pop(0)()
+            except (TaskError, ValueError) as err:
+                await self._stop_arm()
+                self._end_chain(Phase.IDLE, f"cannot go on towards {chain.goal}: {err}", kind="fault")
+                return
+            self._start(nxt, f"{step.reason}; now {nxt.phase.value}")
+            return
+        self._end_chain(Phase.IDLE, step.reason)
+
+    def _taught(self, contour: Contour) -> None:
+        assert self._task is not None
+        name = self._task
+        self.store.save(name, contour, self.config.robot_id)
+        plane = self.controller.estimator.estimate if self.controller and self.controller.estimator else None
+        self.controller = self._new_controller(contour)
+        self.template_name = name
+        assert self._joints is not None
+        self.controller.lock_on(contour, self._joints.position, self._joints.timestamp)
+        if plane is not None:
+            self.controller.set_plane(plane)  # the arm did not move: the plane did not either
+        self._emit("info", f"template {name!r} taught ({contour.n} control points) and saved")
+
+    def _locked_on(self, contour: Contour, joints: JointState) -> None:
+        """A new controller for the template initialized on (or the contour itself, if none was
+        given), keeping the plane estimate: finding a contour does not move the camera."""
+        name, template = self._init_template or (None, contour)
+        plane = self.controller.estimator.estimate if self.controller and self.controller.estimator else None
+        self.controller = self._new_controller(template)
+        self.template_name = name
+        if plane is not None:
+            self.controller.set_plane(plane)
+        self.controller.lock_on(contour, joints.position, joints.timestamp)
+
+    def _new_controller(self, template: Contour) -> VisualController:
+        return VisualController(template, self.kinematics, self.hand_eye, self._controller_config())
+
+    def _controller_config(self) -> ControllerConfig:
+        base = ControllerConfig(period=self.config.period)
+        tracker = TrackerConfig(n_samples=base.tracker.n_samples, inertia=base.tracker.inertia,
+                                projective=self.config.vision.tracker == "projective")
+        servo = ServoConfig(max_linear_speed=self.config.limits.max_linear_speed,
+                            max_angular_speed=self.config.limits.max_angular_speed)
+        return ControllerConfig(period=self.config.period, tracker=tracker, servo=servo, rates=base.rates,
+                                estimator=base.estimator)
+
+    # -- commands ------------------------------------------------------------------------------
+
+    def handle(self, verb: str, payload: bytes) -> m.Reply | asyncio.Future[m.Reply]:
+        """Answer one command. Never raises: a bad request is an error reply, and changes nothing."""
+        try:
+            request = m.parse_request(verb, payload)
+            return getattr(self, f"_cmd_{verb}")(request)
+        except (ValueError, KeyError, TaskError, phases.IllegalTransition) as err:
+            message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
+        except Exception as err:  # a bug must not take the loop down; say so and change nothing more
+            log.exception("command %s failed", verb)
+            message = f"internal error: {type(err).__name__}: {err}"
+        self._emit("refused", f"{verb} refused: {message}")
+        return m.Reply(ok=False, error=message)
+
+    def _cmd_status(self, _: m.Empty) -> m.Reply:
+        return m.Reply(ok=True, data=self.status())
+
+    def _cmd_templates(self, _: m.Empty) -> m.Reply:
+        return m.Reply(ok=True, data={"templates": self.store.names()})
+
+    def _cmd_config(self, request: m.ConfigGet) -> m.Reply:
+        data: Any = self.config.model_dump(mode="json")
+        if request.key:
+            for part in request.key.split("."):
+                if not isinstance(data, dict) or part not in data:
+                    raise ValueError(f"config: no key {request.key!r}")
+                data = data[part]
+        return m.Reply(ok=True, data={"key": request.key, "value": data})
+
+    def _cmd_teach(self, request: m.Teach) -> m.Reply:
+        phases.check(self.phase, Phase.TEACHING)
+        self._task = request.name
+        self._chain = _Chain(goal=f"template {request.name!r}")
+        self._start(Teach(self.clock.now(), self.config.vision.control_points, self._controller_config().tracker,
+                          self.executor), f"teaching template {request.name!r}")
+        return m.Reply(ok=True, data={"phase": self.phase.value})
+
+    def _cmd_init(self, request: m.Init) -> m.Reply:
+        phases.check(self.phase, Phase.INITIALIZING)
+        template = self.store.load(request.template) if request.template else None
+        self._queue(f"contour {'of ' + repr(request.template) if request.template else 'in view'}",
+                    [self._init_step(request.template, template)])
+        return m.Reply(ok=True, data={"phase": self.phase.value})
+
+    def _cmd_calibrate(self, _: m.Empty) -> m.Reply:
+        phases.check(self.phase, Phase.CALIBRATING)
+        self._need_lock("calibrate")
+        self._queue("plane", [self._calibrate_step])
+        return m.Reply(ok=True, data={"phase": self.phase.value})
+
+    def _cmd_track(self, _: m.Empty) -> m.Reply:
+        phases.check(self.phase, Phase.TRACKING)
+        self._need_lock("track")
+        steps = [] if self._has_plane() else [self._calibrate_step]
+        self._queue("tracking", [*steps, lambda: Track(self.clock.now(), self._ctl())])
+        return m.Reply(ok=True, data={"phase": self.phase.value})
+
+    def _cmd_move(self, request: m.Move) -> m.Reply:
+        phases.check(self.phase, Phase.MOVING)
+        caps = self.arm.capabilities
+        if request.to is not None:
+            if request.to not in caps.poses:
+                raise ValueError(f"move: no configuration named {request.to!r} (known: {', '.join(caps.poses) or 'none'})")
+            q = np.asarray(caps.poses[request.to], dtype=float)
+        else:
+            q = np.asarray(request.joints, dtype=float)
+            if q.shape != (caps.joint_count,) or not np.all(np.isfinite(q)):
+                raise ValueError(f"move: joints must be {caps.joint_count} finite numbers (rad), got {request.joints}")
+            outside = np.flatnonzero((q < caps.position_lower) | (q > caps.position_upper))
+            if len(outside):
+                raise ValueError(f"move: joints {outside.tolist()} beyond their limits")
+        if self.controller is not None:
+            self.controller.unlock()  # the view changes without vision
+            self.controller.estimator = None
+        speed = self.config.task.move_speed_fraction
+        self._queue(f"joints {request.to or 'given'}", [lambda: MoveJoints(self.clock.now(), self.arm, q,
+                                                                            speed_fraction=speed)])
+        return m.Reply(ok=True, data={"phase": self.phase.value, "target": q.tolist()})
+
+    def _cmd_position(self, request: m.Position) -> m.Reply:
+        phases.check(self.phase, Phase.POSITIONING)
+        view = request.view()
+        task = self.config.task
+        duration = request.duration or task.duration
+        settings = PositionSettings(plan=task.plan, law=task.law, duration=duration, tolerance_px=task.tolerance_px,
+                                    timeout=duration + task.settle_timeout)
+        steps: list[Callable[[], Activity]] = []
+        if view is not None:
+            near, far = task.goal_distance
+            if not near <= view.d <= far:
+                raise ValueError(f"position: goal distance {view.d} m outside [{near}, {far}] m")
+            if view.slant > task.goal_max_slant_deg:
+                raise ValueError(f"position: goal slant {view.slant} deg beyond {task.goal_max_slant_deg} deg")
+            if self.config.vision.tracker != "affine":
+                raise ValueError("position: view goals need the affine tracker (the projective one steers "
+                                 "perspective to a taught template's); teach the goal instead")
+            self._need_lock("position to a view")
+            if not self._has_plane():
+                steps.append(self._calibrate_step)
+            steps.append(lambda: self._position_to_view(view, settings))
+            goal = str(view)
+        else:
+            template = self.store.load(request.goal)
+            if self.template_name != request.goal or not self._locked():
+                steps.append(self._init_step(request.goal, template))
+            if not self._has_plane():
+                steps.append(self._calibrate_step)
+            steps.append(lambda: Position(self.clock.now(), self._ctl(), settings))
+            goal = f"template {request.goal!r}"
+        self._queue(goal, steps)
+        return m.Reply(ok=True, data={"phase": self.phase.value, "goal": goal})
+
+    def _cmd_stop(self, _: m.Empty) -> m.Reply:
+        if self.phase not in phases.WORKING:
+            return m.Reply(ok=True, data={"phase": self.phase.value, "note": "nothing to stop"})
+        self._end_chain(Phase.IDLE, f"stopped ({self.phase.value} ended by command)")
+        self._commanded = self._zero  # the next cycle commands zero
+        return m.Reply(ok=True, data={"phase": self.phase.value})
+
+    def _cmd_estop(self, _: m.Empty) -> m.Reply:
+        """Latch the emergency stop: the next cycle, within one period, sends stop to the arm."""
+        self.activity, self._chain, self._task = None, None, None
+        if self.phase is not Phase.ESTOP:
+            self._transition(Phase.ESTOP, "emergency stop: latched until reset")
+        return m.Reply(ok=True, data={"phase": self.phase.value})
+
+    def _cmd_reset(self, _: m.Empty) -> m.Reply | asyncio.Future[m.Reply]:
+        if self.phase is Phase.FAULT:
+            waiter: asyncio.Future[m.Reply] = asyncio.get_running_loop().create_future()
+            self._reset_waiters.append(waiter)
+            return waiter
+        if self.phase not in (Phase.LOST, Phase.ESTOP):
+            return m.Reply(ok=True, data={"phase": self.phase.value, "note": "nothing to reset"})
+        self._transition(Phase.IDLE, f"reset from {self.phase.value}")
+        return m.Reply(ok=True, data={"phase": self.phase.value, "locked": self._locked()})
+
+    async def _recover(self) -> None:
+        """Reconfigure the drivers that failed and go back to idle; answer every waiting reset."""
+        try:
+            for driver in (self.grabber, self.arm):
+                if driver.state is LifecycleState.ERROR:
+                    await driver.configure()
+                if driver.state is LifecycleState.CONFIGURED:
+                    await driver.activate()
+            await self.arm.stop()
+        except DriverError as err:
+            reply = m.Reply(ok=False, error=f"reset: the drivers do not recover: {err}")
+            self._emit("refused", reply.error or "")
+        else:
+            self._transition(Phase.IDLE, "reset from fault: drivers reconfigured")
+            reply = m.Reply(ok=True, data={"phase": self.phase.value})
+        for waiter in self._reset_waiters:
+            if not waiter.done():
+                waiter.set_result(reply)
+        self._reset_waiters.clear()
+
+    # -- helpers of the commands ---------------------------------------------------------------
+
+    def _init_step(self, name: str | None, template: Contour | None) -> Callable[[], Activity]:
+        def make() -> Activity:
+            self._init_template = (name, template) if template is not None else None
+            n = template.n if template is not None else self.config.vision.control_points
+            return Initialize(self.clock.now(), self.executor, template, n)
+        return make
+
+    def _calibrate_step(self) -> Activity:
+        return Calibrate(self.clock.now(), self._ctl(), self.config.task.d_guess, self.config.task.calibration_speed)
+
+    def _position_to_view(self, view: Any, settings: PositionSettings) -> Activity:
+        ctl = self._ctl()
+        assert ctl.estimator is not None
+        caps = self.grabber.capabilities
+        predicted = template_for_view(ctl.tracker.contour, ctl.estimator.estimate, view, ctl.config.servo.f_guess,
+                                      np.array([caps.width / 2.0, caps.height / 2.0]))
+        goal = affine_goal(ctl.tracker.contour, predicted)
+        inside = np.all((goal.control_points > 0) & (goal.control_points < [caps.width, caps.height]))
+        if not inside:
+            raise ValueError(f"the object would leave the image at {view}")
+        return Position(self.clock.now(), ctl, settings, goal=goal)
+
+    def _queue(self, goal: str, steps: list[Callable[[], Activity]]) -> None:
+        """Start the first step now (its transition is checked first) and keep the rest for later."""
+        first = steps[0]()
+        phases.check(self.phase, first.phase)
+        self._chain = _Chain(goal=goal, todo=steps[1:])
+        self._start(first, f"{first.phase.value} towards {goal}")
+
+    def _ctl(self) -> VisualController:
+        if self.controller is None or not self.controller.locked:
+            raise TaskError("no contour is tracked")
+        return self.controller
+
+    def _locked(self) -> bool:
+        return self.controller is not None and self.controller.locked
+
+    def _need_lock(self, verb: str) -> None:
+        if not self._locked():
+            raise ValueError(f"{verb}: no contour is tracked; init or teach first")
+
+    def _has_plane(self) -> bool:
+        return self.controller is not None and self.controller.estimator is not None
+
+    # -- reload --------------------------------------------------------------------------------
+
+    def reload(self, new: DaemonConfig) -> list[str]:
+        """Apply the live-changeable sections of ``new``; return what changed (and what needs a restart)."""
+        old = self.config.model_dump()
+        fresh = new.model_dump()
+        changed = [k for k in fresh if fresh[k] != old[k]]
+        applied = [k for k in changed if k in RELOADABLE]
+        ignored = [k for k in changed if k not in RELOADABLE]
+        self.config = self.config.model_copy(update={k: getattr(new, k) for k in applied})
+        if "log_level" in applied:
+            logging.getLogger().setLevel(self.config.log_level.upper())
+        if self.controller is not None and "limits" in applied:
+            self.controller.servo.config = self._controller_config().servo
+        notes = [f"applied: {', '.join(applied) or 'nothing'}"]
+        if ignored:
+            notes.append(f"need a restart, unchanged: {', '.join(ignored)}")
+        self._emit("reload", "configuration reloaded; " + "; ".join(notes))
+        return notes
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def _record_image(self, sensed: Sensed) -> None:
+        if self.outputs.image is not None and sensed.frame is not None:
+            contour = sensed.track.contour.points(80) if sensed.track is not None else None
+            self.outputs.image(sensed.frame.timestamp, sensed.frame.image, contour)
+
+    def snapshot(self, qdot: FloatArray) -> m.State:
+        timing = self._last_timing or m.Timing(index=0, t=self.clock.now(), period_s=0.0, compute_s=0.0,
+                                               lateness_s=0.0, overruns=0)
+        joints = self._joints
+        ctl = self.controller
+        track = self._sensed.track if self._sensed is not None else None
+        out = self._last_out if self.phase in phases.MOTION else None
+        plane = ctl.estimator.estimate if ctl is not None and ctl.estimator is not None else None
+        return m.State(
+            robot_id=self.config.robot_id,
+            phase=self.phase,
+            task=self._chain.goal if self._chain else self._task,
+            timing=timing,
+            control_points=[tuple(p) for p in track.contour.control_points.tolist()] if track else None,
+            centroid=tuple(track.contour.centroid().tolist()) if track else None,
+            invariants_measured=_finite4(out.invariants_measured) if out else None,
+            invariants_planned=_finite4(out.invariants_planned) if out else None,
+            twist=tuple(float(v) for v in np.r_[out.V, out.W]) if out else None,
+            joint_positions=joints.position.tolist() if joints else [],
+            joint_velocities=joints.velocity.tolist() if joints else [],
+            commanded_velocities=np.asarray(qdot, dtype=float).tolist(),
+            plane=m.Plane(p=plane.p, q=plane.q, d=plane.d) if plane else None,
+            quality=float(track.quality) if track else None,
+            shape_error_px=out.shape_error_px if out else None,
+            progress=self.activity.progress if isinstance(self.activity, Position) else None,
+        )
+
+    def _publish_state(self, qdot: FloatArray) -> None:
+        if self.outputs.state is not None:
+            self.outputs.state(self.snapshot(qdot))
+
+    def status(self) -> dict[str, Any]:
+        state = self.snapshot(self._commanded)
+        return {"state": state.model_dump(mode="json"), "template": self.template_name, "locked": self._locked(),
+                "templates": self.store.names(), "backends": {"frame_grabber": self.config.frame_grabber.backend,
+                                                              "arm": self.config.arm.backend},
+                "poses": sorted(self.arm.capabilities.poses), "overruns": self.overruns, "missed": self.missed}
+
+
+def _finite4(v: FloatArray) -> tuple[float, float, float, float] | None:
+    values = [float(x) for x in np.asarray(v, dtype=float)[:4]]
+    return None if not all(math.isfinite(x) for x in values) else (values[0], values[1], values[2], values[3])

@@ -1,0 +1,229 @@
+"""The daemon's core in process: its loop, phases and verbs on the real PyBullet world, without zenoh.
+
+The service runs on the world's clock free-running (``speed = 0``), so a positioning task takes a
+few wall seconds; every judgement of a pose uses the world's ground truth, never the image.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+import numpy as np
+
+from daemon.activities import Inline
+from daemon.contourd import arm_model, make_clock, make_drivers
+from daemon.service import Outputs, Service
+from daemon.templates import TemplateStore
+from drivers.errors import DriverConnectionError
+from protocol.config import load
+from protocol.frames import inv_transform
+from protocol.messages import Event, Phase, State
+from protocol.views import ViewSpec
+from sim.spec import pose_errors
+
+GOAL = "d=0.5,slant=15,tilt=0,roll=0"
+START = "d=0.58,slant=30,tilt=40,roll=12"
+
+
+class Rig:
+    def __init__(self, service: Service) -> None:
+        self.service = service
+        self.states: list[State] = []
+        self.events: list[Event] = []
+
+    def send(self, verb: str, body: dict | bytes | None = None) -> dict:
+        payload = body if isinstance(body, bytes) else json.dumps(body or {}).encode()
+        reply = self.service.handle(verb, payload)
+        assert not isinstance(reply, asyncio.Future), "this verb answers at once"
+        return reply.model_dump()
+
+    async def until(self, condition: Callable[[], bool], cycles: int = 2000) -> None:
+        start = self.service.cycle_index
+        while not condition():
+            assert self.service.cycle_index - start < cycles, f"not within {cycles} cycles; phase {self.service.phase}"
+            await asyncio.sleep(0)
+
+    async def cycles(self, n: int) -> None:
+        await self.until(lambda: False, n) if False else None
+        start = self.service.cycle_index
+        while self.service.cycle_index - start < n:
+            await asyncio.sleep(0)
+
+    def view_error(self, spec: str) -> dict[str, float]:
+        world = self.service.grabber.world  # type: ignore[attr-defined]
+        oTc = inv_transform(world.object_pose()) @ world.camera_pose()
+        return pose_errors(oTc, ViewSpec.parse(spec).oTc())
+
+
+@asynccontextmanager
+async def running(tmp_path: Path, views: list[str] | None = None, **overrides: object) -> AsyncIterator[Rig]:
+    config = load(None, data_dir=tmp_path, sim={"views": views or [GOAL, START], "speed": 0}, **overrides)
+    clock = make_clock(config)
+    grabber, arm = make_drivers(config, clock)
+    try:
+        for driver in (grabber, arm):
+            await driver.configure()
+            await driver.activate()
+        kinematics, hand_eye = arm_model(config, arm)
+        outputs = Outputs()
+        service = Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(tmp_path), Inline(), outputs)
+        rig = Rig(service)
+        outputs.state, outputs.event = rig.states.append, rig.events.append
+        task = asyncio.create_task(service.run())
+        try:
+            yield rig
+        finally:
+            service.shutdown()
+            await asyncio.wait_for(task, 5.0)
+    finally:
+        await arm.aclose()
+        await grabber.aclose()
+
+
+def test_teach_move_position_reaches_the_taught_view(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            assert rig.send("teach", {"name": "goal"})["ok"]
+            await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
+            assert rig.send("move", {"to": "view1"})["ok"]
+            await rig.until(lambda: rig.service.phase is Phase.IDLE)
+            assert rig.view_error(GOAL)["orientation_deg"] > 10.0
+            reply = rig.send("position", {"goal": "goal", "duration": 10})
+            assert reply["ok"], reply
+            await rig.until(lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
+            await rig.cycles(20)
+            error = rig.view_error(GOAL)
+            print("daemon positioning error", error)
+            assert error["orientation_deg"] < 1.0 and error["distance_mm"] < 1.0
+            phases = [e.phase for e in rig.events if e.kind == "transition"]
+            assert phases == [Phase.TEACHING, Phase.IDLE, Phase.MOVING, Phase.IDLE, Phase.INITIALIZING,
+                              Phase.CALIBRATING, Phase.POSITIONING, Phase.HOLDING]
+            last = rig.states[-1]
+            assert last.phase is Phase.HOLDING and last.plane is not None and last.control_points is not None
+            assert [s.timing.index for s in rig.states] == list(range(len(rig.states)))
+
+    asyncio.run(scenario())
+    assert TemplateStore(tmp_path).names() == ["goal"]  # on disk, for the next start
+
+
+def test_a_view_spec_goal_is_reached_through_the_plane_estimate(tmp_path: Path) -> None:
+    """No template of the goal exists: the daemon predicts it from p, q, d and its focal guess.
+
+    The guess is 500 px; the world's camera has 309 px (45 degrees over 256 px). Bound: the paper's
+    own result, 5 degrees, and 4 percent of the distance."""
+    goal = "d=0.5,slant=10,tilt=0,roll=0"
+
+    async def scenario() -> None:
+        async with running(tmp_path, views=[START, goal]) as rig:
+            assert rig.send("init")["ok"]
+            await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.controller is not None)
+            assert rig.send("position", {"goal": goal, "duration": 10})["ok"]
+            await rig.until(lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
+            error = rig.view_error(goal)
+            print("view-spec goal error", error)
+            assert error["orientation_deg"] < 5.0 and error["distance_mm"] < 0.04 * 500
+
+    asyncio.run(scenario())
+
+
+def test_losing_the_contour_stops_the_arm_in_the_same_cycle(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            rig.send("teach", {"name": "goal"})
+            await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
+            assert rig.send("track")["ok"]
+            await rig.until(lambda: rig.service.phase is Phase.TRACKING)
+            await rig.cycles(5)
+            world = rig.service.grabber.world  # type: ignore[attr-defined]
+            wTo = world.object_pose()
+            wTo[:3, 3] += [0.0, 0.0, -5.0]  # the object drops out of view
+            world.set_object_pose(wTo)
+            await rig.until(lambda: rig.service.phase is Phase.LOST, cycles=20)
+            lost_at = next(s.timing.index for s in rig.states if s.phase is Phase.LOST)
+            assert rig.states[lost_at].commanded_velocities == [0.0] * 6
+            await rig.cycles(3)
+            assert all(v == 0.0 for s in rig.states[lost_at:] for v in s.commanded_velocities)
+            refused = rig.send("track")
+            assert not refused["ok"] and "reset first" in refused["error"]
+            assert rig.send("reset")["ok"] and rig.service.phase is Phase.IDLE
+            assert not rig.service.controller.locked  # a fresh init is needed
+
+    asyncio.run(scenario())
+
+
+def test_a_driver_fault_stops_the_arm_and_reset_recovers(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            arm = rig.service.arm
+            real = arm._read_state
+
+            async def broken() -> None:
+                raise DriverConnectionError("link cut")
+
+            arm._read_state = broken  # the device stops answering
+            await rig.until(lambda: rig.service.phase is Phase.FAULT, cycles=5)
+            fault = next(e for e in rig.events if e.kind == "fault")
+            assert "link cut" in fault.message and "arm is stopped" in fault.message
+            assert not rig.send("teach", {"name": "x"})["ok"]
+            arm._read_state = real  # the fault is gone
+            reply = rig.service.handle("reset", b"")
+            assert isinstance(reply, asyncio.Future)
+            answer = await asyncio.wait_for(reply, 5.0)
+            assert answer.ok and rig.service.phase is Phase.IDLE
+
+    asyncio.run(scenario())
+
+
+def test_estop_latches_until_reset(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            assert rig.send("move", {"to": "view1"})["ok"]
+            await rig.cycles(5)
+            assert rig.send("estop")["ok"] and rig.service.phase is Phase.ESTOP
+            await rig.cycles(10)
+            velocity = np.abs(rig.service.arm.world.joint_velocities()).max()  # type: ignore[attr-defined]
+            assert velocity < 1e-3
+            for verb, body in (("move", {"to": "view0"}), ("teach", {"name": "a"}), ("position", {"goal": GOAL})):
+                reply = rig.send(verb, body)
+                assert not reply["ok"] and "latched" in reply["error"], reply
+            assert rig.send("reset")["ok"] and rig.service.phase is Phase.IDLE
+
+    asyncio.run(scenario())
+
+
+BAD_REQUESTS = [
+    ("teach", b"{not json", "Invalid JSON"),
+    ("teach", b'{"name": 7}', "name: Input should be a valid string"),
+    ("teach", b'{"name": "../../etc/passwd"}', "name: String should match pattern"),
+    ("teach", b'{"name": "a", "force": true}', "force: Extra inputs are not permitted"),
+    ("fly", b"{}", "unknown verb 'fly'"),
+    ("position", b'{"goal": "d=5,slant=10"}', "goal distance 5.0 m outside"),
+    ("position", b'{"goal": "d=0.5,slant=75"}', "goal slant 75.0 deg beyond"),
+    ("position", b'{"goal": "d=0.5,slant=95"}', "slant must be within [0, 90)"),
+    ("position", b'{"goal": "nosuch"}', "no template named 'nosuch'"),
+    ("position", b'{"goal": "d=0.5,slant=10", "duration": -1}', "duration: Input should be greater than 0.5"),
+    ("move", b'{"to": "view1", "joints": [0,0,0,0,0,0]}', "exactly one of"),
+    ("move", b'{"joints": [0, 0, 0]}', "6 finite numbers"),
+    ("move", b'{"joints": [9, 0, 0, 0, 0, 0]}', "beyond their limits"),
+    ("calibrate", b"", "no contour is tracked"),
+    ("config", b'{"key": "task.nope"}', "no key 'task.nope'"),
+]
+
+
+def test_bad_requests_get_an_error_and_change_nothing(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            await rig.cycles(2)
+            for verb, payload, says in BAD_REQUESTS:
+                reply = rig.send(verb, payload)
+                assert not reply["ok"] and says in reply["error"], (verb, payload, reply["error"])
+                assert rig.service.phase is Phase.IDLE and rig.service.activity is None
+                assert rig.events[-1].kind == "refused" and says in rig.events[-1].message
+            await rig.cycles(2)
+            assert rig.service.phase is Phase.IDLE
+
+    asyncio.run(scenario())

@@ -1,0 +1,117 @@
+"""``contourd`` as a subprocess for tests: free loopback ports, readiness through systemd's notify
+protocol (the test is the service manager), and ``contourctl`` as the only way in."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class NotifyListener:
+    """A datagram socket standing in for systemd's ``$NOTIFY_SOCKET``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.messages: list[tuple[float, str]] = []
+
+    def wait_for(self, line: str, timeout: float) -> float:
+        """Receive until a datagram has ``line``; return when it arrived (monotonic s)."""
+        deadline = time.monotonic() + timeout
+        for t, message in self.messages:
+            if line in message.splitlines():
+                return t
+        while time.monotonic() < deadline:
+            self.sock.settimeout(max(0.01, deadline - time.monotonic()))
+            try:
+                data = self.sock.recv(4096).decode()
+            except TimeoutError:
+                break
+            t = time.monotonic()
+            self.messages.append((t, data))
+            if line in data.splitlines():
+                return t
+        raise AssertionError(f"no {line!r} from the daemon within {timeout} s; got {[m for _, m in self.messages]}")
+
+    def close(self) -> None:
+        self.sock.close()
+        self.path.unlink(missing_ok=True)
+
+
+class Daemon:
+    def __init__(self, proc: subprocess.Popen[str], port: int, robot: str, notify: NotifyListener) -> None:
+        self.proc, self.port, self.robot, self.notify = proc, port, robot, notify
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+
+    def ctl(self, *args: str, timeout: float = 120.0, connect: str | None = None) -> subprocess.CompletedProcess[str]:
+        return contourctl("--connect", connect or self.endpoint, "--robot", self.robot, *args, timeout=timeout)
+
+    def ctl_json(self, *args: str, connect: str | None = None) -> dict:
+        result = self.ctl("--json", *args, connect=connect)
+        assert result.returncode == 0, result.stderr
+        return json.loads(result.stdout)
+
+    def terminate(self, timeout: float = 5.0) -> float:
+        """SIGTERM; the seconds until the process exited."""
+        t0 = time.monotonic()
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout)
+        return time.monotonic() - t0
+
+
+def contourctl(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(BIN / "contourctl"), *args], capture_output=True, text=True, timeout=timeout)
+
+
+@contextmanager
+def contourd(tmp_path: Path, *args: str, robot: str = "r1", speed: float = 1.0, port: int | None = None,
+             env: dict[str, str] | None = None, watchdog_usec: int | None = None) -> Iterator[Daemon]:
+    """A ``contourd --sim`` on a free loopback port, ready (READY=1) when yielded; stopped after."""
+    port = port or free_port()
+    notify = NotifyListener(tmp_path / f"notify-{robot}.sock")
+    environ = dict(os.environ, NOTIFY_SOCKET=str(notify.path), CONTOUR_SIM__SPEED=str(speed), **(env or {}))
+    if watchdog_usec is not None:
+        environ["WATCHDOG_USEC"] = str(watchdog_usec)
+    log = open(tmp_path / f"contourd-{robot}.log", "w")
+    listen = ["--listen", f"tcp/127.0.0.1:{port}"]
+    if "--connect" in args:  # a fleet's daemon reaches the others through the router only
+        listen, environ["CONTOUR_ZENOH__LISTEN"] = [], "[]"
+    proc = subprocess.Popen([str(BIN / "contourd"), "--sim", "--robot-id", robot, "--data-dir", str(tmp_path / robot),
+                             *listen, *args], stdout=log, stderr=subprocess.STDOUT, text=True, env=environ)
+    daemon = Daemon(proc, port, robot, notify)
+    try:
+        try:
+            notify.wait_for("READY=1", timeout=90.0)
+        except AssertionError:
+            proc.kill()
+            proc.wait()
+            log.close()
+            raise AssertionError("contourd did not become ready:\n" + (tmp_path / f"contourd-{robot}.log").read_text())
+        yield daemon
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        log.close()
+        notify.close()

@@ -69,8 +69,9 @@ def request(s: zenoh.Session, robot: str, verb: str, body: dict[str, Any] | byte
         raw = reply.err.payload.to_bytes()
         try:
             answer = m.Reply.model_validate_json(raw)
-        except ValueError:
-            raise Refused(raw.decode(errors="replace")) from None
+        except ValueError:  # not the daemon's answer: zenoh's own (a query that timed out)
+            raise Unreachable(f"robot {robot!r} did not answer {verb!r}: zenoh says "
+                              f"{raw.decode(errors='replace')!r}") from None
         raise Refused(answer.error or "refused")
     raise Unreachable(f"no reply from robot {robot!r} to {verb!r} within {timeout:g} s (is contourd running, "
                       "and is this the right --connect and --robot?)")

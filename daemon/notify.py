@@ -27,22 +27,27 @@ class Notifier:
         self._socket: socket.socket | None = None
         if self._address:
             self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._socket.setblocking(False)  # the control loop sends: a full socket must not stall it
         usec = env.get("WATCHDOG_USEC", "")
         pid = env.get("WATCHDOG_PID", "")
         watched = usec.isdigit() and int(usec) > 0 and (not pid or pid == str(os.getpid()))
         self.watchdog_interval = int(usec) / 2e6 if watched else None
         self._last_ping = float("-inf")
+        self.dropped = 0
 
     @property
     def enabled(self) -> bool:
         return self._socket is not None
 
     def send(self, *lines: str) -> None:
-        """One datagram of ``lines``; a failure is logged, never raised (systemd may be restarting)."""
+        """One datagram of ``lines``; a failure is logged, never raised (systemd may be restarting),
+        and a full socket drops the datagram rather than blocking."""
         if self._socket is None:
             return
         try:
             self._socket.sendto("\n".join(lines).encode(), self._address)
+        except BlockingIOError:
+            self.dropped += 1
         except OSError as err:
             log.warning("notify: cannot reach %s: %s", self._address.replace("\0", "@"), err)
 

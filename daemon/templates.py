@@ -56,7 +56,10 @@ class TemplateStore:
             raise KeyError(f"no template named {name!r} (taught: {', '.join(self.names()) or 'none'})") from None
         except (OSError, json.JSONDecodeError) as err:
             raise ValueError(f"template {name!r} at {path} is unreadable: {err}") from None
-        points = np.asarray(record.get("control_points"), dtype=float)
+        try:
+            points = np.asarray(record.get("control_points"), dtype=float)
+        except (TypeError, ValueError):
+            points = np.empty(0)
         if points.ndim != 2 or points.shape[1] != 2 or not np.all(np.isfinite(points)):
             raise ValueError(f"template {name!r} at {path} has no valid control points")
         return Contour(points)

@@ -28,8 +28,8 @@ ROOT = "contour"
 RobotId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 """A robot id is one key chunk: no ``/``, no wildcards, nothing zenoh would read as syntax."""
 
-TemplateName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$", strict=True)]
-"""Template names become file names in the data directory: no path separators, no leading dot tricks."""
+TemplateName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", strict=True)]
+"""Template names become file names in the data directory: no path separators, no leading dot."""
 
 
 def state_key(robot_id: str) -> str:

@@ -5,6 +5,7 @@ protocol is a socket the test listens on."""
 from __future__ import annotations
 
 import json
+import signal
 import statistics
 import subprocess
 import threading
@@ -14,6 +15,7 @@ from pathlib import Path
 import zenoh
 
 from protocol import messages as m
+from tests.daemon.test_recording import read
 from tests.daemonproc import BIN, contourctl, contourd, free_port
 
 
@@ -112,10 +114,13 @@ def test_bad_requests_get_error_replies_while_the_cycle_rate_holds(tmp_path: Pat
 
 
 def test_sigterm_during_motion_stops_the_arm_and_exits_within_a_second(tmp_path: Path) -> None:
-    with contourd(tmp_path, speed=1, watchdog_usec=400_000) as daemon:
+    """Also records the run: the MCAP file is complete after the signal."""
+    recording = tmp_path / "run.mcap"
+    with contourd(tmp_path, "--record", str(recording), speed=1, watchdog_usec=400_000) as daemon:
         session = client(daemon.endpoint)
         log = StateLog(session, daemon.robot)
         try:
+            assert daemon.ctl("teach", "here", "--wait").returncode == 0
             assert daemon.ctl("move", "view1").returncode == 0
             log.wait(lambda s: s.states and s.states[-1]["phase"] == "moving"
                      and max(map(abs, s.states[-1]["commanded_velocities"])) > 0.05)
@@ -133,6 +138,34 @@ def test_sigterm_during_motion_stops_the_arm_and_exits_within_a_second(tmp_path:
     gaps = [b - a for a, b in zip(watchdog, watchdog[1:])]
     assert gaps and max(gaps) < 0.4  # half the watchdog period, from the loop itself
     assert any(msg.startswith("STATUS=") or "\nSTATUS=" in msg for _, msg in daemon.notify.messages)
+    topics = read(recording)
+    assert len(topics["/contour/state"]) > 10 and len(topics["/contour/camera"]) >= 16  # the frames taught on
+    assert [e["phase"] for _, e in topics["/contour/event"] if e["kind"] == "transition"][:3] == \
+        ["teaching", "idle", "moving"]
+
+
+def test_sighup_applies_what_can_change_live_and_says_what_needs_a_restart(tmp_path: Path) -> None:
+    path = tmp_path / "contourd.toml"
+    path.write_text("[task]\nduration = 20\n")
+    with contourd(tmp_path, "--config", str(path), speed=1) as daemon:
+        session = client(daemon.endpoint)
+        log = StateLog(session, daemon.robot)
+        try:
+            path.write_text("rate_hz = 20\n[task]\nduration = 12\n")
+            daemon.proc.send_signal(signal.SIGHUP)
+            log.wait(lambda s: any(e["kind"] == "reload" for e in s.events), 5.0)
+            message = next(e["message"] for e in log.events if e["kind"] == "reload")
+            assert "applied: task" in message and "need a restart, unchanged: rate_hz" in message
+            assert daemon.ctl_json("config", "get", "task.duration")["data"]["value"] == 12.0
+            assert daemon.ctl_json("config", "get", "rate_hz")["data"]["value"] == 10.0
+            daemon.notify.wait_for("RELOADING=1", 2.0)
+            path.write_text("[task]\nduration = -5\n")
+            daemon.proc.send_signal(signal.SIGHUP)
+            time.sleep(0.5)
+            assert daemon.ctl_json("config", "get", "task.duration")["data"]["value"] == 12.0  # refused: unchanged
+        finally:
+            log.close()
+            session.close()
 
 
 def test_a_refused_configuration_names_the_field_and_the_daemon_does_not_start(tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,12 +28,14 @@ from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
 from sim.backend import SimRig
 from sim.spec import ViewSpec, pose_errors
+from sim.vme.rig import VmeBoards, VmeSettings
 from sim.world import World, WorldConfig
 
 FloatArray = NDArray[np.float64]
 
-BACKENDS = ("pybullet",)
-"""Backends a scenario can build around its world today; more arrive with the VME and CAN issues."""
+BACKENDS = ("pybullet", "vme")
+"""Backends a scenario can build around its world: ``vme`` puts the emulated boards on virtual serial
+lines (:mod:`sim.vme.rig`) between the world and the host drivers; the CAN issue adds more."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,6 +51,7 @@ class Scenario:
     seed: int = 0
     n_control: int = 20
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    vme: VmeSettings = VmeSettings()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -118,8 +121,17 @@ async def _staged(
         sim.world.place_object_for(oTc_views)
         sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path
         setup_s = time.perf_counter() - wall0
-        await sim.start()
-        yield sim, Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock), setup_s
+        if "vme" not in (scenario.frame_grabber, scenario.arm):
+            await sim.start()
+            yield sim, Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock), setup_s
+            return
+        async with VmeBoards(sim, replace(scenario.vme, control_points=scenario.n_control)) as boards:
+            grabber = boards.grabber if scenario.frame_grabber == "vme" else sim.grabber
+            arm = boards.arm if scenario.arm == "vme" else sim.arm
+            for driver in (grabber, arm):
+                await driver.configure()
+                await driver.activate()
+            yield sim, Rig(grabber=grabber, arm=arm, clock=sim.clock), setup_s
 
 
 async def run_position(scenario: PositionScenario) -> dict:

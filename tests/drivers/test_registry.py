@@ -96,11 +96,13 @@ def test_builtin_backend_is_found_by_name() -> None:
     assert registry.available()["pybullet"] == ("frame_grabber", "arm")
 
 
-def test_our_own_distribution_registers_the_pybullet_entry_points() -> None:
+def test_our_own_distribution_registers_every_built_in_backend_as_an_entry_point() -> None:
     ours = {ep.name: ep for ep in entry_points(group=registry.ENTRY_POINT_GROUP) if ep.dist.name == "contourservo"}
-    assert set(ours) == {"pybullet.frame_grabber", "pybullet.arm"}
-    assert ours["pybullet.arm"].load() is registry.get_arm_class("pybullet")
-    assert ours["pybullet.frame_grabber"].load() is registry.get_frame_grabber_class("pybullet")
+    builtin = {f"{name}.{role}" for name, roles in registry.BUILTIN_BACKENDS.items() for role in roles}
+    assert set(ours) == builtin and {"pybullet.arm", "vme.frame_grabber"} <= builtin
+    for name in registry.BUILTIN_BACKENDS:
+        assert ours[f"{name}.arm"].load() is registry.get_arm_class(name)
+        assert ours[f"{name}.frame_grabber"].load() is registry.get_frame_grabber_class(name)
 
 
 def test_unknown_names_and_missing_roles_are_lookup_errors(third_party: Path) -> None:

@@ -88,9 +88,11 @@ class _Line:
         self.byte_time = (1 + 8 + (parity != "N") + stop_bits) / baud
         self.stats = LinkStats()
         self.reports: list[vme.Packet] = []  # unsolicited frames (seq 0) not yet handled
+        self.tap: Callable[[bytes], None] | None = None  # sees every frame accepted (audits, tests)
         self._serial: Any = None
         self._deframer = vme.Deframer()
         self._seq = 0
+        self.queued = 0.0
         self._inline = isinstance(clock, VirtualClock)
 
     def open(self) -> None:
@@ -115,10 +117,14 @@ class _Line:
         return nbytes * self.byte_time
 
     def send(self, message: vme.Message) -> int:
-        """Write one frame (returns at once: the port buffers it); returns its ``seq`` (1..255)."""
+        """Write one frame (returns at once: the port buffers it); returns its ``seq`` (1..255).
+
+        ``queued`` is then the time the bytes still waiting in the port's buffer before it need."""
         self._seq = self._seq % 255 + 1
         frame = vme.encode_frame(message, self._seq)
-        self._port().write(frame)
+        port = self._port()
+        self.queued = self.wire_time(port.out_waiting)
+        port.write(frame)
         self.stats.bytes_out += len(frame)
         return self._seq
 
@@ -152,6 +158,8 @@ class _Line:
                     log.debug("%s: rejected a frame: %s", self.port, err)
                     continue
                 self.stats.frames_in += 1
+                if self.tap is not None:
+                    self.tap(chunk + vme.DELIMITER)
                 if packet.seq == 0:
                     self.reports.append(packet)
                     continue
@@ -173,7 +181,7 @@ class _Line:
         request_time = self.wire_time(len(vme.encode_frame(message, 1)))
         while True:
             seq = self.send(message)
-            attempt = self.clock.now() + request_time + self.wire_time(reply_bytes) + self.reply_margin
+            attempt = self.clock.now() + self.queued + request_time + self.wire_time(reply_bytes) + self.reply_margin
             while (got := await self.receive(min(attempt, until))) is not None:
                 packet = got[0]
                 if packet.seq != seq:
@@ -301,7 +309,7 @@ class VmeFrameGrabber(FrameGrabber):
         exchange = line.wire_time(len(vme.encode_frame(request, 1)) + sum(sizes)) + line.reply_margin
         while True:
             seq = line.send(request)
-            t_sent = clock.now()
+            t_sent = clock.now() + line.queued
             first_due = t_sent + line.wire_time(len(vme.encode_frame(request, 1)) + sizes[0]) + line.reply_margin
             exposure = None
             received = 0
@@ -349,7 +357,7 @@ class VmeFrameGrabber(FrameGrabber):
             while first + count in missing:
                 count += 1
             seq = self.line.send(vme.RawRequest(expose, first, count))
-            attempt = (self.clock.now() + self.line.wire_time(count * row_bytes + vme.frame_size(4) + 11)
+            attempt = (self.clock.now() + self.line.queued + self.line.wire_time(count * row_bytes + vme.frame_size(4) + 11)
                        + self.line.reply_margin)
             while (got := await self.line.receive(min(attempt, until))) is not None:
                 packet, size, t = got

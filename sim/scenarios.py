@@ -12,7 +12,7 @@ searches, no simulated time).
 from __future__ import annotations
 
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field, replace
 
@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.controller import ControllerConfig, CycleOutput, VisualController
-from daemon.tasks import PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
+from daemon.tasks import CycleHook, PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
 from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
 from sim.backend import SimRig
@@ -134,10 +134,15 @@ async def _staged(
             yield sim, Rig(grabber=grabber, arm=arm, clock=sim.clock), setup_s
 
 
-async def run_position(scenario: PositionScenario) -> dict:
-    """Run the positioning sequence and report ground-truth errors (see module docstring)."""
+async def run_position(scenario: PositionScenario, watch: Callable[[Rig], CycleHook] | None = None) -> dict:
+    """Run the positioning sequence and report ground-truth errors (see module docstring).
+
+    ``watch``, given the staged rig, returns a hook called after every positioning cycle (the
+    bandwidth scenario measures the links with it).
+    """
     oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
     async with _staged(scenario, [oTc_start, oTc_goal], at=1) as (sim, rig, setup_s):
+        hook = watch(rig) if watch is not None else None
         wall0 = time.perf_counter()
         world, config = sim.world, sim.world.config
         q_start = world.placement_joints[0]
@@ -151,8 +156,12 @@ async def run_position(scenario: PositionScenario) -> dict:
 
         trace = Trace(template=template, first_image=world.render(), first_contour=controller.tracker.contour)
         d_start = float(np.linalg.norm(_oTc(world)[:3, 3]))
-        report = await position(rig, controller, scenario.settings,
-                                on_cycle=lambda out: trace.record(out, _oTc(world), oTc_taught))
+        def on_cycle(out: CycleOutput) -> None:
+            trace.record(out, _oTc(world), oTc_taught)
+            if hook is not None:
+                hook(out)
+
+        report = await position(rig, controller, scenario.settings, on_cycle=on_cycle)
         oTc_final = _oTc(world)
         trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
         virtual_s = sim.clock.now() - virtual0

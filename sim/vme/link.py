@@ -97,9 +97,10 @@ class Direction:
         self.config = config
         self.faults = Faults(config, rng)
         self.cut = False
-        self.busy_until = -math.inf
+        self.busy_until = 0.0  # virtual time starts at 0 or later
         self.bytes_sent = 0
         self.transfers: list[tuple[float, float]] = []  # (start, end) on the wire of each write
+        self.sent: set[bytes] = set()  # every write as sent, to audit what a receiver accepted
         self._flight: deque[list] = deque()  # [arrivals, data, position, zero indices]
 
     def send(self, data: bytes, t: float) -> float:
@@ -110,6 +111,7 @@ class Direction:
         self.busy_until = end
         self.bytes_sent += len(data)
         self.transfers.append((start, end))
+        self.sent.add(bytes(data))
         if self.cut or not data:
             return end
         index, values = self.faults.apply(data)
@@ -153,6 +155,7 @@ class VirtualLine:
         self.down = Direction(config, rng)  # host to board
         self.up = Direction(config, rng)  # board to host
         self._deframer = Deframer()
+        self.corrupt_accepted = 0  # frames the board decoded that differ from every frame sent
         self._unhook: Callable[[], None] | None = clock.on_advance(lambda _dt: self.service())
 
     def cut(self, cut: bool = True) -> None:
@@ -164,7 +167,11 @@ class VirtualLine:
         now = self.clock.now()
         while (t := self.down.next_delimiter()) <= now:
             for chunk in self._deframer.feed(self.down.take(t)):
-                for frame in self.firmware.receive(chunk, t):
+                good = self.firmware.rx_frames
+                replies = self.firmware.receive(chunk, t)
+                if self.firmware.rx_frames > good and chunk + b"\x00" not in self.down.sent:
+                    self.corrupt_accepted += 1
+                for frame in replies:
                     self.up.send(frame, t)
         self._deframer.feed(self.down.take(now))
         for frame in self.firmware.tick(now):

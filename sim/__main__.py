@@ -3,6 +3,8 @@
     python -m sim position --start d=0.7,slant=30,tilt=45,roll=10 --goal d=0.5,slant=15 [--json] [--plot DIR]
     python -m sim track --view d=0.6,slant=25 --duration 20 [--json]
     python -m sim sweep [--quick] [--json]
+    python -m sim bandwidth [--baud B] [--mode raw|onboard] [--control-points N] [--samples K] [--ber E] [--json] [--sweep]
+    python -m sim boards --object book --view d=0.5,slant=15 [--baud B] [--ready-file F]
 
 The exit status is 0 only when the task converged (for a sweep: when every run did).
 """
@@ -79,6 +81,33 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
     swp.add_argument("--json", action="store_true")
     swp.add_argument("--tracker", default="affine", choices=("affine", "projective"))
+
+    bw = sub.add_parser("bandwidth", help="positioning over the emulated 38400-baud VME lines, measured per cycle")
+    bw.add_argument("--baud", type=int, default=38400)
+    bw.add_argument("--mode", default="onboard", choices=("onboard", "raw"),
+                    help="onboard: edge search on the board; raw: time one raw frame transfer")
+    bw.add_argument("--control-points", type=int, default=20, metavar="N")
+    bw.add_argument("--samples", type=int, default=40, metavar="K", help="contour samples searched per cycle")
+    bw.add_argument("--chunk", type=int, default=20, metavar="C", help="samples per edge reply frame")
+    bw.add_argument("--ber", type=float, default=0.0, metavar="E", help="bit-error rate on both lines")
+    bw.add_argument("--latency", type=float, default=0.0, metavar="S", help="latency added to every byte (s)")
+    bw.add_argument("--start", default="d=0.58,slant=30,tilt=40,roll=12", metavar="SPEC")
+    bw.add_argument("--goal", default="d=0.5,slant=15,tilt=0,roll=0", metavar="SPEC")
+    bw.add_argument("--duration", type=float, default=20.0, metavar="T", help="planned duration (s)")
+    bw.add_argument("--seed", type=int, default=0)
+    bw.add_argument("--sweep", action="store_true", help="table over bauds and K, with a progress bar and a plot")
+    bw.add_argument("--plot", type=Path, default=None, metavar="PNG", help="where the sweep's plot goes")
+    bw.add_argument("--json", action="store_true")
+
+    boards = sub.add_parser("boards", help="both emulated boards behind pty pairs, on a world paced in real time")
+    boards.add_argument("--object", default="book", choices=TARGET_NAMES)
+    boards.add_argument("--view", type=_spec, default=ViewSpec.parse("d=0.5,slant=15"), metavar="SPEC",
+                        help="where the camera starts")
+    boards.add_argument("--baud", type=int, default=38400)
+    boards.add_argument("--ber", type=float, default=0.0, metavar="E")
+    boards.add_argument("--ready-file", type=Path, default=None, metavar="F",
+                        help="write the two pty paths here (JSON) once the boards listen")
+    boards.add_argument("--seed", type=int, default=0)
     return parser
 
 
@@ -109,6 +138,13 @@ def main(argv: list[str] | None = None) -> int:
         from sim.sweep import run_sweep
 
         return run_sweep(quick=args.quick, as_json=args.json, projective=args.tracker == "projective")
+    if args.command == "bandwidth":
+        return _bandwidth(args)
+    if args.command == "boards":
+        from sim.vme.pty import serve_boards
+
+        return serve_boards(target=args.object, view=args.view, baud=args.baud, bit_error_rate=args.ber,
+                            ready_file=args.ready_file, seed=args.seed)
     if args.command == "position":
         scenario = PositionScenario(
             start=args.start,
@@ -136,6 +172,23 @@ def main(argv: list[str] | None = None) -> int:
         from sim.plots import write_plots
 
         report["plots"] = [str(p) for p in write_plots(report, args.plot)]
+    _print(report, args.json)
+    return 0 if report["converged"] else 1
+
+
+def _bandwidth(args: argparse.Namespace) -> int:
+    from sim.bandwidth import BandwidthRun, run, sweep
+
+    base = BandwidthRun(mode=args.mode, baud=args.baud, control_points=args.control_points, samples=args.samples,
+                        chunk_samples=args.chunk, bit_error_rate=args.ber, latency=args.latency, start=args.start,
+                        goal=args.goal, duration=args.duration, seed=args.seed)
+    if args.sweep:
+        rows = sweep(base, args.plot or Path("bandwidth_sweep.png"), args.json)
+        if args.json:
+            json.dump(rows, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        return 0 if all(r["converged"] for r in rows) else 1
+    report = run(base)
     _print(report, args.json)
     return 0 if report["converged"] else 1
 

@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import asyncio
 import statistics
+import sys
 import time
 import urllib.parse
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from daemon.controller import ControllerConfig, CycleOutput
@@ -218,3 +220,52 @@ def run(run: BandwidthRun) -> dict[str, Any]:
 
 SWEEP_BAUDS = (9600, 19200, 38400, 115200, 1000000)
 SWEEP_SAMPLES = (20, 40, 80, 160)
+
+
+def sweep(base: BandwidthRun, plot: Path | None, as_json: bool) -> list[dict[str, Any]]:
+    """Onboard runs over :data:`SWEEP_BAUDS` x :data:`SWEEP_SAMPLES`, a table, and a plot."""
+    from tqdm import tqdm
+
+    pairs = [(b, k) for b in SWEEP_BAUDS for k in SWEEP_SAMPLES]
+    rows = []
+    for baud, k in tqdm(pairs, desc="bandwidth sweep", unit="run", file=sys.stderr):
+        r = run(replace(base, baud=baud, samples=k))
+        rows.append({key: r[key] for key in ("baud", "samples", "cycle_s_median", "cycle_s_max", "link_s_per_cycle",
+                                              "link_lower_bound_s", "converged", "final_error")})
+    if not as_json:
+        print(f"{'baud':>8} {'K':>4} {'cycle med':>10} {'cycle max':>10} {'link':>8} {'bound':>8} "
+              f"{'orient deg':>10} {'dist mm':>8} converged")
+        for r in rows:
+            e = r["final_error"]
+            print(f"{r['baud']:>8} {r['samples']:>4} {r['cycle_s_median']:>10.4f} {r['cycle_s_max']:>10.4f} "
+                  f"{r['link_s_per_cycle']:>8.4f} {r['link_lower_bound_s']:>8.4f} {e['orientation_deg']:>10.2f} "
+                  f"{e['distance_mm']:>8.2f} {r['converged']}")
+    if plot is not None:
+        _plot_sweep(rows, plot)
+    return rows
+
+
+def _plot_sweep(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_t, ax_e) = plt.subplots(1, 2, figsize=(10, 4))
+    for k in SWEEP_SAMPLES:
+        mine = [r for r in rows if r["samples"] == k]
+        bauds = [r["baud"] for r in mine]
+        ax_t.plot(bauds, [1e3 * r["cycle_s_max"] for r in mine], "o-", label=f"K = {k}")
+        ax_e.plot(bauds, [r["final_error"]["orientation_deg"] for r in mine], "o-", label=f"K = {k}")
+    ax_t.axhline(100.0, color="grey", ls="--", lw=1)
+    for ax, label in ((ax_t, "longest cycle (ms)"), (ax_e, "final orientation error (deg)")):
+        ax.set_xscale("log")
+        ax.set_xlabel("baud")
+        ax.set_ylabel(label)
+        ax.legend()
+    ax_t.set_yscale("log")
+    fig.suptitle("Positioning over the emulated VME lines (N = 20 control points)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -144,27 +144,26 @@ class Direction:
         return math.inf
 
 
-class VirtualLine:
-    """A board behind a line in virtual time (see the module docstring). Close it to unhook it."""
+class BoardEnd:
+    """A board at the far end of a line: both directions, and the board served with each frame at
+    the time its delimiter arrived. The transport (virtual or pty) calls :meth:`serve`."""
 
-    def __init__(self, clock: VirtualClock, config: LinkConfig, firmware: Firmware, seed: int = 0) -> None:
+    def __init__(self, config: LinkConfig, firmware: Firmware, seed: int = 0) -> None:
         rng = np.random.default_rng(seed)
-        self.clock = clock
         self.config = config
         self.firmware = firmware
         self.down = Direction(config, rng)  # host to board
         self.up = Direction(config, rng)  # board to host
         self._deframer = Deframer()
         self.corrupt_accepted = 0  # frames the board decoded that differ from every frame sent
-        self._unhook: Callable[[], None] | None = clock.on_advance(lambda _dt: self.service())
 
     def cut(self, cut: bool = True) -> None:
         """Cut (or mend) both directions: bytes sent while cut never arrive."""
         self.down.cut = self.up.cut = cut
 
-    def service(self) -> None:
-        """Hand the board every frame that has arrived, each at its delimiter's time; send replies."""
-        now = self.clock.now()
+    def serve(self, now: float) -> None:
+        """Hand the board every frame that has arrived by ``now``, each at its delimiter's time, and
+        send its replies from that moment; then its unsolicited frames due at ``now``."""
         while (t := self.down.next_delimiter()) <= now:
             for chunk in self._deframer.feed(self.down.take(t)):
                 good = self.firmware.rx_frames
@@ -176,6 +175,18 @@ class VirtualLine:
         self._deframer.feed(self.down.take(now))
         for frame in self.firmware.tick(now):
             self.up.send(frame, now)
+
+
+class VirtualLine(BoardEnd):
+    """A board behind a line in virtual time (see the module docstring). Close it to unhook it."""
+
+    def __init__(self, clock: VirtualClock, config: LinkConfig, firmware: Firmware, seed: int = 0) -> None:
+        super().__init__(config, firmware, seed)
+        self.clock = clock
+        self._unhook: Callable[[], None] | None = clock.on_advance(lambda _dt: self.service())
+
+    def service(self) -> None:
+        self.serve(self.clock.now())
 
     def close(self) -> None:
         if self._unhook is not None:

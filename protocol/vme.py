@@ -9,7 +9,9 @@ Framing. A frame on the wire is ``COBS(type, seq, body, crc16) 0x00``: Consisten
 Stuffing removes every zero byte, so ``0x00`` only ever delimits frames and a receiver that starts
 in the middle of one, or sees garbage, is back in step at the next zero. ``crc16`` is CRC-16/CCITT-
 FALSE (poly 0x1021, init 0xFFFF, big-endian on the wire; check value 0x29B1 for ``b"123456789"``)
-over type, seq and body. ``seq`` (0..255) numbers the host's requests; a reply echoes its request's
+over the content's length (uint16, not sent), type, seq and body. The length is in because a
+CRC without final XOR accepts its own frame with a zero byte appended, which is what a delimiter
+turned into 0x01 by a bit error hands the decoder (``tests/protocol/test_vme.py`` found it). ``seq`` (0..255) numbers the host's requests; a reply echoes its request's
 ``seq`` so a late reply to a request already given up is recognised and dropped; the board's
 unsolicited reports carry ``seq`` 0. Integers are little-endian. Overhead: 6 bytes per frame
 below 254 bytes of content (type, seq, CRC, one COBS code byte, the delimiter), one more COBS
@@ -476,10 +478,14 @@ class Packet:
     body: bytes
 
 
+def _frame_crc(content: bytes) -> int:
+    return crc16(struct.pack("<H", len(content)) + content)
+
+
 def encode_frame(message: Message, seq: int) -> bytes:
     """The bytes on the wire for ``message`` with sequence number ``seq``, delimiter included."""
     content = struct.pack("<BB", message.TYPE, seq & 0xFF) + message.body()
-    return cobs.encode(content + struct.pack(">H", crc16(content))) + DELIMITER
+    return cobs.encode(content + struct.pack(">H", _frame_crc(content))) + DELIMITER
 
 
 def frame_size(body_len: int) -> int:
@@ -499,7 +505,7 @@ def decode_frame(chunk: bytes) -> Packet:
         raise FramingError(f"bad COBS: {err}") from None
     if len(content) < 4:
         raise FramingError("frame too short")
-    if crc16(content[:-2]) != struct.unpack(">H", content[-2:])[0]:
+    if _frame_crc(content[:-2]) != struct.unpack(">H", content[-2:])[0]:
         raise CrcError("CRC mismatch")
     try:
         kind = MsgType(content[0])

@@ -78,7 +78,7 @@ class GrabberFirmware(Firmware):
         self.render = render
         self.width, self.height = width, height
         self.config: vme.Configure | None = None
-        self._frame: NDArray[np.uint8] | None = None
+        self.exposed_frame: NDArray[np.uint8] | None = None
         self._exposed = 0.0
         self.searches = 0
 
@@ -118,11 +118,11 @@ class GrabberFirmware(Firmware):
         return frames
 
     def _raw(self, request: vme.RawRequest, seq: int, t: float) -> list[bytes]:
-        if request.expose or self._frame is None:
-            self._frame, self._exposed = self.render(), t
+        if request.expose or self.exposed_frame is None:
+            self.exposed_frame, self._exposed = self.render(), t
         if request.first + request.count > self.height:
             raise vme.MessageError(f"RAW_REQUEST: rows {request.first}+{request.count} beyond {self.height}")
-        frames = [vme.encode_frame(vme.RawRow(r, self._frame[r]), seq)
+        frames = [vme.encode_frame(vme.RawRow(r, self.exposed_frame[r]), seq)
                   for r in range(request.first, request.first + request.count)]
         sent = sum(len(f) for f in frames)
         frames.append(vme.encode_frame(vme.RawEnd(t - self._exposed + sent * self.byte_time), seq))

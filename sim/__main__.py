@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="planned duration of the motion (s)")
     pos.add_argument("--plan", default=_DEFAULTS.plan, choices=("paper", "decomposed"))
     pos.add_argument("--law", default=_DEFAULTS.law, choices=("quintic", "cubic"))
+    pos.add_argument("--samples", type=int, default=None, metavar="K",
+                     help="contour samples per cycle (default: the tracker's); 40 fits 10 Hz at 38400 baud on vme")
     _common(pos)
 
     trk = sub.add_parser("track", help="hold a view while the object is moved on the table")
@@ -111,9 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _controller_config(tracker: str) -> ControllerConfig:
+def _controller_config(tracker: str, samples: int | None = None) -> ControllerConfig:
     default = ControllerConfig()
-    return replace(default, tracker=replace(default.tracker, projective=tracker == "projective"))
+    k = default.tracker.n_samples if samples is None else samples
+    return replace(default, tracker=replace(default.tracker, projective=tracker == "projective", n_samples=k))
 
 
 def _print(report: dict, as_json: bool) -> None:
@@ -157,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
             guess_error=args.guess_error,
             hand_eye_error_deg=args.hand_eye_error,
             seed=args.seed,
-            controller=_controller_config(args.tracker),
+            controller=_controller_config(args.tracker, args.samples),
         )
         report = asyncio.run(run_position(scenario))
     else:

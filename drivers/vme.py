@@ -42,7 +42,7 @@ from drivers.base import Arm, ArmCapabilities, FrameGrabber, FrameGrabberCapabil
 from drivers.clock import Clock, VirtualClock
 from drivers.errors import DriverConfigError, DriverConnectionError, DriverError, DriverLimitError, DriverTimeoutError
 from protocol import vme
-from protocol.contour import Contour, Samples, basis_matrix
+from protocol.contour import Contour, Samples, basis_matrix, derivative_matrix
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -264,11 +264,27 @@ class VmeFrameGrabber(FrameGrabber):
     # -- edges ----------------------------------------------------------------------------------
 
     def _control_points(self, samples: Samples) -> FloatArray:
-        """The N control points whose K samples are ``samples`` (the board samples them alike)."""
+        """The N control points whose K samples are ``samples`` (the board samples them alike).
+
+        ``U Q = points`` fixes Q unless U is singular (K = N even: an alternating sequence of control
+        points moves no sample); then the normals fix the rest, as the tangents ``dU Q`` they imply.
+        """
         k, n = len(samples.points), self.control_points
         if k < n or k > 255:
             raise DriverConfigError(f"the board searches 255 >= K >= N = {n} samples; got K = {k}")
-        Q, *_ = np.linalg.lstsq(basis_matrix(n, k), samples.points, rcond=None)
+        U, dU = basis_matrix(n, k), derivative_matrix(n, k)
+        Q, *_ = np.linalg.lstsq(U, samples.points, rcond=None)
+        _, sv, vt = np.linalg.svd(U)
+        null = vt[np.sum(sv > 1e-9 * sv[0]):].T  # (N, m)
+        if null.shape[1]:
+            # tangent t_k is the normal turned back: cross(t_k, dU_k (Q + null C)) = 0, linear in C
+            t = np.column_stack([-samples.normals[:, 1], samples.normals[:, 0]])
+            D0, Dn = dU @ Q, dU @ null
+            A = np.hstack([-t[:, 1:2] * Dn, t[:, 0:1] * Dn])
+            b = -(t[:, 0] * D0[:, 1] - t[:, 1] * D0[:, 0])
+            C, *_ = np.linalg.lstsq(A, b, rcond=None)
+            m = null.shape[1]
+            Q = Q + null @ np.column_stack([C[:m], C[m:]])
         own = Contour(Q).sample(k)
         if (np.max(np.abs(own.points - samples.points)) > 1e-3
                 or np.min(np.sum(own.normals * samples.normals, axis=1)) < 1 - 1e-6):

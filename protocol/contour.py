@@ -56,6 +56,11 @@ def basis_matrix(n_control: int, n_samples: int) -> FloatArray:
     return _basis(n_control, n_samples)[0]
 
 
+def derivative_matrix(n_control: int, n_samples: int) -> FloatArray:
+    """The ``(K, N)`` matrix ``dU`` with ``tangents = dU @ Q`` (derivative in the spline parameter)."""
+    return _basis(n_control, n_samples)[1]
+
+
 def signed_area(points: ArrayLike) -> float:
     """Shoelace area of a closed polygon in image axes: positive when it runs clockwise on screen.
 

@@ -18,7 +18,7 @@ from drivers.edges import EdgeSearch, search_edges
 from drivers.errors import DriverConfigError, DriverConnectionError, DriverTimeoutError
 from drivers.vme import VmeArm, VmeFrameGrabber
 from protocol import vme
-from protocol.contour import Samples
+from protocol.contour import Contour, Samples
 from sim.backend import SimRig
 from sim.spec import ViewSpec
 from sim.bandwidth import BandwidthRun, run, run_raw
@@ -155,3 +155,16 @@ X
     assert (tmp_path / "sweep.png").stat().st_size > 0
     fast = [r for r in rows if r["baud"] >= 38400 and r["samples"] <= 40]
     assert all(r["cycle_s_max"] <= 0.1 + 1e-9 for r in fast)
+
+
+@pytest.mark.parametrize("k", [20, 21, 40, 160])
+def test_the_host_recovers_the_control_points_the_board_needs_from_the_samples(k: int) -> None:
+    """K = N = 20 is the singular case: the samples alone leave an alternating shift of the control
+    points free, which the normals fix."""
+    rng = np.random.default_rng(k)
+    angles = np.linspace(0, 2 * np.pi, 20, endpoint=False)
+    contour = Contour(np.column_stack([128 + 60 * np.cos(angles), 128 + 40 * np.sin(angles)]) + rng.normal(0, 2, (20, 2)))
+    with VmeFrameGrabber(clock=MonotonicClock(), port="loop://") as grabber:
+        Q = grabber._control_points(contour.sample(k))
+    np.testing.assert_allclose(Contour(Q).sample(k).points, contour.sample(k).points, atol=1e-9)
+    np.testing.assert_allclose(Contour(Q).sample(k).normals, contour.sample(k).normals, atol=1e-9)

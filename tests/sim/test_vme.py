@@ -147,7 +147,7 @@ def test_the_boards_in_another_process_over_pty_pairs_serve_the_same_drivers() -
 
 
 @pytest.mark.slow
-X
+def test_the_sweep_table_covers_every_baud_and_k(tmp_path: Path) -> None:
     from sim.bandwidth import SWEEP_BAUDS, SWEEP_SAMPLES, sweep
 
     rows = sweep(BandwidthRun(duration=8.0), tmp_path / "sweep.png", as_json=True)

@@ -106,6 +106,10 @@ class _Line:
         self._deframer.clear()
         self.reports.clear()
 
+    @property
+    def is_open(self) -> bool:
+        return self._serial is not None
+
     def close(self) -> None:
         if self._serial is not None:
             try:
@@ -457,7 +461,7 @@ class VmeArm(Arm):
 
     def _on_close(self) -> None:
         """Leave the arm safe: a STOP and a disable go out (unacknowledged) before the port closes."""
-        if self.line._serial is not None:
+        if self.line.is_open:
             try:
                 self.line.send(vme.Empty(vme.MsgType.STOP))
                 self.line.send(vme.Enable(False))

@@ -22,6 +22,7 @@ from protocol.contour import Contour, Samples
 from sim.backend import SimRig
 from sim.spec import ViewSpec
 from sim.bandwidth import BandwidthRun, run, run_raw
+from sim.vme.firmware import ArmFirmware, GrabberFirmware
 from sim.vme.link import LinkConfig
 from sim.vme.rig import VmeBoards, VmeSettings
 
@@ -168,3 +169,25 @@ def test_the_host_recovers_the_control_points_the_board_needs_from_the_samples(k
         Q = grabber._control_points(contour.sample(k))
     np.testing.assert_allclose(Contour(Q).sample(k).points, contour.sample(k).points, atol=1e-9)
     np.testing.assert_allclose(Contour(Q).sample(k).normals, contour.sample(k).normals, atol=1e-9)
+
+
+def test_the_boards_answer_any_well_framed_garbage_with_an_error_or_nothing() -> None:
+    """Random bodies with a good CRC, of every request type: the firmware never raises, and a request
+    it cannot serve gets an ERROR frame echoing its seq."""
+    rng = np.random.default_rng(11)
+    with SimRig() as sim:
+        world = sim.world
+        grabber = GrabberFirmware(world.render, 256, 256, 10 / 38400)
+        arm = ArmFirmware(world, 10 / 38400)
+        grabber.receive(vme.encode_frame(vme.Configure(20, 40, 10, 8.0, 40.0, vme.Polarity.ANY, 20), 1)[:-1], 0.0)
+        arm.receive(vme.encode_frame(vme.Enable(True), 1)[:-1], 0.0)
+        for i in range(400):
+            kind = vme.MsgType(rng.choice([m.value for m in vme.MsgType]))
+            body = rng.integers(0, 256, rng.integers(0, 100)).astype(np.uint8).tobytes()
+            content = bytes([kind, 7]) + body
+            frame = vme.cobs.encode(content + vme._frame_crc(content).to_bytes(2, "big"))
+            for board in (grabber, arm):
+                for reply in board.receive(frame, 0.01 * i):
+                    packet = vme.decode_frame(reply[:-1])
+                    assert packet.seq == 7
+        assert grabber.rx_rejected == 0 and arm.rx_rejected == 0

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from daemon.controller import ControllerConfig, CycleOutput
-from daemon.tasks import CycleHook, PositionSettings, Rig
+from daemon.tasks import CycleHook, PositionSettings, Rig, TaskError
 from drivers.vme import VmeArm, VmeFrameGrabber
 from protocol import vme
 from sim.backend import SimRig
@@ -228,18 +228,24 @@ def sweep(base: BandwidthRun, plot: Path | None, as_json: bool) -> list[dict[str
 
     pairs = [(b, k) for b in SWEEP_BAUDS for k in SWEEP_SAMPLES]
     rows = []
+    keys = ("cycle_s_median", "cycle_s_max", "link_s_per_cycle", "link_lower_bound_s", "final_error", "reason")
     for baud, k in tqdm(pairs, desc="bandwidth sweep", unit="run", file=sys.stderr):
-        r = run(replace(base, baud=baud, samples=k))
-        rows.append({key: r[key] for key in ("baud", "samples", "cycle_s_median", "cycle_s_max", "link_s_per_cycle",
-                                              "link_lower_bound_s", "converged", "final_error")})
+        try:
+            r = run(replace(base, baud=baud, samples=k))
+        except TaskError as err:  # the contour was lost before positioning began (calibration)
+            r = dict.fromkeys(keys) | {"converged": False, "reason": str(err)}
+        rows.append({"baud": baud, "samples": k, "converged": r["converged"]} | {key: r[key] for key in keys})
     if not as_json:
         print(f"{'baud':>8} {'K':>4} {'cycle med':>10} {'cycle max':>10} {'link':>8} {'bound':>8} "
-              f"{'orient deg':>10} {'dist mm':>8} converged")
+              f"{'orient deg':>10} {'dist mm':>8} result")
         for r in rows:
+            if r["final_error"] is None:
+                print(f"{r['baud']:>8} {r['samples']:>4} {'':>60} {r['reason']}")
+                continue
             e = r["final_error"]
             print(f"{r['baud']:>8} {r['samples']:>4} {r['cycle_s_median']:>10.4f} {r['cycle_s_max']:>10.4f} "
                   f"{r['link_s_per_cycle']:>8.4f} {r['link_lower_bound_s']:>8.4f} {e['orientation_deg']:>10.2f} "
-                  f"{e['distance_mm']:>8.2f} {r['converged']}")
+                  f"{e['distance_mm']:>8.2f} {r['reason']}")
     if plot is not None:
         _plot_sweep(rows, plot)
     return rows
@@ -253,7 +259,7 @@ def _plot_sweep(rows: list[dict[str, Any]], path: Path) -> None:
 
     fig, (ax_t, ax_e) = plt.subplots(1, 2, figsize=(10, 4))
     for k in SWEEP_SAMPLES:
-        mine = [r for r in rows if r["samples"] == k]
+        mine = [r for r in rows if r["samples"] == k and r["final_error"] is not None]
         bauds = [r["baud"] for r in mine]
         ax_t.plot(bauds, [1e3 * r["cycle_s_max"] for r in mine], "o-", label=f"K = {k}")
         ax_e.plot(bauds, [r["final_error"]["orientation_deg"] for r in mine], "o-", label=f"K = {k}")

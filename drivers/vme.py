@@ -336,6 +336,10 @@ class VmeFrameGrabber(FrameGrabber):
             deadline = first_due
             while received < len(chunks) and (got := await line.receive(deadline)) is not None:
                 packet, size, t = got
+                if packet.seq == seq and packet.type is vme.MsgType.ERROR:
+                    self._configured = None  # a board that lost its configuration (a reset) is set up anew
+                    error = vme.BoardError.parse(packet.body)
+                    raise BoardRefusal(f"the frame grabber refused SEARCH: {error.code.name} {error.text}")
                 if packet.seq != seq or packet.type is not vme.MsgType.EDGES:
                     line.stats.stale += 1
                     continue

@@ -270,6 +270,7 @@ def _plot_sweep(rows: list[dict[str, Any]], path: Path) -> None:
         ax.set_ylabel(label)
         ax.legend()
     ax_t.set_yscale("log")
+    ax_e.set_yscale("log")
     fig.suptitle("Positioning over the emulated VME lines (N = 20 control points)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

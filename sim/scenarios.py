@@ -12,9 +12,9 @@ searches, no simulated time).
 from __future__ import annotations
 
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,18 +23,20 @@ from scipy.spatial.transform import Rotation
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.controller import ControllerConfig, CycleOutput, VisualController
-from daemon.tasks import PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
+from daemon.tasks import CycleHook, PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
 from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
 from protocol.views import ViewSpec
 from sim.backend import SimRig
 from sim.spec import pose_errors
+from sim.vme.rig import VmeBoards, VmeSettings
 from sim.world import World, WorldConfig
 
 FloatArray = NDArray[np.float64]
 
-BACKENDS = ("pybullet",)
-"""Backends a scenario can build around its world today; more arrive with the VME and CAN issues."""
+BACKENDS = ("pybullet", "vme")
+"""Backends a scenario can build around its world: ``vme`` puts the emulated boards on virtual serial
+lines (:mod:`sim.vme.rig`) between the world and the host drivers; the CAN issue adds more."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,6 +52,7 @@ class Scenario:
     seed: int = 0
     n_control: int = 20
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    vme: VmeSettings = VmeSettings()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -119,14 +122,28 @@ async def _staged(
         sim.world.place_object_for(oTc_views)
         sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path
         setup_s = time.perf_counter() - wall0
-        await sim.start()
-        yield sim, Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock), setup_s
+        if "vme" not in (scenario.frame_grabber, scenario.arm):
+            await sim.start()
+            yield sim, Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock), setup_s
+            return
+        async with VmeBoards(sim, replace(scenario.vme, control_points=scenario.n_control)) as boards:
+            grabber = boards.grabber if scenario.frame_grabber == "vme" else sim.grabber
+            arm = boards.arm if scenario.arm == "vme" else sim.arm
+            for driver in (grabber, arm):
+                await driver.configure()
+                await driver.activate()
+            yield sim, Rig(grabber=grabber, arm=arm, clock=sim.clock), setup_s
 
 
-async def run_position(scenario: PositionScenario) -> dict:
-    """Run the positioning sequence and report ground-truth errors (see module docstring)."""
+async def run_position(scenario: PositionScenario, watch: Callable[[Rig], CycleHook] | None = None) -> dict:
+    """Run the positioning sequence and report ground-truth errors (see module docstring).
+
+    ``watch``, given the staged rig, returns a hook called after every positioning cycle (the
+    bandwidth scenario measures the links with it).
+    """
     oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
     async with _staged(scenario, [oTc_start, oTc_goal], at=1) as (sim, rig, setup_s):
+        hook = watch(rig) if watch is not None else None
         wall0 = time.perf_counter()
         world, config = sim.world, sim.world.config
         q_start = world.placement_joints[0]
@@ -140,8 +157,12 @@ async def run_position(scenario: PositionScenario) -> dict:
 
         trace = Trace(template=template, first_image=world.render(), first_contour=controller.tracker.contour)
         d_start = float(np.linalg.norm(_oTc(world)[:3, 3]))
-        report = await position(rig, controller, scenario.settings,
-                                on_cycle=lambda out: trace.record(out, _oTc(world), oTc_taught))
+        def on_cycle(out: CycleOutput) -> None:
+            trace.record(out, _oTc(world), oTc_taught)
+            if hook is not None:
+                hook(out)
+
+        report = await position(rig, controller, scenario.settings, on_cycle=on_cycle)
         oTc_final = _oTc(world)
         trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
         virtual_s = sim.clock.now() - virtual0

@@ -3,6 +3,7 @@
     python -m sim position --start d=0.7,slant=30,tilt=45,roll=10 --goal d=0.5,slant=15 [--json] [--plot DIR]
     python -m sim track --view d=0.6,slant=25 --duration 20 [--json]
     python -m sim sweep [--quick] [--json]
+    python -m sim drives --object book --view d=0.5,slant=15 --socketcand 127.0.0.1:0 --ready-file F
 
 The exit status is 0 only when the task converged (for a sweep: when every run did).
 """
@@ -18,7 +19,8 @@ from pathlib import Path
 
 from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
-from sim.scenarios import BACKENDS, PositionScenario, TrackScenario, run_position, run_track
+from sim.can.serve import add_arguments as add_drive_arguments
+from sim.scenarios import ARM_BACKENDS, BACKENDS, PositionScenario, TrackScenario, run_position, run_track
 from sim.spec import ViewSpec
 from sim.targets import TARGET_NAMES
 
@@ -43,7 +45,9 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
     parser.add_argument("--frame-grabber", default="pybullet", choices=BACKENDS,
                         help="frame-grabber backend around the simulated world")
-    parser.add_argument("--arm", default="pybullet", choices=BACKENDS, help="arm backend around the simulated world")
+    parser.add_argument("--arm", default="pybullet", choices=ARM_BACKENDS, help="arm backend around the simulated world")
+    parser.add_argument("--can-drop-rate", type=_fraction, default=0.0, metavar="R",
+                        help="with --arm can: lose this fraction of the CAN frames")
     parser.add_argument("--guess-error", type=_fraction, default=0.0,
                         help="scale the calibrated p, q, d by random factors within 1 +- E")
     parser.add_argument("--hand-eye-error", type=float, default=0.0, metavar="DEG",
@@ -75,6 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
     trk.add_argument("--turn", type=float, default=15.0, metavar="DEG", help="amplitude of its rotation (deg)")
     _common(trk)
 
+    drv = sub.add_parser("drives", help="the emulated CAN drives in wall time, served over socketcand")
+    drv.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
+    drv.add_argument("--view", type=_spec, default=ViewSpec.parse("d=0.5,slant=15"), metavar="SPEC",
+                     help="where the arm starts")
+    add_drive_arguments(drv)
+
     swp = sub.add_parser("sweep", help="a fixed, seeded set of positioning runs and a summary table")
     swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
     swp.add_argument("--json", action="store_true")
@@ -105,6 +115,10 @@ def _print(report: dict, as_json: bool) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "drives":
+        from sim.can.serve import serve
+
+        return asyncio.run(serve(args, args.view.oTc(), args.object))
     if args.command == "sweep":
         from sim.sweep import run_sweep
 
@@ -121,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             guess_error=args.guess_error,
             hand_eye_error_deg=args.hand_eye_error,
             seed=args.seed,
+            can_drop_rate=args.can_drop_rate,
             controller=_controller_config(args.tracker),
         )
         report = asyncio.run(run_position(scenario))
@@ -129,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
             view=args.view, target=args.object, frame_grabber=args.frame_grabber, arm=args.arm,
             duration=args.duration, shift_m=args.shift, turn_deg=args.turn,
             guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error, seed=args.seed,
-            controller=_controller_config(args.tracker),
+            can_drop_rate=args.can_drop_rate, controller=_controller_config(args.tracker),
         )
         report = asyncio.run(run_track(scenario))
     if args.plot is not None:

@@ -12,9 +12,10 @@ searches, no simulated time).
 from __future__ import annotations
 
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +28,7 @@ from daemon.tasks import PositionSettings, Rig, acquire, calibrate, move_joints,
 from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
 from sim.backend import SimRig
+from sim.can.rig import lockstep_can_arm
 from sim.spec import ViewSpec, pose_errors
 from sim.world import World, WorldConfig
 
@@ -34,6 +36,9 @@ FloatArray = NDArray[np.float64]
 
 BACKENDS = ("pybullet",)
 """Backends a scenario can build around its world today; more arrive with the VME and CAN issues."""
+
+ARM_BACKENDS = BACKENDS + ("can",)
+"""Arm backends: ``can`` drives the world's joints through emulated CiA 402 drives on a virtual bus."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -47,6 +52,7 @@ class Scenario:
     hand_eye_error_deg: float = 0.0
     d_guess: float = 0.6
     seed: int = 0
+    can_drop_rate: float = 0.0  # fraction of CAN frames lost, with arm = "can"
     n_control: int = 20
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 
@@ -99,18 +105,19 @@ def perturbed_plane(plane: PlaneEstimate, error: float, rng: np.random.Generator
 
 
 def _check_backends(frame_grabber: str, arm: str) -> None:
-    for kind, name in (("frame grabber", frame_grabber), ("arm", arm)):
-        if name not in BACKENDS:
-            raise ValueError(f"unknown {kind} backend {name!r} for a simulated run; available: {', '.join(BACKENDS)}")
+    for kind, name, known in (("frame grabber", frame_grabber, BACKENDS), ("arm", arm, ARM_BACKENDS)):
+        if name not in known:
+            raise ValueError(f"unknown {kind} backend {name!r} for a simulated run; available: {', '.join(known)}")
 
 
 @asynccontextmanager
 async def _staged(
     scenario: Scenario, oTc_views: list[FloatArray], at: int
-) -> AsyncIterator[tuple[SimRig, Rig, float]]:
+) -> AsyncIterator[tuple[SimRig, Rig, float, Callable[[], dict[str, Any]]]]:
     """A started rig whose object is placed so that every view is reachable, the arm at view ``at``.
 
-    Yields the rig, its drivers and clock, and the wall time the placement took (IK searches).
+    Yields the rig, its drivers and clock, the wall time the placement took (IK searches), and a
+    function giving the backend's own figures for the report (the CAN bus load).
     """
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
@@ -118,14 +125,23 @@ async def _staged(
         sim.world.place_object_for(oTc_views)
         sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path
         setup_s = time.perf_counter() - wall0
-        await sim.start()
-        yield sim, Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock), setup_s
+        if scenario.arm != "can":
+            await sim.start()
+            yield sim, Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock), setup_s, dict
+            return
+        await sim.grabber.configure()
+        await sim.grabber.activate()
+        async with lockstep_can_arm(sim.world, sim.clock, drop_rate=scenario.can_drop_rate,
+                                    seed=scenario.seed) as (arm, drives):
+            t0 = sim.clock.now()
+            yield (sim, Rig(grabber=sim.grabber, arm=arm, clock=sim.clock), setup_s,
+                   lambda: {"can_bus": drives.bus_load(sim.clock.now() - t0), "can_watchdog_trips": arm.watchdog_trips})
 
 
 async def run_position(scenario: PositionScenario) -> dict:
     """Run the positioning sequence and report ground-truth errors (see module docstring)."""
     oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
-    async with _staged(scenario, [oTc_start, oTc_goal], at=1) as (sim, rig, setup_s):
+    async with _staged(scenario, [oTc_start, oTc_goal], at=1) as (sim, rig, setup_s, backend_report):
         wall0 = time.perf_counter()
         world, config = sim.world, sim.world.config
         q_start = world.placement_joints[0]
@@ -145,6 +161,7 @@ async def run_position(scenario: PositionScenario) -> dict:
         trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
         virtual_s = sim.clock.now() - virtual0
         true_plane = _true_plane(oTc_final)
+        backend = backend_report()
     wall_s = time.perf_counter() - wall0
     d_goal = float(np.linalg.norm(oTc_taught[:3, 3]))
     return {
@@ -167,6 +184,7 @@ async def run_position(scenario: PositionScenario) -> dict:
         "calibration": _plane_dict(calibrated),
         "plane_final_estimate": _plane_dict(report.plane) if report.plane else None,
         "plane_final_true": _plane_dict(true_plane),
+        **backend,
         "_trace": trace,
     }
 
@@ -226,7 +244,7 @@ def disturbance(t: float, shift_m: float, turn_deg: float, period_s: float) -> F
 
 async def run_track(scenario: TrackScenario) -> dict:
     """Lock on and calibrate at ``view``, then hold it while the disturbance moves the object."""
-    async with _staged(scenario, [scenario.view.oTc()], at=0) as (sim, rig, setup_s):
+    async with _staged(scenario, [scenario.view.oTc()], at=0) as (sim, rig, setup_s, backend_report):
         wall0 = time.perf_counter()
         world, config = sim.world, sim.world.config
         virtual0 = sim.clock.now()
@@ -247,6 +265,7 @@ async def run_track(scenario: TrackScenario) -> dict:
         trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
         final = pose_errors(_oTc(world), oTc_hold)
         virtual_s = sim.clock.now() - virtual0
+        backend = backend_report()
     wall_s = time.perf_counter() - wall0
     worst = {key: max((abs(e[key]) for e in trace.errors), default=0.0) for key in final}
     moved = disturbance(scenario.duration, scenario.shift_m, scenario.turn_deg, scenario.period_s)
@@ -265,5 +284,6 @@ async def run_track(scenario: TrackScenario) -> dict:
         "worst_error": worst,
         "final_error": final,
         "calibration": _plane_dict(calibrated),
+        **backend,
         "_trace": trace,
     }

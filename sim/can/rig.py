@@ -14,12 +14,14 @@ frames and bits that crossed the bus.
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
+from contextlib import asynccontextmanager
 from typing import Any
 
 import numpy as np
 
 from drivers.base import Closing
+from drivers.can import CanArm
 from drivers.clock import Clock, VirtualClock
 from protocol import cia402
 from sim.can.drive import DriveEvent, EmulatedDrive
@@ -149,3 +151,25 @@ class DriveRig(Closing):
 
     async def aclose(self) -> None:
         self.close()
+
+
+@asynccontextmanager
+async def lockstep_can_arm(
+    world: World, clock: VirtualClock, *, drop_rate: float = 0.0, seed: int = 0
+) -> AsyncIterator[tuple[CanArm, DriveRig]]:
+    """A configured and active :class:`~drivers.can.CanArm` driving ``world``'s joints through
+    emulated drives on a ``virtual`` bus of its own, ticking on the lockstep ``clock`` (whose
+    callbacks must already step the world). Closes both on exit."""
+    channel = f"contourservo-can-{id(world):x}"
+    drives = DriveRig(world, clock, channel=channel, drop_rate=drop_rate, seed=seed)
+    try:
+        drives.attach(clock)
+        arm = CanArm(clock=clock, interface="virtual", channel=channel)
+        try:
+            await arm.configure()
+            await arm.activate()
+            yield arm, drives
+        finally:
+            await arm.aclose()
+    finally:
+        drives.close()

@@ -165,6 +165,7 @@ class CanArm(Arm):
         self.command_timeout = command_timeout
         self.sdo_timeout = sdo_timeout
         self.watchdog_trips = 0
+        self.bad_frames = 0  # PDOs of the wrong length, counted and ignored
         self._capabilities: ArmCapabilities | None = None
         self._network: canopen.Network | None = None
         self._drives: list[_Drive] = []
@@ -510,8 +511,20 @@ class CanArm(Arm):
                 drive.operational_seen |= state == 5
             drive.heartbeat_time = self.clock.now() if state != 0 else drive.heartbeat_time
 
+    def _decode(self, drive: _Drive, pdo: canopen.pdo.PdoMap, layout: tuple[tuple[int, int], ...]) -> dict[int, int] | None:
+        """The values of a received TPDO, or None (counted, logged) if its length is not the mapped one:
+        a bad frame must not reach canopen's notifier as an exception, which would stop the bus."""
+        if len(pdo.data) * 8 != sum(bits for _index, bits in layout):
+            with self._lock:
+                self.bad_frames += 1
+            log.warning("CanArm: node %d sent a %d-byte PDO 0x%X, ignored", drive.node_id, len(pdo.data), pdo.cob_id)
+            return None
+        return {var.index: int(var.raw) for var in pdo}
+
     def _on_tpdo1(self, drive: _Drive, pdo: canopen.pdo.PdoMap) -> None:
-        values = {var.index: var.raw for var in pdo}
+        values = self._decode(drive, pdo, cia402.TPDO1)
+        if values is None:
+            return
         with self._lock:
             drive.position = int(values[cia402.POSITION_ACTUAL])
             drive.velocity = int(values[cia402.VELOCITY_ACTUAL])
@@ -520,7 +533,9 @@ class CanArm(Arm):
             self._lock.notify_all()
 
     def _on_tpdo2(self, drive: _Drive, pdo: canopen.pdo.PdoMap) -> None:
-        values = {var.index: var.raw for var in pdo}
+        values = self._decode(drive, pdo, cia402.TPDO2)
+        if values is None:
+            return
         with self._lock:
             drive.statusword = int(values[cia402.STATUSWORD])
             drive.error_code = int(values[cia402.ERROR_CODE])

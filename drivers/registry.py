@@ -35,12 +35,13 @@ ENTRY_POINT_GROUP = "contourservo.drivers"
 Role = Literal["frame_grabber", "arm"]
 ROLES: tuple[Role, ...] = ("frame_grabber", "arm")
 
-# backend name -> role -> "module:Class". Room for "vme", "can", "opencv" once they exist.
+# backend name -> role -> "module:Class". Room for "vme", "opencv" once they exist.
 BUILTIN_BACKENDS: dict[str, dict[Role, str]] = {
     "pybullet": {
         "frame_grabber": "sim.backend:PyBulletFrameGrabber",
         "arm": "sim.backend:PyBulletArm",
     },
+    "can": {"arm": "drivers.can:CanArm"},
 }
 
 log = logging.getLogger(__name__)

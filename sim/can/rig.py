@@ -56,6 +56,7 @@ class DriveRig(Closing):
             raise ValueError(f"need {len(world.joint_indices)} distinct node ids, got {list(node_ids)}")
         self.world = world
         self.clock = clock
+        self.interface, self.channel = interface, channel
         self.faults = BusFaults(drop_rate=drop_rate, seed=seed)
         self.stats = BusStats()
         self.events: list[DriveEvent] = []

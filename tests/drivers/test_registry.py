@@ -96,11 +96,12 @@ def test_builtin_backend_is_found_by_name() -> None:
     assert registry.available()["pybullet"] == ("frame_grabber", "arm")
 
 
-def test_our_own_distribution_registers_the_pybullet_entry_points() -> None:
+def test_our_own_distribution_registers_its_entry_points() -> None:
     ours = {ep.name: ep for ep in entry_points(group=registry.ENTRY_POINT_GROUP) if ep.dist.name == "contourservo"}
-    assert set(ours) == {"pybullet.frame_grabber", "pybullet.arm"}
+    assert set(ours) == {"pybullet.frame_grabber", "pybullet.arm", "can.arm"}
     assert ours["pybullet.arm"].load() is registry.get_arm_class("pybullet")
     assert ours["pybullet.frame_grabber"].load() is registry.get_frame_grabber_class("pybullet")
+    assert ours["can.arm"].load() is registry.get_arm_class("can")
 
 
 def test_unknown_names_and_missing_roles_are_lookup_errors(third_party: Path) -> None:

@@ -124,7 +124,7 @@ class SocketcandServer:
     async def _rawmode(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         bus = can.Bus(interface="virtual", channel=self.channel)
         frames = can.AsyncBufferedReader()
-        notifier = can.Notifier(bus, [frames], loop=asyncio.get_running_loop())
+        notifier = can.Notifier(bus, [frames], timeout=0.05, loop=asyncio.get_running_loop())
         forward = asyncio.create_task(self._forward(frames, writer))
         try:
             while True:
@@ -138,7 +138,7 @@ class SocketcandServer:
             forward.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await forward
-            notifier.stop()
+            await asyncio.to_thread(notifier.stop)  # joins its reader thread: not on the loop
             bus.shutdown()
 
     async def _forward(self, frames: can.AsyncBufferedReader, writer: asyncio.StreamWriter) -> None:

@@ -35,6 +35,7 @@ same transition table (``State402``) is used here, stepped one SYNC cycle at a t
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import math
 import threading
@@ -58,6 +59,7 @@ log = logging.getLogger(__name__)
 
 LOCKSTEP_REPLY_WAIT = 0.005  # s of wall time a lockstep cycle waits for the drives' TPDOs
 SDO_ATTEMPTS = 6  # canopen's MAX_RETRIES counts attempts
+BOOT_ATTEMPTS, BOOT_WAIT = 5, 0.2  # NMT resets sent to a node, s of wall time waiting for its boot-up
 
 
 class DriveFaultError(DriverError):
@@ -209,11 +211,7 @@ class CanArm(Arm):
             drive = _Drive(node_id, node)
             node.nmt.add_heartbeat_callback(lambda state, d=drive: self._on_heartbeat(d, state))
             self._drives.append(drive)
-        network.nmt.send_command(0x82)  # reset communication, all nodes: each answers with its boot-up
-        # boot-up needs no time on the clock to pass, only the drives' answer: wait in wall time
-        if not await asyncio.to_thread(self._wait_wall, lambda: all(d.booted for d in self._drives), self.timeout):
-            missing = [d.node_id for d in self._drives if not d.booted]
-            raise DriverTimeoutError(f"CanArm: no boot-up message from node(s) {missing}")
+        await self._boot()
         log.debug("CanArm: all drives booted at t = %.3f", self.clock.now())
         limits = await asyncio.gather(*(asyncio.to_thread(self._configure_drive, d) for d in self._drives))
         lower, upper, vmax = (np.array(v) for v in zip(*limits, strict=True))
@@ -225,12 +223,34 @@ class CanArm(Arm):
         network.nmt.send_command(0x01)  # start: PDOs flow from the next SYNC on
         self._start_cycles()
         await self._wait(lambda: all(d.tpdo2_seq >= 0 and d.tpdo1_seq >= 0 and d.operational_seen
-                                     for d in self._drives), "the drives' first TPDOs and heartbeats")
+                                     for d in self._drives), "the drives' first TPDOs and heartbeats",
+                         retry=self._restart_stragglers)
         log.debug("CanArm: cyclic exchange running at t = %.3f", self.clock.now())
         await self._reset_faults()
         with self._lock:
             self._monitor_start = self.clock.now()
             self._monitoring = True
+
+    async def _boot(self) -> None:
+        """NMT reset communication, and wait for every boot-up message; a node whose boot-up (or
+        reset command) was lost on the bus is reset again."""
+        assert self._network is not None
+        self._network.nmt.send_command(0x82)  # reset communication, all nodes
+        for _attempt in range(BOOT_ATTEMPTS):
+            # boot-up needs no time on the clock to pass, only the drives' answer: wait in wall time
+            if await asyncio.to_thread(self._wait_wall, lambda: all(d.booted for d in self._drives), BOOT_WAIT):
+                return
+            for drive in self._drives:
+                if not drive.booted:
+                    drive.node.nmt.send_command(0x82)
+        missing = [d.node_id for d in self._drives if not d.booted]
+        raise DriverTimeoutError(f"CanArm: no boot-up message from node(s) {missing}")
+
+    def _restart_stragglers(self) -> None:
+        """NMT start again to any node whose heartbeat does not say OPERATIONAL yet (a lost start)."""
+        for drive in self._drives:
+            if not drive.operational_seen and drive.heartbeat_time is not None:
+                drive.node.nmt.send_command(0x01)
 
     def _configure_drive(self, drive: _Drive) -> tuple[float, float, float]:
         """SDO configuration of one drive (blocking: runs in a thread); returns its joint limits."""
@@ -370,16 +390,22 @@ class CanArm(Arm):
             raise failure
 
     # ------------------------------------------------------------------------ waiting on the clock
-    async def _wait(self, done: Callable[[], bool], what: str, *, raise_failure: bool = True) -> None:
+    async def _wait(
+        self, done: Callable[[], bool], what: str, *, raise_failure: bool = True, retry: Callable[[], None] | None = None
+    ) -> None:
         """Wait (on the clock, a SYNC period at a time) until ``done()``; the call's timeout bounds it,
-        and ``what`` names the wait in the log when it is cut off."""
+        and ``what`` names the wait in the log when it is cut off. ``retry`` is called every
+        heartbeat period of waiting, to repeat a request whose frame may have been lost."""
+        periods = max(1, round(self.heartbeat_period / self.sync_period))
         try:
-            while True:
+            for n in itertools.count(1):
                 with self._lock:
                     if done():
                         return
                     if raise_failure and self._failure is not None:
                         raise self._failure
+                if retry is not None and n % (2 * periods) == 0:
+                    retry()
                 await self.clock.sleep_until(self.clock.now() + self.sync_period)
         except asyncio.CancelledError:
             log.warning("CanArm: gave up waiting for %s", what)

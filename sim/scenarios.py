@@ -134,6 +134,7 @@ async def _staged(
         async with lockstep_can_arm(sim.world, sim.clock, drop_rate=scenario.can_drop_rate,
                                     seed=scenario.seed) as (arm, drives):
             t0 = sim.clock.now()
+            drives.reset_bus_load()  # the load of the cyclic exchange, configuration traffic left out
             yield (sim, Rig(grabber=sim.grabber, arm=arm, clock=sim.clock), setup_s,
                    lambda: {"can_bus": drives.bus_load(sim.clock.now() - t0), "can_watchdog_trips": arm.watchdog_trips})
 

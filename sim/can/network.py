@@ -78,6 +78,11 @@ class BusStats:
             self.frames[kind] += 1
             self.bits[kind] += bits
 
+    def reset(self) -> None:
+        with self._lock:
+            self.frames.clear()
+            self.bits.clear()
+
     def snapshot(self) -> tuple[Counter[str], Counter[str]]:
         with self._lock:
             return Counter(self.frames), Counter(self.bits)

@@ -126,8 +126,14 @@ class DriveRig(Closing):
         for listener in tuple(self._listeners):
             listener(event)
 
+    def reset_bus_load(self) -> None:
+        """Start counting afresh (e.g. once configured, to measure the cyclic traffic alone)."""
+        self.stats.reset()
+        self.faults.dropped = 0
+
     def bus_load(self, seconds: float) -> dict[str, Any]:
-        """Frames and exact bits (stuffing included) counted so far, per second over ``seconds``."""
+        """Frames and exact bits (stuffing included) counted since the start or the last reset, per
+        second over ``seconds``, and the frames lost to fault injection."""
         frames, bits = self.stats.snapshot()
         total_bits = sum(bits.values())
         return {

@@ -49,7 +49,7 @@ def test_python_cans_socketcand_client_reaches_the_virtual_bus_and_bad_commands_
                 raw = await asyncio.to_thread(socket.create_connection, (host, port), 5.0)
                 with raw:
                     handshake = [b"< open can0 >", b"< rawmode >"]
-                    assert raw.recv(64) == b"< hi >"
+                    assert await asyncio.to_thread(raw.recv, 64) == b"< hi >"
                     for line in handshake:
                         raw.sendall(line)
                         assert await asyncio.to_thread(raw.recv, 64) == b"< ok >"
@@ -82,6 +82,37 @@ async def main():
             print("moving", flush=True)
             announced = True
         await asyncio.sleep(0.1)
+
+asyncio.run(main())
+"""
+
+
+FAULTY_HOST = """
+import asyncio, sys
+import numpy as np
+from drivers.can import CanArm, DriveFaultError
+from drivers.clock import MonotonicClock
+
+async def main():
+    arm = CanArm(clock=MonotonicClock(), interface="socketcand", channel=sys.argv[1])
+    await arm.configure()
+    await arm.activate()
+    qdot = np.array([0.2, -0.15, 0.1, 0.3, -0.25, 0.2])
+    print("moving", flush=True)
+    try:
+        while True:
+            await arm.command_velocities(qdot)
+            await asyncio.sleep(0.1)
+    except DriveFaultError as err:
+        print("fault", err.node_id, hex(err.error_code), arm.state.value, flush=True)
+    await arm.stop()
+    sys.stdin.readline()  # the cause is gone: reset, as the daemon's reset does
+    await arm.configure()
+    await arm.activate()
+    await arm.command_velocities(qdot)
+    await asyncio.sleep(0.5)
+    print("recovered", np.abs((await arm.read_state()).velocity - qdot).max(), flush=True)
+    await arm.aclose()
 
 asyncio.run(main())
 """
@@ -131,6 +162,48 @@ def test_every_drive_stops_within_250_ms_of_the_host_being_killed(tmp_path: Path
             status = _next(events, "status", timeout=10.0)
             assert max(abs(v) for v in status["joint_velocities"]) < 1e-3
             assert set(status["drive_states"].values()) == {"FAULT"}
+        finally:
+            drives.terminate()
+            drives.stdin.close()
+        assert drives.wait(timeout=20) == 0, (tmp_path / "drives.err").read_text()
+
+
+def test_a_drive_fault_injected_in_the_emulator_faults_the_host_which_recovers_once_cleared(tmp_path: Path) -> None:
+    command = [sys.executable, "-m", "sim", "drives", "--socketcand", "127.0.0.1:0"]
+    with (open(tmp_path / "drives.err", "w") as drives_err,
+          subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=drives_err,
+                           text=True) as drives):
+        assert drives.stdin is not None and drives.stdout is not None
+        events: queue.Queue[dict[str, Any]] = queue.Queue()
+        threading.Thread(target=_lines, args=(drives.stdout, events), daemon=True).start()
+
+        def tell(line: str) -> None:
+            drives.stdin.write(line + "\n")
+            drives.stdin.flush()
+
+        try:
+            endpoint = _next(events, "ready")["channel"]
+            with (open(tmp_path / "host.err", "w") as host_err,
+                  subprocess.Popen([sys.executable, "-c", FAULTY_HOST, endpoint], stdin=subprocess.PIPE,
+                                   stdout=subprocess.PIPE, stderr=host_err, text=True) as host):
+                assert host.stdin is not None and host.stdout is not None
+                assert host.stdout.readline().strip() == "moving", (tmp_path / "host.err").read_text()
+                tell("fault 2 0x2310")
+                assert host.stdout.readline().split() == ["fault", "2", "0x2310", "error"]
+                assert {_next(events, "stopped", timeout=10.0)["node"] for _ in range(6)} == {1, 2, 3, 4, 5, 6}
+                tell("status")
+                status = _next(events, "status", timeout=10.0)
+                assert max(abs(v) for v in status["joint_velocities"]) < 1e-3
+                assert status["drive_states"]["2"] == "FAULT"
+                assert {state for node, state in status["drive_states"].items() if node != "2"} == {"QUICK STOP ACTIVE"}
+                tell("clear 2")
+                assert _next(events, "ack", timeout=10.0)["command"] == "clear 2"
+                host.stdin.write("reset\n")
+                host.stdin.flush()
+                words = host.stdout.readline().split()
+                assert words[0] == "recovered", (tmp_path / "host.err").read_text()
+                assert float(words[1]) < 0.01
+                assert host.wait(timeout=20) == 0
         finally:
             drives.terminate()
             drives.stdin.close()

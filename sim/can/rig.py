@@ -141,6 +141,7 @@ class DriveRig(Closing):
             "frames_per_s": {kind: n / seconds for kind, n in sorted(frames.items())},
             "total_frames_per_s": sum(frames.values()) / seconds,
             "bits_per_s": total_bits / seconds,
+            "bits_per_frame": {kind: bits[kind] / n for kind, n in sorted(frames.items())},
             "load_percent_1mbit": 100.0 * total_bits / seconds / BUS_BITRATE,
             "dropped_frames": self.faults.dropped,
         }

@@ -46,6 +46,7 @@ from typing import Any
 import can
 import canopen
 import numpy as np
+from numpy.typing import NDArray
 
 from drivers.base import Arm, ArmCapabilities, JointState
 from drivers.clock import Clock
@@ -53,13 +54,14 @@ from drivers.errors import DriverConfigError, DriverConnectionError, DriverError
 from protocol import cia402
 from protocol.cia402 import DriveState, StatuswordError
 
-FloatArray = np.ndarray
+FloatArray = NDArray[np.float64]
 
 log = logging.getLogger(__name__)
 
 LOCKSTEP_REPLY_WAIT = 0.005  # s of wall time a lockstep cycle waits for the drives' TPDOs
 SDO_ATTEMPTS = 6  # canopen's MAX_RETRIES counts attempts
 BOOT_ATTEMPTS, BOOT_WAIT = 5, 0.2  # NMT resets sent to a node, s of wall time waiting for its boot-up
+NOTIFIER_CYCLE = 0.05  # s: how long canopen's receive thread blocks, hence how long close() may take
 
 
 class DriveFaultError(DriverError):
@@ -197,6 +199,7 @@ class CanArm(Arm):
         self._failure = None
         self._expect_enabled = self._monitoring = self._pdos_ready = False
         network = canopen.Network()
+        network.NOTIFIER_CYCLE = NOTIFIER_CYCLE
         self._network = network
         try:
             await asyncio.to_thread(network.connect, **self._bus_kwargs)
@@ -364,7 +367,7 @@ class CanArm(Arm):
                 raise DriverError("CanArm: no joint state received yet")
             position = [cia402.counts_to_rad(d.position, c) for d, c in zip(self._drives, self.counts_per_rev)]
             velocity = [cia402.counts_to_rad(d.velocity, c) for d, c in zip(self._drives, self.counts_per_rev)]
-            return JointState(position, velocity, min(times))  # type: ignore[type-var]
+            return JointState(np.array(position), np.array(velocity), min(t for t in times if t is not None))
 
     async def _command_velocities(self, qdot: FloatArray) -> None:
         self._raise_failure()
@@ -466,10 +469,10 @@ class CanArm(Arm):
             if self._failure is None and self._monitoring:
                 self._failure = self._check(now)
             if self._failure is not None:
-                for drive in self._drives:
+                for drive in self._drives:  # the arm stops in the cycle the failure is noticed
                     drive.target = 0
-                    if drive.controlword != cia402.CW_FAULT_RESET:
-                        drive.controlword = cia402.CW_QUICK_STOP if self._expect_enabled else drive.controlword
+                    if self._expect_enabled:
+                        drive.controlword = cia402.CW_QUICK_STOP
             elif (self.command_timeout is not None and any(d.target for d in self._drives)
                   and now - self._last_command_time > self.command_timeout):
                 log.warning("CanArm: no command for %.3f s, stopping the arm", self.command_timeout)

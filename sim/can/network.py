@@ -110,6 +110,7 @@ class ClockedNetwork(canopen.Network):
 
     def __init__(self, clock: Clock, faults: BusFaults, stats: BusStats) -> None:
         super().__init__()
+        self.NOTIFIER_CYCLE = 0.05  # s the receive thread blocks: bounds how long disconnect() takes
         self.clock = clock
         self.faults = faults
         self.stats = stats

@@ -134,13 +134,11 @@ async def _run(args: argparse.Namespace, world: World, rig: DriveRig, endpoint: 
     dt = 1.0 / world.config.physics_hz
     clock = rig.clock
     deadline = clock.now()
-    stopping = asyncio.create_task(stop.wait())
-    while not stop.is_set():
+    while not stop.is_set():  # physics on absolute deadlines of wall time
         deadline += dt
         await clock.sleep_until(deadline)
         world.step(dt)
         rig.tick(dt)
-    await stopping
     emit({"event": "exit"})
     return 0
 

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import IO, Any
 
 import can
-import pytest
 
 from sim.can.socketcand import SocketcandServer, format_frame, parse_send
 

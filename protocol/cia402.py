@@ -52,6 +52,7 @@ PROFILE_VELOCITY_MODE = 3  # 0x6060 value of profile velocity mode
 DEVICE_TYPE_SERVO = 0x00020192  # CiA 402, servo drive
 RPDO_TIMEOUT_CODE = 0x8250  # EMCY / 0x603F: RPDO timeout (CiA 301)
 GENERIC_FAULT_CODE = 0x1000
+DEFAULT_TARGET_TIMEOUT_MS = 200  # RPDO1 deadline of a drive out of the box
 
 RPDO1 = ((CONTROLWORD, 16), (TARGET_VELOCITY, 32))
 TPDO1 = ((POSITION_ACTUAL, 32), (VELOCITY_ACTUAL, 32))
@@ -215,7 +216,8 @@ def _var(name: str, index: int, subindex: int, data_type: int, access: str, defa
 
 
 def _pdo_records(
-    dictionary: od.ObjectDictionary, comm: int, mapping: int, cob_id: int, entries: tuple[tuple[int, int], ...]
+    dictionary: od.ObjectDictionary, comm: int, mapping: int, cob_id: int, entries: tuple[tuple[int, int], ...],
+    event_timer_ms: int = 0,
 ) -> None:
     """A PDO's communication record (sub 1 COB-ID, 2 transmission type, 3 inhibit, 5 event timer) and
     its mapping record with 8 entries, defaulting to ``entries`` (index, bits) on ``cob_id``."""
@@ -224,7 +226,7 @@ def _pdo_records(
     record.add_member(_var("COB-ID", comm, 1, od.UNSIGNED32, "rw", cob_id))
     record.add_member(_var("Transmission type", comm, 2, od.UNSIGNED8, "rw", 1))
     record.add_member(_var("Inhibit time", comm, 3, od.UNSIGNED16, "rw", 0))
-    record.add_member(_var("Event timer", comm, 5, od.UNSIGNED16, "rw", 0))
+    record.add_member(_var("Event timer", comm, 5, od.UNSIGNED16, "rw", event_timer_ms))
     dictionary.add_object(record)
     maps = od.ODRecord(f"PDO mapping 0x{mapping:04X}", mapping)
     maps.add_member(_var("Number of entries", mapping, 0, od.UNSIGNED8, "rw", len(entries)))
@@ -247,7 +249,7 @@ def object_dictionary(
     d.add_object(_var("Error register", ERROR_REGISTER, 0, od.UNSIGNED8, "ro", 0))
     d.add_object(_var("COB-ID SYNC", COB_ID_SYNC, 0, od.UNSIGNED32, "rw", SYNC_COB_ID))
     d.add_object(_var("Producer heartbeat time", HEARTBEAT_PRODUCER, 0, od.UNSIGNED16, "rw", 0))
-    _pdo_records(d, RPDO1_COMM, RPDO1_MAP, rpdo1_cob_id(node_id), RPDO1)
+    _pdo_records(d, RPDO1_COMM, RPDO1_MAP, rpdo1_cob_id(node_id), RPDO1, DEFAULT_TARGET_TIMEOUT_MS)
     _pdo_records(d, TPDO1_COMM, TPDO1_MAP, tpdo1_cob_id(node_id), TPDO1)
     _pdo_records(d, TPDO2_COMM, TPDO2_MAP, tpdo2_cob_id(node_id), TPDO2)
     d.add_object(_var("Error code", ERROR_CODE, 0, od.UNSIGNED16, "ro", 0))

@@ -90,6 +90,7 @@ def test_the_object_dictionary_maps_the_pdo_layout_both_ends_use() -> None:
                                           (cia402.TPDO1_COMM, cia402.TPDO1_MAP, 0x185, cia402.TPDO1),
                                           (cia402.TPDO2_COMM, cia402.TPDO2_MAP, 0x285, cia402.TPDO2)):
         assert od[comm][1].default == cob_id
+        assert od[comm][5].default == (200 if comm == cia402.RPDO1_COMM else 0)  # the drive's target timeout
         entries = [od[mapping][sub].default for sub in range(1, od[mapping][0].default + 1)]
         assert entries == [index << 16 | bits for index, bits in layout]
         assert sum(bits for _i, bits in layout) <= 64

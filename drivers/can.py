@@ -194,6 +194,12 @@ class CanArm(Arm):
             raise DriverStateError("CanArm: capabilities are read from the drives by configure()")
         return self._capabilities
 
+    def drive_status(self) -> dict[int, tuple[DriveState, int, int]]:
+        """Per node id: the CiA 402 state, statusword and error code of the last TPDO2 (for status
+        reports; the joint data goes through ``read_state``)."""
+        with self._lock:
+            return {d.node_id: (self._state_of(d), d.statusword or 0, d.error_code) for d in self._drives}
+
     # ------------------------------------------------------------------------------ lifecycle
     async def _on_configure(self) -> None:
         self._failure = None

@@ -37,6 +37,7 @@ from sim.can.network import ClockedNetwork
 log = logging.getLogger(__name__)
 
 STOPPED_RAD_S = 1e-3  # a joint slower than this is at rest
+VELOCITY_WINDOW_RAD_S = 0.01  # statusword bit 10 "target reached": actual within this of the target
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
 
 
@@ -181,7 +182,8 @@ class EmulatedDrive:
                 self._apply_controlword(controlword)
                 self._target = target if self.state is DriveState.OPERATION_ENABLED else 0
             position, velocity = self._sample
-            statusword = cia402.encode_statusword(self.state)
+            window = cia402.rad_to_counts(VELOCITY_WINDOW_RAD_S, self.counts_per_rev)
+            statusword = cia402.encode_statusword(self.state, target_reached=abs(velocity - self._target) <= window)
             error_code = self.error_code
         tpdo1, tpdo2 = self.node.tpdo[1], self.node.tpdo[2]
         for pdo, values in ((tpdo1, {cia402.POSITION_ACTUAL: position, cia402.VELOCITY_ACTUAL: velocity}),

@@ -80,6 +80,10 @@ def test_joint_states_and_limits_match_the_world() -> None:
             # sampled at the last SYNC, at most one SYNC period before now
             assert clock.now() - 0.01 - 1e-9 <= state.timestamp <= clock.now()
             np.testing.assert_allclose(state.velocity, world.joint_velocities(), atol=1e-3)
+            status = arm.drive_status()
+            assert sorted(status) == [1, 2, 3, 4, 5, 6]
+            assert {state for state, _sw, _code in status.values()} == {DriveState.OPERATION_ENABLED}
+            assert all(sw & cia402.SW_TARGET_REACHED for _state, sw, _code in status.values())
             assert np.all(np.abs(state.position - world.joint_positions()) <= 0.01 * np.abs(QDOT) + resolution)
             # the joints moved as commanded, less the bus latency (under two SYNC periods)
             moved = world.joint_positions() - q0

@@ -109,12 +109,13 @@ def test_a_lost_heartbeat_stops_every_drive_in_the_cycle_it_is_noticed() -> None
             assert arm.state is LifecycleState.ERROR
             stops = [e for e in drives.events if e.what == "quick_stop"]
             assert sorted(e.node for e in stops) == [1, 2, 3, 4, 5, 6]
-            # the last heartbeat came at most one period before silencing: noticed within the timeout
-            # plus one SYNC period, and every drive got its Quick Stop in that same cycle
+            # the last heartbeat came at most one period before silencing and is stamped on arrival (by
+            # the next SYNC cycle at the latest): noticed within the timeout and two SYNC periods, and
+            # every drive got its Quick Stop in that same cycle
             times = [e.t for e in stops]
-            assert max(times) - min(times) < 0.005
+            assert max(times) - min(times) < 1e-9
             assert silenced_at + arm.heartbeat_timeout - arm.heartbeat_period <= min(times)
-            assert max(times) <= silenced_at + arm.heartbeat_timeout + arm.sync_period + 0.005
+            assert max(times) <= silenced_at + arm.heartbeat_timeout + 2 * arm.sync_period
             await clock.sleep_until(clock.now() + 0.1)
             np.testing.assert_allclose(world.joint_velocities(), 0.0, atol=1e-3)
             await arm.stop()  # a safety command is accepted in ERROR

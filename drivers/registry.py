@@ -35,7 +35,7 @@ ENTRY_POINT_GROUP = "contourservo.drivers"
 Role = Literal["frame_grabber", "arm"]
 ROLES: tuple[Role, ...] = ("frame_grabber", "arm")
 
-# backend name -> role -> "module:Class". Room for "can", "opencv" once they exist.
+# backend name -> role -> "module:Class". Room for "opencv" once it exists.
 BUILTIN_BACKENDS: dict[str, dict[Role, str]] = {
     "pybullet": {
         "frame_grabber": "sim.backend:PyBulletFrameGrabber",
@@ -45,6 +45,7 @@ BUILTIN_BACKENDS: dict[str, dict[Role, str]] = {
         "frame_grabber": "drivers.vme:VmeFrameGrabber",
         "arm": "drivers.vme:VmeArm",
     },
+    "can": {"arm": "drivers.can:CanArm"},
 }
 
 log = logging.getLogger(__name__)

@@ -11,10 +11,12 @@ searches, no simulated time).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,10 +26,12 @@ from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.controller import ControllerConfig, CycleOutput, VisualController
 from daemon.tasks import CycleHook, PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
+from drivers.base import LifecycleState
 from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
 from protocol.views import ViewSpec
 from sim.backend import SimRig
+from sim.can.rig import lockstep_can_arm
 from sim.spec import pose_errors
 from sim.vme.rig import VmeBoards, VmeSettings
 from sim.world import World, WorldConfig
@@ -37,6 +41,9 @@ FloatArray = NDArray[np.float64]
 BACKENDS = ("pybullet", "vme")
 """Backends a scenario can build around its world: ``vme`` puts the emulated boards on virtual serial
 lines (:mod:`sim.vme.rig`) between the world and the host drivers; the CAN issue adds more."""
+
+ARM_BACKENDS = BACKENDS + ("can",)
+"""Arm backends: ``can`` drives the world's joints through emulated CiA 402 drives on a virtual bus."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,6 +57,7 @@ class Scenario:
     hand_eye_error_deg: float = 0.0
     d_guess: float = 0.6
     seed: int = 0
+    can_drop_rate: float = 0.0  # fraction of CAN frames lost, with arm = "can"
     n_control: int = 20
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     vme: VmeSettings = VmeSettings()
@@ -103,18 +111,19 @@ def perturbed_plane(plane: PlaneEstimate, error: float, rng: np.random.Generator
 
 
 def _check_backends(frame_grabber: str, arm: str) -> None:
-    for kind, name in (("frame grabber", frame_grabber), ("arm", arm)):
-        if name not in BACKENDS:
-            raise ValueError(f"unknown {kind} backend {name!r} for a simulated run; available: {', '.join(BACKENDS)}")
+    for kind, name, known in (("frame grabber", frame_grabber, BACKENDS), ("arm", arm, ARM_BACKENDS)):
+        if name not in known:
+            raise ValueError(f"unknown {kind} backend {name!r} for a simulated run; available: {', '.join(known)}")
 
 
 @asynccontextmanager
 async def _staged(
     scenario: Scenario, oTc_views: list[FloatArray], at: int
-) -> AsyncIterator[tuple[SimRig, Rig, float]]:
+) -> AsyncIterator[tuple[SimRig, Rig, float, Callable[[], dict[str, Any]]]]:
     """A started rig whose object is placed so that every view is reachable, the arm at view ``at``.
 
-    Yields the rig, its drivers and clock, and the wall time the placement took (IK searches).
+    Yields the rig, its drivers and clock, the wall time the placement took (IK searches), and a
+    function giving the backend's own figures for the report (the CAN bus load).
     """
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
@@ -122,17 +131,31 @@ async def _staged(
         sim.world.place_object_for(oTc_views)
         sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path
         setup_s = time.perf_counter() - wall0
-        if "vme" not in (scenario.frame_grabber, scenario.arm):
-            await sim.start()
-            yield sim, Rig(grabber=sim.grabber, arm=sim.arm, clock=sim.clock), setup_s
-            return
-        async with VmeBoards(sim, replace(scenario.vme, control_points=scenario.n_control)) as boards:
-            grabber = boards.grabber if scenario.frame_grabber == "vme" else sim.grabber
-            arm = boards.arm if scenario.arm == "vme" else sim.arm
+        async with contextlib.AsyncExitStack() as stack:
+            grabber, arm = sim.grabber, sim.arm
+            extra: Callable[[], dict[str, Any]] = dict
+            if "vme" in (scenario.frame_grabber, scenario.arm):
+                boards = await stack.enter_async_context(
+                    VmeBoards(sim, replace(scenario.vme, control_points=scenario.n_control)))
+                grabber = boards.grabber if scenario.frame_grabber == "vme" else grabber
+                arm = boards.arm if scenario.arm == "vme" else arm
+            if scenario.arm == "can":
+                arm, drives = await stack.enter_async_context(
+                    lockstep_can_arm(sim.world, sim.clock, drop_rate=scenario.can_drop_rate, seed=scenario.seed))
+                t0 = sim.clock.now()
+                drives.reset_bus_load()  # the load of the cyclic exchange, configuration traffic left out
+                can_arm = arm
+
+                def can_report() -> dict[str, Any]:
+                    return {"can_bus": drives.bus_load(sim.clock.now() - t0),
+                            "can_watchdog_trips": can_arm.watchdog_trips}
+                extra = can_report
             for driver in (grabber, arm):
-                await driver.configure()
-                await driver.activate()
-            yield sim, Rig(grabber=grabber, arm=arm, clock=sim.clock), setup_s
+                if driver.state is LifecycleState.UNCONFIGURED:
+                    await driver.configure()
+                if driver.state is LifecycleState.CONFIGURED:
+                    await driver.activate()
+            yield sim, Rig(grabber=grabber, arm=arm, clock=sim.clock), setup_s, extra
 
 
 async def run_position(scenario: PositionScenario, watch: Callable[[Rig], CycleHook] | None = None) -> dict:
@@ -142,7 +165,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[Rig], CycleH
     bandwidth scenario measures the links with it).
     """
     oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
-    async with _staged(scenario, [oTc_start, oTc_goal], at=1) as (sim, rig, setup_s):
+    async with _staged(scenario, [oTc_start, oTc_goal], at=1) as (sim, rig, setup_s, backend_report):
         hook = watch(rig) if watch is not None else None
         wall0 = time.perf_counter()
         world, config = sim.world, sim.world.config
@@ -167,6 +190,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[Rig], CycleH
         trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
         virtual_s = sim.clock.now() - virtual0
         true_plane = _true_plane(oTc_final)
+        backend = backend_report()
     wall_s = time.perf_counter() - wall0
     d_goal = float(np.linalg.norm(oTc_taught[:3, 3]))
     return {
@@ -189,6 +213,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[Rig], CycleH
         "calibration": _plane_dict(calibrated),
         "plane_final_estimate": _plane_dict(report.plane) if report.plane else None,
         "plane_final_true": _plane_dict(true_plane),
+        **backend,
         "_trace": trace,
     }
 
@@ -248,7 +273,7 @@ def disturbance(t: float, shift_m: float, turn_deg: float, period_s: float) -> F
 
 async def run_track(scenario: TrackScenario) -> dict:
     """Lock on and calibrate at ``view``, then hold it while the disturbance moves the object."""
-    async with _staged(scenario, [scenario.view.oTc()], at=0) as (sim, rig, setup_s):
+    async with _staged(scenario, [scenario.view.oTc()], at=0) as (sim, rig, setup_s, backend_report):
         wall0 = time.perf_counter()
         world, config = sim.world, sim.world.config
         virtual0 = sim.clock.now()
@@ -269,6 +294,7 @@ async def run_track(scenario: TrackScenario) -> dict:
         trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
         final = pose_errors(_oTc(world), oTc_hold)
         virtual_s = sim.clock.now() - virtual0
+        backend = backend_report()
     wall_s = time.perf_counter() - wall0
     worst = {key: max((abs(e[key]) for e in trace.errors), default=0.0) for key in final}
     moved = disturbance(scenario.duration, scenario.shift_m, scenario.turn_deg, scenario.period_s)
@@ -287,5 +313,6 @@ async def run_track(scenario: TrackScenario) -> dict:
         "worst_error": worst,
         "final_error": final,
         "calibration": _plane_dict(calibrated),
+        **backend,
         "_trace": trace,
     }

@@ -22,9 +22,8 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.edges import EdgeSearch
+from drivers.edges import EdgeSearch, search_edges
 from drivers.edges import Polarity as EdgePolarity
-from drivers.edges import search_edges
 from protocol import vme
 from protocol.contour import Contour
 from sim.world import World

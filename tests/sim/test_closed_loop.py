@@ -10,8 +10,8 @@ import pytest
 
 from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
-from sim.scenarios import PositionScenario, TrackScenario, disturbance, run_position, run_track
 from protocol.views import ViewSpec
+from sim.scenarios import PositionScenario, TrackScenario, disturbance, run_position, run_track
 from sim.spec import pose_errors
 
 

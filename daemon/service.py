@@ -333,7 +333,7 @@ class Service:
 
     def _controller_config(self) -> ControllerConfig:
         base = ControllerConfig(period=self.config.period)
-        tracker = TrackerConfig(n_samples=base.tracker.n_samples, inertia=base.tracker.inertia,
+        tracker = TrackerConfig(n_samples=self.config.vision.samples, inertia=base.tracker.inertia,
                                 projective=self.config.vision.tracker == "projective")
         servo = ServoConfig(max_linear_speed=self.config.limits.max_linear_speed,
                             max_angular_speed=self.config.limits.max_angular_speed)

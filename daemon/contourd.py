@@ -19,7 +19,10 @@ import asyncio
 import logging
 import signal
 import sys
+from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -36,7 +39,7 @@ from daemon.service import Outputs, Service
 from daemon.templates import TemplateStore
 from drivers.base import Arm, Driver, FrameGrabber
 from drivers.clock import Clock, MonotonicClock, PacedClock
-from drivers.errors import DriverError
+from drivers.errors import BackendImportError, BackendNotFoundError, DriverConfigError, DriverError
 from drivers.registry import available, get_arm_class, get_frame_grabber_class
 from protocol.config import ConfigError, DaemonConfig, load
 
@@ -112,8 +115,21 @@ def arm_model(config: DaemonConfig, arm: Arm) -> tuple[ArmKinematics, np.ndarray
         raise ConfigError(f"model: cannot load the URDF {urdf}: {err}") from None
 
 
-async def serve(config: DaemonConfig, config_path: Path | None, args: argparse.Namespace) -> int:
-    notifier = Notifier()
+@dataclass
+class Running:
+    """A started daemon: drivers active, the service built, zenoh open (its loop not yet running)."""
+
+    config: DaemonConfig
+    service: Service
+    bus: Bus
+    notifier: Notifier
+
+
+@asynccontextmanager
+async def started(config: DaemonConfig, notifier: Notifier | None = None) -> AsyncIterator[Running]:
+    """Everything :func:`serve` runs, up; on exit the drivers closed (arm stopped), zenoh and the
+    recording closed. Also what the simulated demo and the benchmarks run in their own process."""
+    notifier = notifier or Notifier()
     clock = make_clock(config)
     loop = asyncio.get_running_loop()
     executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="contourd-work")
@@ -132,23 +148,8 @@ async def serve(config: DaemonConfig, config_path: Path | None, args: argparse.N
         service = Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(config.data_dir),
                           executor, outputs)
         bus = Bus(config.zenoh, config.robot_id, loop, service.handle)
-        _wire(outputs, bus, recorder, notifier, clock)
-        _say_where(config)
-        stop = _signals(loop, service, notifier, config_path, args)
-        notifier.ready(f"{config.robot_id}: idle, {config.frame_grabber.backend}/{config.arm.backend}")
-        log.info("ready", extra={"fields": {"event": "ready", "robot": config.robot_id}})
-        try:
-            await service.run()
-        finally:
-            stop()
-            notifier.stopping()
-        return 0
-    except ConfigError as err:
-        print(f"contourd: {err}", file=sys.stderr)
-        return EX_CONFIG
-    except (DriverError, zenoh.ZError, OSError) as err:
-        log.error("cannot start: %s", err, extra={"fields": {"event": "fault"}})
-        return 1
+        _wire(outputs, bus, recorder, notifier)
+        yield Running(config, service, bus, notifier)
     finally:
         for driver in reversed(drivers):
             try:
@@ -160,10 +161,35 @@ async def serve(config: DaemonConfig, config_path: Path | None, args: argparse.N
         if recorder is not None:
             recorder.close()
         executor.shutdown(wait=False, cancel_futures=True)
+
+
+async def serve(config: DaemonConfig, args: argparse.Namespace) -> int:
+    """Run the daemon until SIGTERM or SIGINT (see the module docstring for the exit status)."""
+    notifier = Notifier()
+    try:
+        async with started(config, notifier) as daemon:
+            _say_where(config)
+            stop = _signals(asyncio.get_running_loop(), daemon.service, notifier, args)
+            notifier.ready(f"{config.robot_id}: idle, {config.frame_grabber.backend}/{config.arm.backend}")
+            log.info("ready", extra={"fields": {"event": "ready", "robot": config.robot_id}})
+            try:
+                await daemon.service.run()
+            finally:
+                stop()
+                notifier.stopping()
+        log.info("stopped: arm stopped, drivers closed", extra={"fields": {"event": "stopped"}})
+        return 0
+    except (ConfigError, DriverConfigError, BackendNotFoundError, BackendImportError) as err:
+        print(f"contourd: configuration refused: {err}", file=sys.stderr)
+        return EX_CONFIG
+    except (DriverError, zenoh.ZError, OSError) as err:
+        log.error("cannot start: %s", err, extra={"fields": {"event": "fault"}})
+        return 1
+    finally:
         notifier.close()
 
 
-def _wire(outputs: Outputs, bus: Bus, recorder: Recorder | None, notifier: Notifier, clock: Clock) -> None:
+def _wire(outputs: Outputs, bus: Bus, recorder: Recorder | None, notifier: Notifier) -> None:
     """Every cycle's state and every event to zenoh and the recording; the phase into systemd's STATUS."""
     def state(s: Any) -> None:
         bus.publish_state(s)
@@ -194,8 +220,7 @@ def _say_where(config: DaemonConfig) -> None:
         log.info("zenoh configured by %s", z.config_file, extra={"fields": {"event": "zenoh"}})
 
 
-def _signals(loop: asyncio.AbstractEventLoop, service: Service, notifier: Notifier, config_path: Path | None,
-             args: argparse.Namespace) -> Any:
+def _signals(loop: asyncio.AbstractEventLoop, service: Service, notifier: Notifier, args: argparse.Namespace) -> Any:
     def terminate(signame: str) -> None:
         log.info("%s: stopping the arm and closing the drivers", signame, extra={"fields": {"event": "signal"}})
         service.shutdown()
@@ -232,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         return EX_CONFIG
     logs.setup(config.log_level)
     zenoh.init_log_from_env_or("error")
-    return asyncio.run(serve(config, args.config, args))
+    return asyncio.run(serve(config, args))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """``python -m sim``: scenarios in the simulated world, with JSON reports and plots.
 
+    python -m sim demo [--start SPEC] [--goal SPEC] [--speed S] [--json]
     python -m sim position --start d=0.7,slant=30,tilt=45,roll=10 --goal d=0.5,slant=15 [--json] [--plot DIR]
     python -m sim track --view d=0.6,slant=25 --duration 20 [--json]
     python -m sim sweep [--quick] [--json]
@@ -83,6 +84,15 @@ def build_parser() -> argparse.ArgumentParser:
     trk.add_argument("--turn", type=float, default=15.0, metavar="DEG", help="amplitude of its rotation (deg)")
     _common(trk)
 
+    dem = sub.add_parser("demo", help="contourd on the simulated world, commanded over zenoh: teach, move, position")
+    dem.add_argument("--start", type=_spec, default=ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12"), metavar="SPEC")
+    dem.add_argument("--goal", type=_spec, default=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"), metavar="SPEC")
+    dem.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
+    dem.add_argument("--duration", type=float, default=_DEFAULTS.duration, metavar="T", help="the plan's T (s)")
+    dem.add_argument("--speed", type=float, default=0.0, metavar="S",
+                     help="virtual seconds per wall second (1: real time; 0, the default: as fast as it goes)")
+    dem.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
     drv = sub.add_parser("drives", help="the emulated CAN drives in wall time, served over socketcand")
     drv.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
     drv.add_argument("--view", type=_spec, default=ViewSpec.parse("d=0.5,slant=15"), metavar="SPEC",
@@ -147,6 +157,10 @@ def _print(report: dict, as_json: bool) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "demo":
+        from sim.demo import main as demo
+
+        return demo(args)
     if args.command == "drives":
         from sim.can.serve import serve
 

@@ -59,3 +59,9 @@ def test_a_missing_file_is_refused(tmp_path: Path) -> None:
 
 def test_reloadable_sections_exist() -> None:
     assert set(RELOADABLE) <= set(DaemonConfig.model_fields)
+
+
+def test_the_example_configuration_in_deploy_is_valid() -> None:
+    config = load(Path(__file__).parents[2] / "deploy" / "contourd.toml")
+    assert (config.frame_grabber.backend, config.arm.backend) == ("vme", "can")
+    assert config.zenoh.listen == ["tcp/127.0.0.1:7447"]

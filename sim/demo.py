@@ -1,0 +1,115 @@
+"""``python -m sim demo``: contourd on the simulated world, commanded through zenoh, judged by ground truth.
+
+One process: the daemon's service, drivers and zenoh session exactly as ``contourd --sim`` starts
+them (:func:`daemon.contourd.started`), and a client zenoh session on loopback that sends what
+``contourctl`` would: ``teach goal`` at the goal view, ``move view1`` to the start without vision,
+``position goal``, then waits for ``holding``. The error printed at the end comes from PyBullet's
+poses, which the daemon never sees.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from daemon.contourctl import request, session
+from daemon.contourd import started
+from protocol.config import DaemonConfig, load
+from protocol.frames import inv_transform
+from protocol.messages import Phase
+from protocol.views import ViewSpec
+from sim.spec import pose_errors
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def demo_config(start: ViewSpec, goal: ViewSpec, target: str, speed: float, data_dir: Path,
+                duration: float) -> DaemonConfig:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    return load(None, robot_id="demo", data_dir=data_dir, zenoh={"listen": [endpoint]},
+                sim={"object": target, "views": [str(goal), str(start)], "speed": speed},
+                task={"duration": duration}, log_level="warning")
+
+
+async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed: float = 0.0,
+                   duration: float = 20.0, say: Any = print) -> dict[str, Any]:
+    """Teach at ``goal``, move to ``start``, position; the report with ground-truth errors."""
+    with tempfile.TemporaryDirectory(prefix="contourservo-demo-") as tmp:
+        config = demo_config(start, goal, target, speed, Path(tmp), duration)
+        async with started(config) as daemon:
+            service = daemon.service
+            loop_task = asyncio.create_task(service.run())
+            world = service.grabber.world  # type: ignore[attr-defined]
+            wall0, virtual0 = time.perf_counter(), service.clock.now()
+            try:
+                with session(config.zenoh.listen) as client:
+                    async def command(verb: str, body: dict[str, Any] | None = None) -> None:
+                        reply = await asyncio.to_thread(request, client, config.robot_id, verb, body, 5.0)
+                        say(f"contourctl {verb} {' '.join(str(v) for v in (body or {}).values())}: "
+                            f"{reply.data.get('phase', 'ok')}")
+
+                    async def until(*phases: Phase, limit: float = 600.0) -> None:
+                        begin = time.perf_counter()
+                        while service.phase not in phases:
+                            if service.phase in (Phase.LOST, Phase.FAULT, Phase.ESTOP):
+                                raise RuntimeError(f"the daemon went to {service.phase.value}")
+                            if time.perf_counter() - begin > limit:
+                                raise TimeoutError(f"still {service.phase.value} after {limit} s")
+                            await asyncio.sleep(0.01)
+
+                    await command("teach", {"name": "goal"})
+                    await until(Phase.IDLE)
+                    oTc_goal = inv_transform(world.object_pose()) @ world.camera_pose()
+                    await command("move", {"to": "view1"})
+                    await until(Phase.IDLE)
+                    oTc_start = inv_transform(world.object_pose()) @ world.camera_pose()
+                    await command("position", {"goal": "goal"})
+                    holding = True
+                    try:
+                        await until(Phase.HOLDING)
+                    except (RuntimeError, TimeoutError) as err:
+                        holding = False
+                        say(f"positioning failed: {err}")
+                    oTc_final = inv_transform(world.object_pose()) @ world.camera_pose()
+                    status = (await asyncio.to_thread(request, client, config.robot_id, "status", None, 5.0)).data
+            finally:
+                service.shutdown()
+                await loop_task
+        state = status["state"]
+        return {
+            "converged": holding,
+            "phase": state["phase"],
+            "cycles": state["timing"]["index"] + 1,
+            "overruns": status["overruns"],
+            "virtual_s": service.clock.now() - virtual0,
+            "wall_s": time.perf_counter() - wall0,
+            "shape_error_px": state["shape_error_px"],
+            "plane": state["plane"],
+            "start_error": pose_errors(oTc_start, oTc_goal),
+            "final_error": pose_errors(oTc_final, oTc_goal),
+        }
+
+
+def main(args: Any) -> int:
+    say = (lambda _: None) if args.json else print
+    report = asyncio.run(run_demo(args.start, args.goal, args.object, args.speed, args.duration, say))
+    if args.json:
+        print(json.dumps(report))
+    else:
+        err, was = report["final_error"], report["start_error"]
+        print(f"started {was['orientation_deg']:.1f} deg and {was['distance_mm']:.0f} mm from the taught view")
+        print(f"{'holding' if report['converged'] else 'NOT converged'} after {report['cycles']} cycles, "
+              f"{report['virtual_s']:.1f} s simulated in {report['wall_s']:.1f} s")
+        print(f"final error (ground truth): {err['orientation_deg']:.2f} deg orientation, "
+              f"{err['roll_deg']:.2f} deg roll, {err['distance_mm']:.2f} mm distance, "
+              f"{err['position_mm']:.2f} mm position; shape error {report['shape_error_px']:.3f} px")
+    return 0 if report["converged"] else 1

@@ -71,6 +71,8 @@ class Sensed:
     track: TrackResult | None = None
     measured: FloatArray | None = None
     frame: Frame | None = None
+    image_time: float | None = None
+    """When the image this cycle saw was exposed (s, the driver's clock), if it saw one."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,13 +96,13 @@ async def sense(grabber: FrameGrabber, arm: Arm, controller: VisualController | 
     joints = await arm.read_state()
     frame = await grabber.read_frame() if wants_frame else None
     if not (tracks and controller is not None and controller.locked):
-        return Sensed(t, joints, frame=frame)
+        return Sensed(t, joints, frame=frame, image_time=frame.timestamp if frame is not None else None)
     samples = controller.predict_samples(joints.timestamp)
     report = await grabber.search_edges(samples, controller.config.tracker.edge)
     result, measured = controller.observe(report.edges, joints.position, joints.timestamp)
     if result.lost:
         raise ContourLost(f"contour lost (quality {result.quality:.2f})")
-    return Sensed(t, joints, result, measured, frame if frame is not None else report.frame)
+    return Sensed(t, joints, result, measured, frame if frame is not None else report.frame, report.timestamp)
 
 
 class Activity(abc.ABC):

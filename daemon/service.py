@@ -55,6 +55,7 @@ from daemon.control.goals import affine_goal, template_for_view
 from daemon.control.kinematics import ArmKinematics
 from daemon.control.servo import ServoConfig
 from daemon.controller import ControllerConfig, CycleOutput, VisualController
+from daemon.safety import SafetyGuard
 from daemon.templates import TemplateStore
 from daemon.vision.tracker import TrackerConfig
 from drivers.base import Arm, FrameGrabber, JointState, LifecycleState
@@ -66,6 +67,10 @@ from protocol.contour import Contour
 from protocol.messages import Phase
 
 log = logging.getLogger("contourd")
+
+STALE_CYCLES = 1.5
+"""An image older than this many cycle periods means the camera has frozen: a fault two cycles
+after the last fresh image at most (a live camera's image is at most one link transfer old)."""
 FloatArray = NDArray[np.float64]
 
 
@@ -98,6 +103,8 @@ class Service:
         self.kinematics, self.hand_eye = kinematics, np.asarray(hand_eye, dtype=float)
         self.store, self.executor = store, executor
         self.outputs = outputs or Outputs()
+        self.guard = SafetyGuard(config.limits, kinematics, self.hand_eye, arm.capabilities, config.period)
+        self._limits_in_force: dict[str, str] = {}
         self.phase = Phase.IDLE
         self.controller: VisualController | None = None
         self.template_name: str | None = None
@@ -163,8 +170,7 @@ class Service:
             await self._recover()
         if self.phase is not Phase.FAULT:
             try:
-                qdot = await self._sense_and_step(t)
-                await self._command(qdot)
+                qdot = await self._command(await self._sense_and_step(t))
             except DriverError as err:
                 await self._fault(f"{type(err).__name__}: {err}")
                 qdot = self._zero
@@ -199,6 +205,9 @@ class Service:
             return self._zero
         self._joints, self._sensed = sensed.joints, sensed
         self._record_image(sensed)
+        if sensed.image_time is not None and t - sensed.image_time > STALE_CYCLES * self.config.period:
+            await self._fault(f"the camera is stale: its newest image is {t - sensed.image_time:.2f} s old")
+            return self._zero
         if activity is None:
             return self._zero
         try:
@@ -215,12 +224,23 @@ class Service:
             return self._zero
         return step.qdot
 
-    async def _command(self, qdot: FloatArray) -> None:
+    async def _command(self, qdot: FloatArray) -> FloatArray:
+        """Send ``qdot`` through the safety gate; returns what was sent."""
         if self.phase is Phase.ESTOP:
             await self._stop_arm()  # latched: the arm gets nothing but stop until reset
-            return
+            return self._zero
+        if self._joints is None:
+            qdot = self._zero
+        else:
+            verdict = self.guard.check(self._joints.position, qdot)
+            qdot = verdict.qdot
+            if verdict.hits.keys() != self._limits_in_force.keys():
+                for name in verdict.hits.keys() - self._limits_in_force.keys():
+                    self._emit("limit", f"safety limit {name}: {verdict.hits[name]}")
+                self._limits_in_force = verdict.hits
         self._commanded = qdot
         await self.arm.command_velocities(qdot)
+        return qdot
 
     async def _stop_arm(self) -> bool:
         """Zero velocity to the arm, whatever state it is in; False if it could not be sent (logged)."""
@@ -555,8 +575,10 @@ class Service:
         self.config = self.config.model_copy(update={k: getattr(new, k) for k in applied})
         if "log_level" in applied:
             logging.getLogger().setLevel(self.config.log_level.upper())
-        if self.controller is not None and "limits" in applied:
-            self.controller.servo.config = self._controller_config().servo
+        if "limits" in applied:
+            self.guard.limits = self.config.limits
+            if self.controller is not None:
+                self.controller.servo.config = self._controller_config().servo
         notes = [f"applied: {', '.join(applied) or 'nothing'}"]
         if ignored:
             notes.append(f"need a restart, unchanged: {', '.join(ignored)}")

@@ -85,10 +85,29 @@ class Task(_Section):
 
 
 class Limits(_Section):
-    """Speed limits of the camera, applied before any command reaches the arm (reloadable)."""
+    """Safety limits, enforced in one place before any command reaches the arm (``daemon.safety``;
+    reloadable). Camera speeds (m/s, rad/s) also bound the servo; joint speeds are a fraction of the
+    rated ones; ``joint_margin_rad`` keeps every joint that far from its limits; the workspace is a
+    box for the camera in the arm's base frame (m; off unless both corners are given);
+    ``singular_stop`` is the smallest singular value of the camera Jacobian that may still move."""
 
     max_linear_speed: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
     max_angular_speed: Annotated[float, Field(gt=0.0, le=3.0)] = 0.5
+    joint_speed_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
+    joint_margin_rad: Annotated[float, Field(ge=0.0, le=0.5)] = 0.02
+    workspace_min: tuple[float, float, float] | None = None
+    workspace_max: tuple[float, float, float] | None = None
+    singular_stop: Annotated[float, Field(ge=0.0, le=0.1)] = 0.005
+
+    @model_validator(mode="after")
+    def _box(self) -> Limits:
+        if (self.workspace_min is None) != (self.workspace_max is None):
+            raise ValueError("workspace_min and workspace_max come together")
+        if self.workspace_min is not None and self.workspace_max is not None and \
+                not all(a < b for a, b in zip(self.workspace_min, self.workspace_max)):
+            raise ValueError(f"workspace_min {list(self.workspace_min)} must be below workspace_max "
+                             f"{list(self.workspace_max)} on every axis")
+        return self
 
 
 class Model(_Section):

@@ -227,3 +227,48 @@ def test_bad_requests_get_an_error_and_change_nothing(tmp_path: Path) -> None:
             assert rig.service.phase is Phase.IDLE
 
     asyncio.run(scenario())
+
+
+def test_a_frozen_camera_is_a_fault_within_two_cycles(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            rig.send("teach", {"name": "goal"})
+            await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
+            assert rig.send("track")["ok"]
+            await rig.until(lambda: rig.service.phase is Phase.TRACKING)
+            grabber = rig.service.grabber
+            frozen_at = rig.service._sensed.image_time  # the last good exposure
+            ticks = iter(range(1, 10**6))
+
+            async def frozen():  # the same old exposure, its timestamp creeping up by a microsecond
+                return grabber.world.render(), frozen_at + 1e-6 * next(ticks)
+
+            grabber._read_frame = frozen
+            first = rig.service.cycle_index
+            await rig.until(lambda: rig.service.phase is Phase.FAULT, cycles=5)
+            assert rig.service.cycle_index - first <= 2
+            fault = next(e for e in rig.events if e.kind == "fault")
+            assert "camera is stale" in fault.message
+            assert rig.states[-1].commanded_velocities == [0.0] * 6
+
+    asyncio.run(scenario())
+
+
+def test_a_safety_limit_hit_is_an_event_and_the_command_is_held(tmp_path: Path) -> None:
+    """A workspace box just above the camera: the move up to the start view is stopped at its edge."""
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            await rig.cycles(2)
+            world = rig.service.grabber.world
+            z = world.camera_pose()[2, 3]
+            box = {"workspace_min": (-2.0, -2.0, -2.0), "workspace_max": (2.0, 2.0, z + 0.01)}
+            rig.service.guard.limits = rig.service.config.limits.model_copy(update=box)
+            assert rig.send("move", {"to": "view1"})["ok"]
+            await rig.until(lambda: any("workspace" in e.message for e in rig.events if e.kind == "limit"),
+                            cycles=300)
+            await rig.cycles(10)
+            assert world.camera_pose()[2, 3] < z + 0.01 + 0.005  # held at the box, give or take a cycle
+            workspace = [e for e in rig.events if e.kind == "limit" and "workspace" in e.message]
+            assert len(workspace) == 1  # said when it starts, not every cycle it holds
+
+    asyncio.run(scenario())

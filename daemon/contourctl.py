@@ -1,6 +1,6 @@
 """``contourctl``: command a ``contourd`` over zenoh.
 
-    contourctl [--connect ENDPOINT] [--robot ID] [--json] [--timeout S] VERB ...
+    contourctl [--connect ENDPOINT] [--zenoh-config FILE] [--robot ID] [--json] [--timeout S] VERB ...
 
 Verbs: ``robots`` (every daemon alive, by its liveliness token), ``status``, ``watch``, ``init
 [--template NAME]``, ``teach NAME``, ``calibrate``, ``track``, ``move NAME | --joints Q,...``,
@@ -24,6 +24,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from importlib.metadata import version
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -43,16 +44,26 @@ class Refused(RuntimeError):
 
 
 @contextmanager
-def session(connect: list[str]) -> Iterator[zenoh.Session]:
-    """A client session to ``connect`` only (no scouting: we talk to whom we are told)."""
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps("client"))
-    config.insert_json5("connect/endpoints", json.dumps(connect))
-    config.insert_json5("scouting/multicast/enabled", "false")
+def session(connect: list[str] | None, config_file: Path | None = None) -> Iterator[zenoh.Session]:
+    """A client session to ``connect`` only (no scouting: we talk to whom we are told), or the one
+    a zenoh JSON5 file describes (credentials, TLS), with ``connect`` on top if given."""
+    if config_file is not None:
+        try:
+            config = zenoh.Config.from_json5(Path(config_file).read_text())
+        except (OSError, zenoh.ZError) as err:
+            raise Unreachable(f"cannot use the zenoh configuration {config_file}: {err}") from None
+    else:
+        config = zenoh.Config()
+        config.insert_json5("mode", json.dumps("client"))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        connect = connect or [DEFAULT_CONNECT]
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(connect))
     try:
         s = zenoh.open(config)
     except zenoh.ZError as err:
-        raise Unreachable(f"cannot open a zenoh session to {', '.join(connect)}: {err}") from None
+        raise Unreachable(f"cannot open a zenoh session to {', '.join(connect or ['the configured endpoints'])}: "
+                          f"{err}") from None
     try:
         yield s
     finally:
@@ -91,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"contourctl {version('contourservo')}")
     parser.add_argument("--connect", action="append", metavar="ENDPOINT",
                         help=f"zenoh endpoint of the daemon or a router (default {DEFAULT_CONNECT})")
+    parser.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                        help="a zenoh JSON5 client configuration (credentials, TLS), used as it is")
     parser.add_argument("--robot", default="robot", metavar="ID", help="the robot id (default: robot)")
     parser.add_argument("--json", action="store_true", help="print the reply as JSON on stdout")
     parser.add_argument("--timeout", type=float, default=5.0, metavar="S", help="how long to wait for a reply")
@@ -263,10 +276,9 @@ def _wait(s: zenoh.Session, args: argparse.Namespace, send: Any, success: tuple[
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    connect = args.connect or [DEFAULT_CONNECT]
     zenoh.init_log_from_env_or("error")
     try:
-        with session(connect) as s:
+        with session(args.connect, args.zenoh_config) as s:
             if args.verb == "robots":
                 found = robots(s, args.timeout)
                 _print(args, found, "\n".join(found) if found else "no robots")

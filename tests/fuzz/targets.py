@@ -223,9 +223,14 @@ def can_round(rig: tuple[Any, ...], frames: list[tuple[int, bytes]]) -> None:
     """One CAN example: recover an arm an earlier example faulted (as the daemon's reset does)."""
     from drivers.base import LifecycleState
 
+    from drivers.errors import DriverError
+
     loop, arm, attacker, clock, errors = rig
     if arm.state is LifecycleState.ERROR:
-        loop.run_until_complete(arm.configure())
-        loop.run_until_complete(arm.activate())
+        try:
+            loop.run_until_complete(arm.configure())
+            loop.run_until_complete(arm.activate())
+        except DriverError:  # a spoofed SDO reply can foil a reconfigure too: refused, typed, try again later
+            return
     loop.run_until_complete(can(arm, attacker, clock, frames))
     assert errors == [], errors  # nothing raised in canopen's or python-can's threads

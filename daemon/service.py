@@ -119,6 +119,7 @@ class Service:
         self._reset_waiters: list[asyncio.Future[m.Reply]] = []
         self._init_template: tuple[str | None, Contour] | None = None
         self.cycle_index = 0
+        self.refusals = 0
         self.overruns = 0
         self.missed = 0
         self._last_start: float | None = None
@@ -372,6 +373,7 @@ class Service:
         except Exception as err:  # a bug must not take the loop down; say so and change nothing more
             log.exception("command %s failed", verb)
             message = f"internal error: {type(err).__name__}: {err}"
+        self.refusals += 1
         self._emit("refused", f"{verb} refused: {message}")
         return m.Reply(ok=False, error=message)
 
@@ -421,10 +423,13 @@ class Service:
     def _cmd_move(self, request: m.Move) -> m.Reply:
         phases.check(self.phase, Phase.MOVING)
         caps = self.arm.capabilities
+        poses = self.poses()
         if request.to is not None:
-            if request.to not in caps.poses:
-                raise ValueError(f"move: no configuration named {request.to!r} (known: {', '.join(caps.poses) or 'none'})")
-            q = np.asarray(caps.poses[request.to], dtype=float)
+            if request.to not in poses:
+                raise ValueError(f"move: no configuration named {request.to!r} (known: {', '.join(poses) or 'none'})")
+            q = np.asarray(poses[request.to], dtype=float)
+            if q.shape != (caps.joint_count,):
+                raise ValueError(f"move: configuration {request.to!r} has {q.size} joints, the arm {caps.joint_count}")
         else:
             q = np.asarray(request.joints, dtype=float)
             if q.shape != (caps.joint_count,) or not np.all(np.isfinite(q)):
@@ -439,6 +444,10 @@ class Service:
         self._queue(f"joints {request.to or 'given'}", [lambda: MoveJoints(self.clock.now(), self.arm, q,
                                                                             speed_fraction=speed)])
         return m.Reply(ok=True, data={"phase": self.phase.value, "target": q.tolist()})
+
+    def poses(self) -> dict[str, tuple[float, ...]]:
+        """Named joint configurations: the arm's own, and the configuration's (which win)."""
+        return {**self.arm.capabilities.poses, **{k: tuple(v) for k, v in self.config.poses.items()}}
 
     def _cmd_position(self, request: m.Position) -> m.Reply:
         phases.check(self.phase, Phase.POSITIONING)
@@ -628,7 +637,8 @@ class Service:
         return {"state": state.model_dump(mode="json"), "template": self.template_name, "locked": self._locked(),
                 "templates": self.store.names(), "backends": {"frame_grabber": self.config.frame_grabber.backend,
                                                               "arm": self.config.arm.backend},
-                "poses": sorted(self.arm.capabilities.poses), "overruns": self.overruns, "missed": self.missed}
+                "poses": sorted(self.poses()), "overruns": self.overruns, "missed": self.missed,
+                "refusals": self.refusals}
 
 
 def _finite4(v: FloatArray) -> tuple[float, float, float, float] | None:

@@ -177,6 +177,8 @@ class DaemonConfig(BaseSettings):
     task: Task = Field(default_factory=Task)
     limits: Limits = Field(default_factory=Limits)
     model: Model = Field(default_factory=Model)
+    poses: dict[str, list[float]] = Field(default_factory=dict, description="named joint configurations (rad) "
+                                          "for 'contourctl move NAME', over those the arm declares")
     sim: Sim | None = Field(None, description="run on the in-process simulated world (contourd --sim)")
 
     @model_validator(mode="after")

@@ -1,6 +1,7 @@
 """``python -m sim``: scenarios in the simulated world, with JSON reports and plots.
 
     python -m sim demo [--start SPEC] [--goal SPEC] [--speed S] [--json]
+    python -m sim faults [--only WORDS] [--json]
     python -m sim position --start d=0.7,slant=30,tilt=45,roll=10 --goal d=0.5,slant=15 [--json] [--plot DIR]
     python -m sim track --view d=0.6,slant=25 --duration 20 [--json]
     python -m sim sweep [--quick] [--json]
@@ -84,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     trk.add_argument("--turn", type=float, default=15.0, metavar="DEG", help="amplitude of its rotation (deg)")
     _common(trk)
 
+    flt = sub.add_parser("faults", help="faults injected into the running daemon: detected, stopped, recovered?")
+    flt.add_argument("--only", metavar="WORDS", help="only the rows whose name contains one of these (comma-separated)")
+    flt.add_argument("--json", action="store_true", help="print a JSON list of rows")
+
     dem = sub.add_parser("demo", help="contourd on the simulated world, commanded over zenoh: teach, move, position")
     dem.add_argument("--start", type=_spec, default=ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12"), metavar="SPEC")
     dem.add_argument("--goal", type=_spec, default=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"), metavar="SPEC")
@@ -157,6 +162,10 @@ def _print(report: dict, as_json: bool) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "faults":
+        from sim.faults import main as faults
+
+        return faults(args)
     if args.command == "demo":
         from sim.demo import main as demo
 

@@ -35,7 +35,7 @@ ENTRY_POINT_GROUP = "contourservo.drivers"
 Role = Literal["frame_grabber", "arm"]
 ROLES: tuple[Role, ...] = ("frame_grabber", "arm")
 
-# backend name -> role -> "module:Class". Room for "opencv" once it exists.
+# backend name -> role -> "module:Class".
 BUILTIN_BACKENDS: dict[str, dict[Role, str]] = {
     "pybullet": {
         "frame_grabber": "sim.backend:PyBulletFrameGrabber",
@@ -46,6 +46,7 @@ BUILTIN_BACKENDS: dict[str, dict[Role, str]] = {
         "arm": "drivers.vme:VmeArm",
     },
     "can": {"arm": "drivers.can:CanArm"},
+    "opencv": {"frame_grabber": "drivers.opencv:OpenCvFrameGrabber"},
 }
 
 log = logging.getLogger(__name__)

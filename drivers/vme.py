@@ -15,6 +15,8 @@ too. A request is retried when its reply does not come in the time its bits need
   to a bit error leaves its samples without an edge (``found`` False): a partial measurement, which
   the tracker's gate handles like occluded samples. If no chunk arrives within the budget the
   search returns no edges at all, a missed measurement (``stats.missed``), rather than fail the loop;
+  ``missed_limit`` missed searches in a row are a board or line that is gone (DriverTimeoutError),
+  so a cut line is reported within about ``missed_limit * cycle_budget`` s, not as "no edges" for ever;
 - a raw frame comes in rows, and rows lost are asked for again (of the same exposure);
 - joint states, STOP and ENABLE are retried until ``timeout``; velocity commands are not
   acknowledged (the next cycle sends the next one, and the board's watchdog stops the arm if they
@@ -213,7 +215,8 @@ class VmeFrameGrabber(FrameGrabber):
     (``"N"``, ``"E"``, ``"O"``), ``stop_bits``; ``control_points`` N of the contours the tracker
     samples (the board is sent the control points and samples them itself); ``chunk_samples``,
     samples per edge reply frame; ``reply_margin`` (s) beyond the bit time before a reply counts as
-    lost; ``cycle_budget`` (s) for retrying a search; ``timeout`` (s) for any call, by default long
+    lost; ``cycle_budget`` (s) for retrying a search; ``missed_limit``, missed searches in a row that
+    mean the board is gone; ``timeout`` (s) for any call, by default long
     enough for a raw frame at the baud, with room for one retry of each row.
     """
 
@@ -229,6 +232,7 @@ class VmeFrameGrabber(FrameGrabber):
         chunk_samples: int = 20,
         reply_margin: float = 0.02,
         cycle_budget: float = 0.1,
+        missed_limit: int = 10,
         timeout: float | None = None,
     ) -> None:
         line = _Line(clock, port, baud, parity, stop_bits, reply_margin)
@@ -238,11 +242,13 @@ class VmeFrameGrabber(FrameGrabber):
         if not 4 <= control_points <= 255 or not 1 <= chunk_samples <= 255:
             raise DriverConfigError(f"control_points must be 4..255 and chunk_samples 1..255, got "
                                     f"{control_points}, {chunk_samples}")
-        _check_positive(cycle_budget=cycle_budget)
+        _check_positive(cycle_budget=cycle_budget, missed_limit=missed_limit)
         self.line = line
         self.control_points = control_points
         self.chunk_samples = chunk_samples
         self.cycle_budget = cycle_budget
+        self.missed_limit = int(missed_limit)
+        self._missed_in_a_row = 0
         self._capabilities: FrameGrabberCapabilities | None = None
         self._configured: vme.Configure | None = None
 
@@ -255,6 +261,7 @@ class VmeFrameGrabber(FrameGrabber):
     async def _on_configure(self) -> None:
         self.line.open()
         self._configured = None
+        self._missed_in_a_row = 0
         got = await self.line.request(vme.Hello(), vme.frame_size(6), self.clock.now() + min(self.timeout, 2.0))
         info = vme.parse_hello_reply(got[0].body)
         if not isinstance(info, vme.GrabberInfo) or info.version != vme.VERSION:
@@ -358,9 +365,15 @@ class VmeFrameGrabber(FrameGrabber):
                     exposure = t - line.wire_time(size) - chunk.age
                 deadline = t_sent + exchange
             if exposure is not None:
+                self._missed_in_a_row = 0
                 return exposure
             if clock.now() + exchange > budget_end:
                 line.stats.missed += 1
+                self._missed_in_a_row += 1
+                if self._missed_in_a_row >= self.missed_limit:
+                    self._missed_in_a_row = 0
+                    raise DriverTimeoutError(f"no edge reply to {self.missed_limit} searches in a row on "
+                                             f"{line.port}: the board or its line is gone")
                 return clock.now()
             line.stats.retries += 1
 

@@ -387,7 +387,11 @@ async def _frames(subject: Subject, driver: Driver) -> None:
     stamps: list[tuple[str, float, int]] = []
     if caps.full_frames:
         for i in range(4):
-            frame: Frame = await _call(driver, driver.read_frame(), f"read_frame() #{i}")
+            try:
+                frame: Frame = await bounded(driver, driver.read_frame(), f"read_frame() #{i}")
+            except DriverError as err:  # the base refuses a bad frame: say which rule it broke
+                raise CheckFailed(f"read_frame() #{i} failed (frames need the declared size, uint8 and strictly "
+                                  f"increasing timestamps): {type(err).__name__}: {err}") from err
             if frame.image.dtype != np.uint8 or frame.image.shape != (caps.height, caps.width):
                 raise CheckFailed(f"frame #{i} is {frame.image.dtype} {frame.image.shape}, "
                                   f"declared uint8 ({caps.height}, {caps.width})")

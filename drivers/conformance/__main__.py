@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import sys
 import tomllib
 from collections.abc import Sequence
@@ -121,6 +122,13 @@ async def _main(args: argparse.Namespace) -> int:
                     driver.close()
 
 
+def _quiet_libraries() -> None:
+    """Warnings and worse on stderr, but python-can's socketcand client warns of every TCP segment
+    that ends inside a frame, which is ordinary stream framing (the rest arrives with the next)."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m drivers.conformance", description=__doc__.split("\n\n")[0])
     parser.add_argument("--frame-grabber", metavar="NAME", help="frame-grabber backend (registry name)")
@@ -132,6 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.frame_grabber is None and args.arm is None:
         parser.error("name a --frame-grabber, an --arm, or both")
+    _quiet_libraries()
     return asyncio.run(_main(args))
 
 

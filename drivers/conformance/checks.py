@@ -555,6 +555,8 @@ async def _motion(subject: Subject, driver: Driver) -> None:
             raise CheckFailed(f"joint {j} commanded {qdot[j]:+.3f} rad/s moved {moved[j]:+.4f} rad{direction}, "
                               f"expected {expected:+.4f} rad +- {MOTION_RELATIVE_TOLERANCE:.0%}")
         others = np.delete(np.arange(caps.joint_count), j)
+        if not others.size:
+            continue
         worst = int(others[np.argmax(np.abs(moved[others]))])
         if abs(moved[worst]) > CROSSTALK * abs(expected) + MOTION_ABSOLUTE_TOLERANCE:
             raise CheckFailed(f"joint {j} was commanded, but joint {worst} moved {moved[worst]:+.4f} rad "

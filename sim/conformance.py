@@ -60,7 +60,9 @@ def pybullet_hooks(subject: Subject) -> Hooks:
 
 
 @asynccontextmanager
-async def subject(backend: str, *, target: str = "book", view: str = DEFAULT_VIEW, seed: int = 0) -> AsyncIterator[Subject]:
+async def subject(
+    backend: str, *, target: str = "book", view: str = DEFAULT_VIEW, seed: int = 0
+) -> AsyncIterator[Subject]:
     """The ``backend`` drivers (unconfigured) on a fresh simulated rig with the arm at ``view``;
     everything is closed on exit."""
     if backend not in SUBJECTS:
@@ -68,9 +70,10 @@ async def subject(backend: str, *, target: str = "book", view: str = DEFAULT_VIE
     async with SimRig(WorldConfig(seed=seed, target=target)) as sim, AsyncExitStack() as stack:
         sim.world.place_object_for([ViewSpec.parse(view).oTc()])
         sim.world.reset_joints(sim.world.placement_joints[0])
-        hide = lambda: _hidden(sim.world)  # noqa: E731
+        hide = lambda: _hidden(sim.world)
         if backend == "pybullet":
-            yield Subject(clock=sim.clock, frame_grabber=sim.grabber, arm=sim.arm, hooks=Hooks(hide_object=hide, absent=NO_LINK))
+            yield Subject(clock=sim.clock, frame_grabber=sim.grabber, arm=sim.arm,
+                          hooks=Hooks(hide_object=hide, absent=NO_LINK))
         elif backend == "vme":
             link = LinkConfig(baud=VME_BAUD)
             boards = stack.enter_context(VmeBoards(sim, VmeSettings(grabber_link=link, arm_link=link, seed=seed)))

@@ -18,6 +18,7 @@ Tolerances are stated where they are used, as module constants, with the reason 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
@@ -30,7 +31,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.base import Arm, Driver, FrameGrabber, LifecycleState, Frame, JointState
+from drivers.base import Arm, Driver, Frame, FrameGrabber, JointState, LifecycleState
 from drivers.clock import Clock
 from drivers.edges import Edges, EdgeSearch, search_edges
 from drivers.errors import (
@@ -401,7 +402,7 @@ async def _frames(subject: Subject, driver: Driver) -> None:
         report = await _call(driver, driver.search_edges(samples, EDGE_PARAMS), f"search_edges() #{i}")
         stamps.append((f"edge report #{i}", report.timestamp, report.seq))
     now = subject.clock.now()
-    for (name0, t0, s0), (name1, t1, s1) in zip(stamps, stamps[1:], strict=False):
+    for (name0, t0, s0), (name1, t1, s1) in itertools.pairwise(stamps):
         if not t1 > t0:
             raise CheckFailed(f"timestamps must strictly increase: {name1} at {t1!r} s, {name0} at {t0!r} s")
         if not s1 > s0:
@@ -697,7 +698,7 @@ async def run_check(subject: Subject, item: Check) -> Result:
         return Result(item.name, Outcome.SKIP, str(err), time.perf_counter() - start)
     except CheckFailed as err:
         return Result(item.name, Outcome.FAIL, str(err), time.perf_counter() - start)
-    except Exception as err:  # a backend error the check did not expect is a failure, said as such
+    except Exception as err:  # noqa: BLE001 -- whatever a backend raises unexpectedly fails the check, said as such
         return Result(item.name, Outcome.FAIL, f"unexpected {type(err).__name__}: {err}", time.perf_counter() - start)
     finally:
         if isinstance(driver, Arm) and driver.state in (S.ACTIVE, S.CONFIGURED):

@@ -72,10 +72,10 @@ def results(cls, role: str, check: str, **kwargs) -> tuple[Outcome, str]:
     [
         (IgnoresCommands, "arm", "motion", r"joint 0 commanded [-+]0\.200 rad/s moved \+0\.0000 rad, expected"),
         (WrongSign, "arm", "motion", r"joint 0 commanded [-+]0\.200 rad/s moved [-+]0\.1\d+ rad \(wrong sign\)"),
-        (NoWatchdog, "arm", "watchdog", r"joint \d still moves 0\.80 s after the last command; the arm declares "
-                                        r"a command_timeout of 0\.5 s"),
-        (BackwardsTimestamps, "frame_grabber", "frames", r"strictly increasing timestamps\): DriverError: "
-                                                         r".*gave timestamp .*, not after"),
+        (NoWatchdog, "arm", "watchdog", (r"joint \d still moves 0\.80 s after the last command; the arm declares "
+                                         r"a command_timeout of 0\.5 s")),
+        (BackwardsTimestamps, "frame_grabber", "frames", (r"strictly increasing timestamps\): DriverError: "
+                                                          r".*gave timestamp .*, not after")),
     ],
     ids=["ignores-commands", "wrong-sign", "no-watchdog", "timestamps-backwards"],
 )

@@ -78,7 +78,7 @@ def env(tmp_path: Path) -> dict[str, str]:
 
 def conformance(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "drivers.conformance", *args], env=env, capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=120, check=False)
 
 
 def lines(out: str) -> dict[str, str]:

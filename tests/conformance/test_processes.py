@@ -38,13 +38,13 @@ def emulator(*args: str) -> Iterator[dict[str, Any]]:
 
 def conformance(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "drivers.conformance", *args], capture_output=True, text=True,
-                          timeout=240)
+                          timeout=240, check=False)
 
 
 def test_the_vme_boards_over_pty_pairs_pass() -> None:
     with emulator("boards", "--baud", "921600") as ready:
-        run = conformance("--frame-grabber", "vme", "--arm", "vme", "--option", f"frame_grabber.port={ready['frame_grabber']}",
-                          "--option", f"arm.port={ready['arm']}", "--option", "baud=921600")
+        ports = [f"frame_grabber.port={ready['frame_grabber']}", f"arm.port={ready['arm']}", "baud=921600"]
+        run = conformance("--frame-grabber", "vme", "--arm", "vme", *(a for p in ports for a in ("--option", p)))
     assert run.returncode == 0, run.stdout + run.stderr
     assert run.stdout.splitlines()[-1] == "16 passed, 0 failed, 3 skipped"
 

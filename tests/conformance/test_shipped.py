@@ -55,7 +55,7 @@ def conformance_subject(request: pytest.FixtureRequest, tmp_path_factory: pytest
     return lambda: subject(request.param)
 
 
-def test_only_the_expected_checks_are_skipped(conformance_subject, conformance_results: dict[str, Result],
+def test_only_the_expected_checks_are_skipped(conformance_subject, conformance_results: dict[str, Result],  # noqa: F811
                                               request: pytest.FixtureRequest) -> None:
     backend = request.node.callspec.params["conformance_subject"]
     skipped = {name for name, r in conformance_results.items() if r.outcome is Outcome.SKIP}

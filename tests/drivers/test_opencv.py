@@ -79,12 +79,12 @@ def test_a_missing_file_and_a_wrong_size_are_refused_at_configure(video, tmp_pat
 
     async def main() -> None:
         clock = VirtualClock()
-        with OpenCvFrameGrabber(clock=clock, source=str(tmp_path / "none.avi")) as missing:
-            with pytest.raises(DriverConnectionError, match="no video file"):
-                await missing.configure()
-        with OpenCvFrameGrabber(clock=clock, source=str(path), width=640, height=480) as wrong:
-            with pytest.raises(DriverConfigError, match="delivers 160x120"):
-                await wrong.configure()
+        with (OpenCvFrameGrabber(clock=clock, source=str(tmp_path / "none.avi")) as missing,
+              pytest.raises(DriverConnectionError, match="no video file")):
+            await missing.configure()
+        with (OpenCvFrameGrabber(clock=clock, source=str(path), width=640, height=480) as wrong,
+              pytest.raises(DriverConfigError, match="delivers 160x120")):
+            await wrong.configure()
 
     run(main())
     with pytest.raises(DriverConfigError, match="both width and height"):

@@ -32,7 +32,13 @@ from numpy.typing import NDArray
 
 from drivers.base import FrameGrabber, FrameGrabberCapabilities, PixelFormat
 from drivers.clock import Clock
-from drivers.errors import DriverConfigError, DriverConnectionError, DriverError, DriverStateError
+from drivers.errors import (
+    DriverConfigError,
+    DriverConnectionError,
+    DriverError,
+    DriverStateError,
+    DriverTimeoutError,
+)
 
 
 class _Capture:
@@ -51,6 +57,8 @@ class _Capture:
         with self._lock:
             if self._released:
                 raise DriverConnectionError("OpenCvFrameGrabber: the capture was released")
+            if self._reading:  # a read the timeout gave up on still blocks in the capture
+                raise DriverTimeoutError("OpenCvFrameGrabber: the previous read still blocks in the capture")
             self._reading = True
         try:
             ok = self._capture.grab()

@@ -94,9 +94,18 @@ async def _faults() -> None:
             with pytest.raises(DriverTimeoutError):
                 await arm.read_state()
             assert arm.state.value == "error"
+            for _ in range(grabber.missed_limit - 2):  # misses until the limit ...
+                assert not (await grabber.search_edges(contour.sample(40), EdgeSearch())).edges.found.any()
+            with pytest.raises(DriverTimeoutError, match="no edge reply to 10 searches in a row"):
+                await grabber.search_edges(contour.sample(40), EdgeSearch())  # ... then the line is lost
+            assert grabber.state.value == "error" and grabber.line.stats.missed == grabber.missed_limit
+            boards.grabber_line.cut(False)
+            await grabber.configure()
+            await grabber.activate()
+            assert (await grabber.search_edges(contour.sample(40), EdgeSearch())).edges.found.sum() >= 30
 
 
-def test_a_cut_line_is_a_missed_measurement_or_a_timeout_and_bad_samples_are_refused() -> None:
+def test_a_cut_line_is_a_missed_measurement_then_a_timeout_and_bad_samples_are_refused() -> None:
     asyncio.run(_faults())
 
 

@@ -4,8 +4,9 @@
     python -m sim track --view d=0.6,slant=25 --duration 20 [--json]
     python -m sim sweep [--quick] [--json]
     python -m sim bandwidth [--baud B] [--mode raw|onboard] [--control-points N] [--samples K] [--ber E] [--json] [--sweep]
-    python -m sim boards --object book --view d=0.5,slant=15 [--baud B] [--ready-file F]
-    python -m sim drives --object book --view d=0.5,slant=15 --socketcand 127.0.0.1:0 --ready-file F
+    python -m sim boards --object book --view d=0.5,slant=15 [--view SPEC ...] [--baud B] [--ready-file F]
+    python -m sim drives --object book --view d=0.5,slant=15 [--view SPEC ...] --socketcand 127.0.0.1:0
+                         [--grabber-pty [--baud B]] --ready-file F
 
 The exit status is 0 only when the task converged (for a sweep: when every run did).
 """
@@ -85,8 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     drv = sub.add_parser("drives", help="the emulated CAN drives in wall time, served over socketcand")
     drv.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
-    drv.add_argument("--view", type=_spec, default=ViewSpec.parse("d=0.5,slant=15"), metavar="SPEC",
-                     help="where the arm starts")
+    _views(drv, "the arm starts at the first")
     add_drive_arguments(drv)
 
     swp = sub.add_parser("sweep", help="a fixed, seeded set of positioning runs and a summary table")
@@ -113,14 +113,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     boards = sub.add_parser("boards", help="both emulated boards behind pty pairs, on a world paced in real time")
     boards.add_argument("--object", default="book", choices=TARGET_NAMES)
-    boards.add_argument("--view", type=_spec, default=ViewSpec.parse("d=0.5,slant=15"), metavar="SPEC",
-                        help="where the camera starts")
+    _views(boards, "the camera starts at the first")
     boards.add_argument("--baud", type=int, default=38400)
     boards.add_argument("--ber", type=float, default=0.0, metavar="E")
     boards.add_argument("--ready-file", type=Path, default=None, metavar="F",
                         help="write the two pty paths here (JSON) once the boards listen")
     boards.add_argument("--seed", type=int, default=0)
     return parser
+
+
+def _views(parser: argparse.ArgumentParser, first: str) -> None:
+    parser.add_argument("--view", type=_spec, action="append", dest="views", metavar="SPEC",
+                        help=f"a view the arm must reach (repeat; default d=0.5,slant=15); {first}, and the "
+                             "ready line gives each one's joints as poses view0, view1, ...")
+
+
+def _given_views(args: argparse.Namespace) -> list[ViewSpec]:
+    return args.views or [ViewSpec.parse("d=0.5,slant=15")]
 
 
 def _controller_config(tracker: str, samples: int | None = None) -> ControllerConfig:
@@ -150,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "drives":
         from sim.can.serve import serve
 
-        return asyncio.run(serve(args, args.view.oTc(), args.object))
+        return asyncio.run(serve(args, [v.oTc() for v in _given_views(args)], args.object))
     if args.command == "sweep":
         from sim.sweep import run_sweep
 
@@ -160,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "boards":
         from sim.vme.pty import serve_boards
 
-        return serve_boards(target=args.object, view=args.view, baud=args.baud, bit_error_rate=args.ber,
+        return serve_boards(target=args.object, views=_given_views(args), baud=args.baud, bit_error_rate=args.ber,
                             ready_file=args.ready_file, seed=args.seed)
     if args.command == "position":
         scenario = PositionScenario(

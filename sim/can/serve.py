@@ -1,13 +1,18 @@
 """``python -m sim drives``: the emulated drives in their own process, in wall time, behind socketcand.
 
-    python -m sim drives --object book --view d=0.5,slant=15 --socketcand 127.0.0.1:0 --ready-file F
+    python -m sim drives --object book --view d=0.5,slant=15 [--view SPEC ...] --socketcand 127.0.0.1:0
+                         [--grabber-pty [--baud B]] --ready-file F
 
 A PyBullet world with the arm at ``--view`` steps its physics in wall time (absolute deadlines on
 the monotonic clock, the daemon's clock); the six drives of :class:`~sim.can.rig.DriveRig` run on
 it, and :class:`~sim.can.socketcand.SocketcandServer` serves their bus on the given address. Once
 serving, the endpoint is printed and written to ``--ready-file`` (JSON, written atomically), so a
 test or a daemon waits for that file or line. A host reaches the drives with
-``CanArm(interface="socketcand", channel="127.0.0.1:PORT")``.
+``CanArm(interface="socketcand", channel="127.0.0.1:PORT")``. With ``--grabber-pty`` the VME
+frame-grabber board serves the same world's camera on a pty pair (:mod:`sim.vme.pty`), so a daemon
+with ``frame_grabber = "vme"`` and ``arm = "can"`` sees what its drives move; the ready line then
+also says ``frame_grabber`` (the pty path) and ``baud``. ``poses`` in it are the joints of each
+``--view`` (``view0``, where the arm starts, ``view1``, ...).
 
 stdout carries one JSON object per line: ``{"event": "ready", ...}``, then the drives' events
 (``enabled``, ``quick_stop``, ``stopped`` with ``since_last_target_s``, ``fault``...). stdin takes
@@ -27,12 +32,16 @@ import sys
 import threading
 from dataclasses import asdict
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 from drivers.clock import MonotonicClock
 from sim.can.drive import DriveEvent
 from sim.can.rig import DriveRig
 from sim.can.socketcand import SocketcandServer
+from sim.vme.firmware import GrabberFirmware
+from sim.vme.link import LinkConfig
+from sim.vme.pty import PtyBoard, pump_boards, view_poses
 from sim.world import World, WorldConfig
 
 _print_lock = threading.Lock()
@@ -58,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ready-file", type=Path, help="write the endpoint here (JSON) once serving")
     parser.add_argument("--drop-rate", type=float, default=0.0, metavar="R", help="lose this fraction of frames")
     parser.add_argument("--exit-on-eof", action="store_true", help="stop when stdin closes")
+    parser.add_argument("--grabber-pty", action="store_true",
+                        help="also serve the VME frame-grabber board on a pty pair, on the same world")
+    parser.add_argument("--baud", type=int, default=38400, help="with --grabber-pty: the grabber line's baud")
 
 
 def _apply(rig: DriveRig, line: str) -> dict[str, Any]:
@@ -97,40 +109,54 @@ def _read_commands(loop: asyncio.AbstractEventLoop, rig: DriveRig, stop: asyncio
         loop.call_soon_threadsafe(stop.set)
 
 
-async def serve(args: argparse.Namespace, view_oTc: Any, target: str) -> int:
+async def serve(args: argparse.Namespace, view_oTcs: Sequence[Any], target: str) -> int:
     world = World(WorldConfig(target=target))
     try:
-        world.place_object_for([view_oTc])
+        world.place_object_for(view_oTcs)
         world.reset_joints(world.placement_joints[0])
         clock = MonotonicClock()
         channel = f"contourservo-drives-{os.getpid()}"
         rig = DriveRig(world, clock, channel=channel, drop_rate=args.drop_rate)
+        grabber = _grabber(world, args.baud) if args.grabber_pty else None
         try:
             rig.add_listener(lambda event: emit(_event_record(event)))
             server = SocketcandServer(channel, host=args.socketcand[0], port=args.socketcand[1])
             host, port = await server.start()
             try:
-                return await _run(args, world, rig, f"{host}:{port}")
+                return await _run(args, world, rig, f"{host}:{port}", grabber)
             finally:
                 await server.close()
         finally:
+            if grabber is not None:
+                grabber.close()
             rig.close()
     finally:
         world.close()
 
 
-async def _run(args: argparse.Namespace, world: World, rig: DriveRig, endpoint: str) -> int:
+def _grabber(world: World, baud: int) -> PtyBoard:
+    """The VME frame-grabber board on a pty pair, on the camera of the world the drives move."""
+    link = LinkConfig(baud=baud)
+    return PtyBoard(link, GrabberFirmware(world.render, world.intrinsics.width, world.intrinsics.height,
+                                          link.byte_time))
+
+
+async def _run(args: argparse.Namespace, world: World, rig: DriveRig, endpoint: str, grabber: PtyBoard | None) -> int:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
-    ready = {"event": "ready", "interface": "socketcand", "channel": endpoint, "pid": os.getpid()}
+    ready: dict[str, Any] = {"event": "ready", "interface": "socketcand", "channel": endpoint, "pid": os.getpid(),
+                             "poses": view_poses(world)}
+    if grabber is not None:
+        ready |= {"frame_grabber": grabber.path, "baud": args.baud}
     if args.ready_file is not None:
         tmp = args.ready_file.with_name(args.ready_file.name + ".tmp")
         tmp.write_text(json.dumps(ready))
         tmp.replace(args.ready_file)
     emit(ready)
     threading.Thread(target=_read_commands, args=(loop, rig, stop, args.exit_on_eof), daemon=True).start()
+    lines = asyncio.create_task(pump_boards([grabber], stop)) if grabber is not None else None
     dt = 1.0 / world.config.physics_hz
     clock = rig.clock
     deadline = clock.now()
@@ -139,6 +165,8 @@ async def _run(args: argparse.Namespace, world: World, rig: DriveRig, endpoint: 
         await clock.sleep_until(deadline)
         world.step(dt)
         rig.tick(dt)
+    if lines is not None:
+        await lines
     emit({"event": "exit"})
     return 0
 

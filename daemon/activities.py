@@ -97,9 +97,12 @@ async def sense(grabber: FrameGrabber, arm: Arm, controller: VisualController | 
         return Sensed(t, joints, frame=frame)
     samples = controller.predict_samples(joints.timestamp)
     report = await grabber.search_edges(samples, controller.config.tracker.edge)
+    if not controller.locked:  # a command (a joint move) unlocked it while a real link searched
+        return Sensed(t, joints, frame=frame if frame is not None else report.frame)
     result, measured = controller.observe(report.edges, joints.position, joints.timestamp)
     if result.lost:
-        raise ContourLost(f"contour lost (quality {result.quality:.2f})")
+        raise ContourLost(f"contour lost (quality {result.quality:.2f}: {result.n_found} of {len(report.edges.found)} "
+                          f"edges found, {result.n_accepted} accepted)")
     return Sensed(t, joints, result, measured, frame if frame is not None else report.frame)
 
 

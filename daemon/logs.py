@@ -36,6 +36,17 @@ class LogfmtFormatter(logging.Formatter):
         return f"<{_PRIORITY.get(record.levelno, 6)}>{line}" if self.journal else line
 
 
+def _not_a_split_frame(record: logging.LogRecord) -> bool:
+    """python-can's socketcand client warns each time a frame is split across two TCP reads, which
+    is how a stream behaves; it then waits for the rest. Its other warnings (bad data) stay."""
+    return not record.getMessage().startswith("Got incomplete message")
+
+
+CHATTY = ("canopen",)
+"""Libraries that narrate every step at INFO (canopen: each PDO mapping entry, ~250 lines per
+configure of six drives): kept to WARNING unless the daemon logs at debug."""
+
+
 def setup(level: str) -> None:
     """Route every logger to stderr in this format at ``level``."""
     handler = logging.StreamHandler(sys.stderr)
@@ -43,3 +54,8 @@ def setup(level: str) -> None:
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level.upper())
+    for name in CHATTY:
+        logging.getLogger(name).setLevel(logging.NOTSET if level == "debug" else logging.WARNING)
+    socketcand = logging.getLogger("can.interfaces.socketcand.socketcand")
+    if _not_a_split_frame not in socketcand.filters:
+        socketcand.addFilter(_not_a_split_frame)

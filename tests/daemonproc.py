@@ -82,18 +82,21 @@ def contourctl(*args: str, timeout: float = 120.0) -> subprocess.CompletedProces
 
 @contextmanager
 def contourd(tmp_path: Path, *args: str, robot: str = "r1", speed: float = 1.0, port: int | None = None,
-             env: dict[str, str] | None = None, watchdog_usec: int | None = None) -> Iterator[Daemon]:
-    """A ``contourd --sim`` on a free loopback port, ready (READY=1) when yielded; stopped after."""
+             env: dict[str, str] | None = None, watchdog_usec: int | None = None, sim: bool = True) -> Iterator[Daemon]:
+    """A ``contourd --sim`` on a free loopback port, ready (READY=1) when yielded; stopped after.
+    With ``sim=False`` it runs the drivers its ``--config`` names (``speed`` is then unused)."""
     port = port or free_port()
     notify = NotifyListener(tmp_path / f"notify-{robot}.sock")
-    environ = dict(os.environ, NOTIFY_SOCKET=str(notify.path), CONTOUR_SIM__SPEED=str(speed), **(env or {}))
+    environ = dict(os.environ, NOTIFY_SOCKET=str(notify.path), **(env or {}))
+    if sim:
+        environ["CONTOUR_SIM__SPEED"] = str(speed)
     if watchdog_usec is not None:
         environ["WATCHDOG_USEC"] = str(watchdog_usec)
     log = open(tmp_path / f"contourd-{robot}.log", "w")
     listen = ["--listen", f"tcp/127.0.0.1:{port}"]
     if "--connect" in args:  # a fleet's daemon reaches the others through the router only
         listen, environ["CONTOUR_ZENOH__LISTEN"] = [], "[]"
-    proc = subprocess.Popen([str(BIN / "contourd"), "--sim", "--robot-id", robot, "--data-dir", str(tmp_path / robot),
+    proc = subprocess.Popen([str(BIN / "contourd"), *(["--sim"] if sim else []), "--robot-id", robot, "--data-dir", str(tmp_path / robot),
                              *listen, *args], stdout=log, stderr=subprocess.STDOUT, text=True, env=environ)
     daemon = Daemon(proc, port, robot, notify)
     try:

@@ -9,8 +9,8 @@ One asyncio task owns the loop (:meth:`Service.run`). Each cycle, at its deadlin
 4. publish the state (and events), ping systemd's watchdog.
 
 A lost contour stops the arm in the cycle it is lost in (phase ``lost``); a driver error stops it
-(``fault``). Commands (:meth:`Service.handle`) run on the loop's thread between cycles, are
-validated against :mod:`protocol.messages` and the phase table (:mod:`daemon.phases`), and only
+(``fault``). Commands (:meth:`Service.handle`) run on the loop's thread, between cycles or while
+a cycle awaits a driver (a real link's I/O yields), are validated against :mod:`protocol.messages` and the phase table (:mod:`daemon.phases`), and only
 change what the next cycle does: they never touch a driver themselves, so a driver serves one call
 at a time and a bad request cannot disturb the cycle. The one exception to "the next cycle" is
 slow: a reset from ``fault`` reconfigures the drivers inside a cycle and answers when done.

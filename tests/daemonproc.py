@@ -96,8 +96,9 @@ def contourd(tmp_path: Path, *args: str, robot: str = "r1", speed: float = 1.0, 
     listen = ["--listen", f"tcp/127.0.0.1:{port}"]
     if "--connect" in args:  # a fleet's daemon reaches the others through the router only
         listen, environ["CONTOUR_ZENOH__LISTEN"] = [], "[]"
-    proc = subprocess.Popen([str(BIN / "contourd"), *(["--sim"] if sim else []), "--robot-id", robot, "--data-dir", str(tmp_path / robot),
-                             *listen, *args], stdout=log, stderr=subprocess.STDOUT, text=True, env=environ)
+    command = [str(BIN / "contourd"), *(["--sim"] if sim else []), "--robot-id", robot,
+               "--data-dir", str(tmp_path / robot), *listen, *args]
+    proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, text=True, env=environ)
     daemon = Daemon(proc, port, robot, notify)
     try:
         try:

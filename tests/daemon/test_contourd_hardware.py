@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-import pytest
 import pybullet_data
+import pytest
 
 from protocol.frames import inv_transform
 from protocol.views import ViewSpec
@@ -35,6 +35,7 @@ REPLY_MARGIN = 0.05
 daemon and the other tests, and answer up to ~90 ms late now and then (the default, 20 ms, is for
 a board with its own CPU); a search missed three cycles in a row loses the contour."""
 VIEWS = ("d=0.5,slant=15,tilt=0,roll=0", "d=0.58,slant=30,tilt=40,roll=12")
+VIEW_ARGS = [arg for view in VIEWS for arg in ("--view", view)]
 
 
 @dataclass
@@ -121,17 +122,21 @@ def camera_errors(q: list[float], poses: dict[str, list[float]]) -> dict[str, fl
         return pose_errors(achieved, wTo_inv @ world.camera_pose())
 
 
+def _line(port: str) -> dict[str, Any]:
+    """The options of a VME line to an emulated board."""
+    return {"port": port, "baud": BAUD, "reply_margin": REPLY_MARGIN}
+
+
 def _joints(q: list[float]) -> str:
     return ",".join(f"{v:.6f}" for v in q)
 
 
 def test_contourd_positions_the_arm_over_the_vme_boards_in_another_process(tmp_path: Path) -> None:
-    views = [a for v in VIEWS for a in ("--view", v)]
-    with emulator(tmp_path, "boards", *views, "--baud", str(BAUD)) as boards:
+    with emulator(tmp_path, "boards", *VIEW_ARGS, "--baud", str(BAUD)) as boards:
         ports = boards.ready
         path = config(tmp_path, {
-            "frame_grabber": {"backend": "vme"}, "frame_grabber.options": {"port": ports["frame_grabber"], "baud": BAUD, "reply_margin": REPLY_MARGIN},
-            "arm": {"backend": "vme"}, "arm.options": {"port": ports["arm"], "baud": BAUD, "reply_margin": REPLY_MARGIN},
+            "frame_grabber": {"backend": "vme"}, "frame_grabber.options": _line(ports["frame_grabber"]),
+            "arm": {"backend": "vme"}, "arm.options": _line(ports["arm"]),
             "vision": {"samples": 40}, "task": {"duration": 8.0}})
         with contourd(tmp_path, "--config", str(path), sim=False) as daemon:
             taught = daemon.ctl("teach", "goal", "--wait")
@@ -144,7 +149,8 @@ def test_contourd_positions_the_arm_over_the_vme_boards_in_another_process(tmp_p
             assert result.returncode == 0, result.stderr
             assert "[holding]" in result.stderr
             status = daemon.ctl_json("status")["data"]
-            assert status["state"]["phase"] == "holding" and status["backends"] == {"frame_grabber": "vme", "arm": "vme"}
+            assert status["state"]["phase"] == "holding"
+            assert status["backends"] == {"frame_grabber": "vme", "arm": "vme"}
             assert status["state"]["shape_error_px"] < 0.1
             errors = camera_errors(status["state"]["joint_positions"], ports["poses"])
             print("positioned back to the taught view:", {k: round(v, 3) for k, v in errors.items()})
@@ -158,12 +164,11 @@ def test_contourd_positions_the_arm_over_the_vme_boards_in_another_process(tmp_p
 def on_drives(tmp_path: Path) -> Iterator[tuple[Emulator, Any]]:
     """The CAN drives behind socketcand with the VME frame grabber on a pty, one world, and a contourd
     on them (``arm = "can"``); yields the emulator and the daemon."""
-    views = [a for v in VIEWS for a in ("--view", v)]
-    with emulator(tmp_path, "drives", *views, "--socketcand", "127.0.0.1:0", "--grabber-pty",
+    with emulator(tmp_path, "drives", *VIEW_ARGS, "--socketcand", "127.0.0.1:0", "--grabber-pty",
                   "--baud", str(BAUD)) as drives:
         path = config(tmp_path, {
             "frame_grabber": {"backend": "vme"},
-            "frame_grabber.options": {"port": drives.ready["frame_grabber"], "baud": BAUD, "reply_margin": REPLY_MARGIN},
+            "frame_grabber.options": _line(drives.ready["frame_grabber"]),
             "arm": {"backend": "can"},
             "arm.options": {"interface": "socketcand", "channel": drives.ready["channel"]},
             "vision": {"samples": 40}, "task": {"duration": 8.0}})

@@ -101,7 +101,8 @@ async def sense(grabber: FrameGrabber, arm: Arm, controller: VisualController | 
     report = await grabber.search_edges(samples, controller.config.tracker.edge)
     result, measured = controller.observe(report.edges, joints.position, joints.timestamp)
     if result.lost:
-        raise ContourLost(f"contour lost (quality {result.quality:.2f})")
+        raise ContourLost(f"contour lost (quality {result.quality:.2f}: {result.n_found} of {len(report.edges.found)} "
+                          f"edges found, {result.n_accepted} accepted)")
     return Sensed(t, joints, result, measured, frame if frame is not None else report.frame, report.timestamp)
 
 

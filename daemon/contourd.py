@@ -147,7 +147,7 @@ async def started(config: DaemonConfig, notifier: Notifier | None = None) -> Asy
         outputs = Outputs()
         service = Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(config.data_dir),
                           executor, outputs)
-        bus = Bus(config.zenoh, config.robot_id, loop, service.handle)
+        bus = Bus(config.zenoh, config.robot_id, loop, service.submit)
         _wire(outputs, bus, recorder, notifier)
         yield Running(config, service, bus, notifier)
     finally:

@@ -9,11 +9,14 @@ One asyncio task owns the loop (:meth:`Service.run`). Each cycle, at its deadlin
 4. publish the state (and events), ping systemd's watchdog.
 
 A lost contour stops the arm in the cycle it is lost in (phase ``lost``); a driver error stops it
-(``fault``). Commands (:meth:`Service.handle`) run on the loop's thread between cycles, are
-validated against :mod:`protocol.messages` and the phase table (:mod:`daemon.phases`), and only
-change what the next cycle does: they never touch a driver themselves, so a driver serves one call
-at a time and a bad request cannot disturb the cycle. The one exception to "the next cycle" is
-slow: a reset from ``fault`` reconfigures the drivers inside a cycle and answers when done.
+(``fault``). Commands from outside (:meth:`Service.submit`, which zenoh's queries reach) are
+validated against :mod:`protocol.messages` at once, and a malformed one is refused at once; a valid
+one that changes anything waits in an inbox for the start of the next cycle, where the phase table
+(:mod:`daemon.phases`) decides. Commands therefore never land while a cycle waits on a driver (a
+real link's I/O yields to the loop), never touch a driver themselves, so a driver serves one call
+at a time, and a bad request cannot disturb the cycle. Reads (status, templates, config) are
+answered at once. A reset from ``fault`` reconfigures the drivers inside the cycle and answers
+when done.
 
 Timing is measured against the wall (the clock's :meth:`~drivers.clock.Clock.wall_time`): lateness
 of each cycle's start after its deadline, compute time from its start to the arm command, and
@@ -27,6 +30,7 @@ import asyncio
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
@@ -67,6 +71,12 @@ from protocol.contour import Contour
 from protocol.messages import Phase
 
 log = logging.getLogger("contourd")
+
+READ_ONLY = frozenset({"status", "templates", "config"})
+"""Verbs that change nothing: answered at once, even mid-cycle."""
+
+INBOX_LIMIT = 64
+"""Commands that may wait for the next cycle; more are refused as busy (a flood cannot queue up)."""
 
 STALE_CYCLES = 1.5
 """An image older than this many cycle periods means the camera has frozen: a fault two cycles
@@ -117,6 +127,7 @@ class Service:
         self._last_out: CycleOutput | None = None
         self._sensed: Sensed | None = None
         self._reset_waiters: list[asyncio.Future[m.Reply]] = []
+        self._inbox: deque[tuple[str, Any, asyncio.Future[m.Reply]]] = deque()
         self._init_template: tuple[str | None, Contour] | None = None
         self.cycle_index = 0
         self.refusals = 0
@@ -143,6 +154,10 @@ class Service:
         finally:
             if await self._stop_arm():
                 self._emit("info", "shutting down: zero velocity sent to the arm")
+            for _, _, waiter in self._inbox:
+                if not waiter.done():
+                    waiter.set_result(m.Reply(ok=False, error="the daemon is shutting down"))
+            self._inbox.clear()
 
     def shutdown(self) -> None:
         """Make :meth:`run` return after the current cycle (with the arm stopped)."""
@@ -167,6 +182,7 @@ class Service:
         lateness = max(0.0, wall_start - due) if due is not None else 0.0
         t = self.clock.now()
         qdot = self._zero
+        self._drain()
         if self._reset_waiters and self.phase is Phase.FAULT:
             await self._recover()
         if self.phase is not Phase.FAULT:
@@ -363,16 +379,51 @@ class Service:
 
     # -- commands ------------------------------------------------------------------------------
 
-    def handle(self, verb: str, payload: bytes) -> m.Reply | asyncio.Future[m.Reply]:
-        """Answer one command. Never raises: a bad request is an error reply, and changes nothing."""
+    def submit(self, verb: str, payload: bytes) -> m.Reply | asyncio.Future[m.Reply]:
+        """A command from outside the loop's cycle (zenoh): refused at once if malformed, answered at
+        once if it only reads, else queued for the start of the next cycle (the future's result)."""
         try:
             request = m.parse_request(verb, payload)
+        except ValueError as err:
+            return self._refuse(verb, str(err))
+        if verb in READ_ONLY:
+            return self._dispatch(verb, request)
+        if len(self._inbox) >= INBOX_LIMIT:
+            return self._refuse(verb, f"busy: {INBOX_LIMIT} commands already wait for the next cycle")
+        waiter: asyncio.Future[m.Reply] = asyncio.get_running_loop().create_future()
+        self._inbox.append((verb, request, waiter))
+        return waiter
+
+    def handle(self, verb: str, payload: bytes) -> m.Reply | asyncio.Future[m.Reply]:
+        """Answer one command now: for the loop's own thread between cycles (tests, a stopped
+        service). Never raises: a bad request is an error reply, and changes nothing."""
+        try:
+            request = m.parse_request(verb, payload)
+        except ValueError as err:
+            return self._refuse(verb, str(err))
+        return self._dispatch(verb, request)
+
+    def _drain(self) -> None:
+        """Apply the commands queued since the last cycle, in order, and answer each."""
+        while self._inbox:
+            verb, request, waiter = self._inbox.popleft()
+            reply = self._dispatch(verb, request)
+            if isinstance(reply, asyncio.Future):
+                reply.add_done_callback(lambda done, w=waiter: w.done() or w.set_result(done.result()))
+            elif not waiter.done():
+                waiter.set_result(reply)
+
+    def _dispatch(self, verb: str, request: Any) -> m.Reply | asyncio.Future[m.Reply]:
+        try:
             return getattr(self, f"_cmd_{verb}")(request)
         except (ValueError, KeyError, TaskError, phases.IllegalTransition) as err:
             message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
         except Exception as err:  # a bug must not take the loop down; say so and change nothing more
             log.exception("command %s failed", verb)
             message = f"internal error: {type(err).__name__}: {err}"
+        return self._refuse(verb, message)
+
+    def _refuse(self, verb: str, message: str) -> m.Reply:
         self.refusals += 1
         self._emit("refused", f"{verb} refused: {message}")
         return m.Reply(ok=False, error=message)

@@ -91,8 +91,10 @@ class Rig:
     scratch: dict[str, Any] = field(default_factory=dict)
     """What an injected fault keeps to undo itself."""
 
-    def send(self, verb: str, body: dict[str, Any] | None = None) -> Any:
-        return self.service.handle(verb, json.dumps(body or {}).encode())
+    async def send(self, verb: str, body: dict[str, Any] | None = None) -> Any:
+        """The command as zenoh would deliver it: applied at the next cycle; its reply."""
+        reply = self.service.submit(verb, json.dumps(body or {}).encode())
+        return await asyncio.wait_for(reply, 60) if isinstance(reply, asyncio.Future) else reply
 
     async def until(self, condition: Callable[[], bool], cycles: int) -> bool:
         start = self.service.cycle_index
@@ -152,7 +154,7 @@ async def _rig(kind: str, tmp: Path, *, vme: VmeSettings | None = None, can_drop
         service = Service(config, clock, grabber, arm, ArmKinematics(default_urdf_path()), world.fTc,
                           TemplateStore(tmp), Inline(), outputs)
         if zenoh_port is not None:
-            bus = Bus(config.zenoh, config.robot_id, asyncio.get_running_loop(), service.handle)
+            bus = Bus(config.zenoh, config.robot_id, asyncio.get_running_loop(), service.submit)
             stack.callback(bus.close)
             outputs.state, outputs.event = _both(outputs.state, bus.publish_state), _both(outputs.event,
                                                                                         bus.publish_event)
@@ -176,24 +178,22 @@ def _both(a: Callable[[Any], None] | None, b: Callable[[Any], None]) -> Callable
 
 async def _to_mid_motion(rig: Rig, cycles: int = 6000) -> bool:
     """Teach at the goal, move to the start, position, and return once a third of the plan is done."""
-    rig.send("teach", {"name": "goal"})
+    await rig.send("teach", {"name": "goal"})
     if not await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal", cycles):
         return False
-    rig.send("move", {"to": "view1"})
+    await rig.send("move", {"to": "view1"})
     if not await rig.until(lambda: rig.service.phase is Phase.IDLE, cycles):
         return False
-    rig.send("position", {"goal": "goal"})
+    await rig.send("position", {"goal": "goal"})
     return await rig.until(lambda: rig.service.phase is Phase.POSITIONING and
                            (rig.service.activity.progress if rig.service.activity else 0) >= 0.3, cycles)
 
 
 async def _position_again(rig: Rig) -> bool:
-    reply = rig.send("reset")
-    if isinstance(reply, asyncio.Future):
-        reply = await asyncio.wait_for(reply, 30)
+    reply = await rig.send("reset")
     if not reply.ok or rig.service.phase is not Phase.IDLE:
         return False
-    rig.send("position", {"goal": "goal"})
+    await rig.send("position", {"goal": "goal"})
     return await rig.until(lambda: rig.service.phase is Phase.HOLDING, 3000)
 
 

@@ -35,10 +35,12 @@ class Rig:
         self.states: list[State] = []
         self.events: list[Event] = []
 
-    def send(self, verb: str, body: dict | bytes | None = None) -> dict:
+    async def send(self, verb: str, body: dict | bytes | None = None) -> dict:
+        """As zenoh delivers it (:meth:`Service.submit`): applied at the next cycle; the reply."""
         payload = body if isinstance(body, bytes) else json.dumps(body or {}).encode()
-        reply = self.service.handle(verb, payload)
-        assert not isinstance(reply, asyncio.Future), "this verb answers at once"
+        reply = self.service.submit(verb, payload)
+        if isinstance(reply, asyncio.Future):
+            reply = await asyncio.wait_for(reply, 30)
         return reply.model_dump()
 
     async def until(self, condition: Callable[[], bool], cycles: int = 2000) -> None:
@@ -87,12 +89,12 @@ async def running(tmp_path: Path, views: list[str] | None = None, **overrides: o
 def test_teach_move_position_reaches_the_taught_view(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            assert rig.send("teach", {"name": "goal"})["ok"]
+            assert (await rig.send("teach", {"name": "goal"}))["ok"]
             await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert rig.send("move", {"to": "view1"})["ok"]
+            assert (await rig.send("move", {"to": "view1"}))["ok"]
             await rig.until(lambda: rig.service.phase is Phase.IDLE)
             assert rig.view_error(GOAL)["orientation_deg"] > 10.0
-            reply = rig.send("position", {"goal": "goal", "duration": 10})
+            reply = await rig.send("position", {"goal": "goal", "duration": 10})
             assert reply["ok"], reply
             await rig.until(lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
             await rig.cycles(20)
@@ -119,9 +121,9 @@ def test_a_view_spec_goal_is_reached_through_the_plane_estimate(tmp_path: Path) 
 
     async def scenario() -> None:
         async with running(tmp_path, views=[START, goal]) as rig:
-            assert rig.send("init")["ok"]
+            assert (await rig.send("init"))["ok"]
             await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.controller is not None)
-            assert rig.send("position", {"goal": goal, "duration": 10})["ok"]
+            assert (await rig.send("position", {"goal": goal, "duration": 10}))["ok"]
             await rig.until(lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
             error = rig.view_error(goal)
             print("view-spec goal error", error)
@@ -133,9 +135,9 @@ def test_a_view_spec_goal_is_reached_through_the_plane_estimate(tmp_path: Path) 
 def test_losing_the_contour_stops_the_arm_in_the_same_cycle(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            rig.send("teach", {"name": "goal"})
+            await rig.send("teach", {"name": "goal"})
             await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert rig.send("track")["ok"]
+            assert (await rig.send("track"))["ok"]
             await rig.until(lambda: rig.service.phase is Phase.TRACKING)
             await rig.cycles(5)
             world = rig.service.grabber.world  # type: ignore[attr-defined]
@@ -147,9 +149,9 @@ def test_losing_the_contour_stops_the_arm_in_the_same_cycle(tmp_path: Path) -> N
             assert rig.states[lost_at].commanded_velocities == [0.0] * 6
             await rig.cycles(3)
             assert all(v == 0.0 for s in rig.states[lost_at:] for v in s.commanded_velocities)
-            refused = rig.send("track")
+            refused = await rig.send("track")
             assert not refused["ok"] and "reset first" in refused["error"]
-            assert rig.send("reset")["ok"] and rig.service.phase is Phase.IDLE
+            assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE
             assert not rig.service.controller.locked  # a fresh init is needed
 
     asyncio.run(scenario())
@@ -168,12 +170,10 @@ def test_a_driver_fault_stops_the_arm_and_reset_recovers(tmp_path: Path) -> None
             await rig.until(lambda: rig.service.phase is Phase.FAULT, cycles=5)
             fault = next(e for e in rig.events if e.kind == "fault")
             assert "link cut" in fault.message and "arm is stopped" in fault.message
-            assert not rig.send("teach", {"name": "x"})["ok"]
+            assert not (await rig.send("teach", {"name": "x"}))["ok"]
             arm._read_state = real  # the fault is gone
-            reply = rig.service.handle("reset", b"")
-            assert isinstance(reply, asyncio.Future)
-            answer = await asyncio.wait_for(reply, 5.0)
-            assert answer.ok and rig.service.phase is Phase.IDLE
+            answer = await rig.send("reset")
+            assert answer["ok"] and rig.service.phase is Phase.IDLE
 
     asyncio.run(scenario())
 
@@ -181,16 +181,16 @@ def test_a_driver_fault_stops_the_arm_and_reset_recovers(tmp_path: Path) -> None
 def test_estop_latches_until_reset(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            assert rig.send("move", {"to": "view1"})["ok"]
+            assert (await rig.send("move", {"to": "view1"}))["ok"]
             await rig.cycles(5)
-            assert rig.send("estop")["ok"] and rig.service.phase is Phase.ESTOP
+            assert (await rig.send("estop"))["ok"] and rig.service.phase is Phase.ESTOP
             await rig.cycles(10)
             velocity = np.abs(rig.service.arm.world.joint_velocities()).max()  # type: ignore[attr-defined]
             assert velocity < 1e-3
             for verb, body in (("move", {"to": "view0"}), ("teach", {"name": "a"}), ("position", {"goal": GOAL})):
-                reply = rig.send(verb, body)
+                reply = await rig.send(verb, body)
                 assert not reply["ok"] and "latched" in reply["error"], reply
-            assert rig.send("reset")["ok"] and rig.service.phase is Phase.IDLE
+            assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE
 
     asyncio.run(scenario())
 
@@ -219,7 +219,7 @@ def test_bad_requests_get_an_error_and_change_nothing(tmp_path: Path) -> None:
         async with running(tmp_path) as rig:
             await rig.cycles(2)
             for verb, payload, says in BAD_REQUESTS:
-                reply = rig.send(verb, payload)
+                reply = await rig.send(verb, payload)
                 assert not reply["ok"] and says in reply["error"], (verb, payload, reply["error"])
                 assert rig.service.phase is Phase.IDLE and rig.service.activity is None
                 assert rig.events[-1].kind == "refused" and says in rig.events[-1].message
@@ -232,9 +232,9 @@ def test_bad_requests_get_an_error_and_change_nothing(tmp_path: Path) -> None:
 def test_a_frozen_camera_is_a_fault_within_two_cycles(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            rig.send("teach", {"name": "goal"})
+            await rig.send("teach", {"name": "goal"})
             await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert rig.send("track")["ok"]
+            assert (await rig.send("track"))["ok"]
             await rig.until(lambda: rig.service.phase is Phase.TRACKING)
             grabber = rig.service.grabber
             frozen_at = rig.service._sensed.image_time  # the last good exposure
@@ -263,7 +263,7 @@ def test_a_safety_limit_hit_is_an_event_and_the_command_is_held(tmp_path: Path) 
             z = world.camera_pose()[2, 3]
             box = {"workspace_min": (-2.0, -2.0, -2.0), "workspace_max": (2.0, 2.0, z + 0.01)}
             rig.service.guard.limits = rig.service.config.limits.model_copy(update=box)
-            assert rig.send("move", {"to": "view1"})["ok"]
+            assert (await rig.send("move", {"to": "view1"}))["ok"]
             await rig.until(lambda: any("workspace" in e.message for e in rig.events if e.kind == "limit"),
                             cycles=300)
             await rig.cycles(10)

@@ -222,7 +222,6 @@ def live_can_arm() -> Iterator[tuple[Any, ...]]:
 def can_round(rig: tuple[Any, ...], frames: list[tuple[int, bytes]]) -> None:
     """One CAN example: recover an arm an earlier example faulted (as the daemon's reset does)."""
     from drivers.base import LifecycleState
-
     from drivers.errors import DriverError
 
     loop, arm, attacker, clock, errors = rig

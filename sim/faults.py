@@ -250,7 +250,7 @@ async def _ride_row(name: str, kind: str, detect: Callable[[Rig], tuple[bool, st
     with tempfile.TemporaryDirectory() as tmp:
         async with _rig(kind, Path(tmp), **rig_options) as rig:
             before = rig.service.config.model_dump()
-            reached = await _to_mid_motion(rig, cycles=60000)
+            reached = await _to_mid_motion(rig, cycles=8000)
             row.recovered = reached and await rig.until(lambda: rig.service.phase is Phase.HOLDING, 3000)
             row.detected, row.note = detect(rig)
             row.lost = _losses(rig, before)

@@ -176,9 +176,10 @@ def _summary(state: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
-def _watch(s: zenoh.Session, args: argparse.Namespace) -> int:
-    """Print every state (JSON lines) or a one-screen view, until Ctrl-C or ``--count``."""
-    inbox: queue.Queue[bytes] = queue.Queue(maxsize=100)
+def _follow(s: zenoh.Session, robot: str, size: int) -> tuple[queue.Queue[bytes], list[zenoh.Subscriber]]:
+    """The robot's states and events as raw payloads in one queue (zenoh's thread only enqueues;
+    a full queue drops, so a slow terminal never stalls zenoh)."""
+    inbox: queue.Queue[bytes] = queue.Queue(maxsize=size)
 
     def keep(sample: zenoh.Sample) -> None:
         try:
@@ -186,8 +187,12 @@ def _watch(s: zenoh.Session, args: argparse.Namespace) -> int:
         except queue.Full:
             pass
 
-    sub = s.declare_subscriber(m.state_key(args.robot), keep)
-    events = s.declare_subscriber(m.event_key(args.robot), keep)
+    return inbox, [s.declare_subscriber(m.state_key(robot), keep), s.declare_subscriber(m.event_key(robot), keep)]
+
+
+def _watch(s: zenoh.Session, args: argparse.Namespace) -> int:
+    """Print every state (JSON lines) or a one-screen view, until Ctrl-C or ``--count``."""
+    inbox, subscribers = _follow(s, args.robot, 100)
     seen, last_event = 0, ""
     try:
         while args.count is None or seen < args.count:
@@ -217,8 +222,8 @@ def _watch(s: zenoh.Session, args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        sub.undeclare()
-        events.undeclare()
+        for subscriber in subscribers:
+            subscriber.undeclare()
     return OK
 
 
@@ -226,16 +231,7 @@ def _wait(s: zenoh.Session, args: argparse.Namespace, send: Any, success: tuple[
           deadline_s: float = 3600.0) -> int:
     """Send the command, then follow state and events until the phase is one of ``success`` (0) or
     the task ends otherwise (1), printing progress on stderr once a second."""
-    inbox: queue.Queue[bytes] = queue.Queue(maxsize=1000)
-
-    def keep(sample: zenoh.Sample) -> None:
-        try:
-            inbox.put_nowait(sample.payload.to_bytes())
-        except queue.Full:
-            pass
-
-    sub = s.declare_subscriber(m.state_key(args.robot), keep)
-    events = s.declare_subscriber(m.event_key(args.robot), keep)
+    inbox, subscribers = _follow(s, args.robot, 1000)
     try:
         reply = send()
         started, last_print = time.monotonic(), 0.0
@@ -270,8 +266,8 @@ def _wait(s: zenoh.Session, args: argparse.Namespace, send: Any, success: tuple[
         print("contourctl: gave up waiting", file=sys.stderr)
         return REFUSED
     finally:
-        sub.undeclare()
-        events.undeclare()
+        for subscriber in subscribers:
+            subscriber.undeclare()
 
 
 def main(argv: list[str] | None = None) -> int:

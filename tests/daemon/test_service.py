@@ -49,6 +49,13 @@ class Rig:
             assert self.service.cycle_index - start < cycles, f"not within {cycles} cycles; phase {self.service.phase}"
             await asyncio.sleep(0)
 
+    async def teach_and_track(self) -> None:
+        """Teach the view as "goal" and hold it (calibrating first)."""
+        await self.send("teach", {"name": "goal"})
+        await self.until(lambda: self.service.phase is Phase.IDLE and self.service.template_name == "goal")
+        assert (await self.send("track"))["ok"]
+        await self.until(lambda: self.service.phase is Phase.TRACKING)
+
     async def cycles(self, n: int) -> None:
         await self.until(lambda: False, n) if False else None
         start = self.service.cycle_index
@@ -135,10 +142,7 @@ def test_a_view_spec_goal_is_reached_through_the_plane_estimate(tmp_path: Path) 
 def test_losing_the_contour_stops_the_arm_in_the_same_cycle(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            await rig.send("teach", {"name": "goal"})
-            await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert (await rig.send("track"))["ok"]
-            await rig.until(lambda: rig.service.phase is Phase.TRACKING)
+            await rig.teach_and_track()
             await rig.cycles(5)
             world = rig.service.grabber.world  # type: ignore[attr-defined]
             wTo = world.object_pose()
@@ -232,10 +236,7 @@ def test_bad_requests_get_an_error_and_change_nothing(tmp_path: Path) -> None:
 def test_a_frozen_camera_is_a_fault_within_two_cycles(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            await rig.send("teach", {"name": "goal"})
-            await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert (await rig.send("track"))["ok"]
-            await rig.until(lambda: rig.service.phase is Phase.TRACKING)
+            await rig.teach_and_track()
             grabber = rig.service.grabber
             frozen_at = rig.service._sensed.image_time  # the last good exposure
             ticks = iter(range(1, 10**6))

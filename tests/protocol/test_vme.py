@@ -101,23 +101,4 @@ def test_malformed_bodies_with_a_good_crc_are_message_errors() -> None:
         vme.Configure.parse(vme.Configure(20, 40, 0, 8.0, 40.0, vme.Polarity.ANY, 20).body())
 
 
-_PARSERS = [
-    vme.Hello.parse, vme.Configure.parse, vme.EdgeChunk.parse, vme.RawRequest.parse, vme.RawRow.parse,
-    vme.RawEnd.parse, vme.Enable.parse, vme.Watchdog.parse, vme.BoardError.parse, vme.parse_hello_reply,
-    lambda b: vme.Search.parse(b, 20), lambda b: vme.State.parse(b, 6), lambda b: vme.Velocity.parse(b, 6),
-]
-
-
-@given(st.binary(max_size=600))
-@settings(max_examples=300, deadline=None)
-def test_any_bytes_give_frames_or_protocol_errors_and_any_body_a_message_or_a_message_error(data: bytes) -> None:
-    for chunk in vme.Deframer().feed(data + b"\x00"):
-        try:
-            vme.decode_frame(chunk)
-        except vme.ProtocolError:
-            pass
-    for parse in _PARSERS:
-        try:
-            parse(data)
-        except vme.MessageError:
-            pass
+# random bytes into every decoder: tests/fuzz (the serial target)

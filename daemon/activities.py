@@ -236,16 +236,25 @@ class Calibrate(Activity):
     current depth estimate plus centroid feedback. The six legs, with the invariants measured over each,
     go to :func:`daemon.control.estimator.calibrate`, which fits the plane through the exact model of
     the moves; the result is the plane at the end, which is where the positioning starts.
+
+    The arm first holds still for ``settle_time`` s while the tracker converges from the contour it was
+    locked on with: that contour is an affine registration, so a projective tracker's perspective
+    terms start at zero and reach the view's (0.18 at a 25-degree slant on the L) only over the
+    next frames, moving the control points' centroid and their affine fit with them. A first leg that
+    began before would read that transient as motion: its divergence, which sets the depth the
+    lateral legs fixate with, came out 2.5 times too large on one seed, and the lateral legs then
+    swung the contour off the object.
     """
 
     phase = Phase.CALIBRATING
     LEGS = ((2, 1.0), (2, -1.0), (0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))
 
     def __init__(self, t0: float, controller: VisualController, d_guess: float, speed: float = 0.03,
-                 move_time: float = 1.5) -> None:
+                 move_time: float = 1.5, settle_time: float = 1.0) -> None:
         super().__init__(t0)
         self.controller, self.d, self.speed = controller, d_guess, speed
         self.cycles_per_leg = max(1, int(round(move_time / controller.config.period)))
+        self.settle_cycles = int(round(settle_time / controller.config.period))
         self.centre = controller.tracker.contour.centroid()
         self.moves: list[CalibrationMove] = []
         self._leg = -1
@@ -254,6 +263,10 @@ class Calibrate(Activity):
 
     def step(self, sensed: Sensed) -> Step:
         assert sensed.track is not None, "calibration tracks the contour"
+        if self._leg < 0 and self._count < self.settle_cycles:
+            self._count += 1
+            self.centre = sensed.track.contour.centroid()
+            return Step()
         if self._leg >= 0 and self._count == self.cycles_per_leg:
             self._close_leg(sensed)
         if self._leg < 0 or self._count == self.cycles_per_leg:

@@ -243,11 +243,24 @@ class VisualController:
         The planned shape ends on the goal's exact shape (perspective residual blended in); its
         centroid, and the perspective terms from ``h_initial`` to the goal's (zero: the goal is the
         template), move along the same time law, so that fixation ends where the goal was taught.
+
+        A crossing plan's perspective weight falls with the same law, from
+        :attr:`~daemon.control.servo.ServoConfig.crossing_perspective_weight` to the usual
+        ``perspective_weight``: perspective must steer across the normal, where (8) is singular, but
+        on the goal's side (8) is well conditioned and ``h`` is a weak signal (a lateral centimetre
+        changes it by ``k / d``, 0.0015 for the L at 0.6 m, against a jitter of 0.004 at rest). Held
+        at the crossing weight, the servo chases that jitter: 2 cm/s of lateral motion at the goal,
+        the orientation wandering between 0.1 and 4 degrees and the shape error stuck near 0.7 px.
         """
         beta, rate = plan.progress(t)
         shape = plan.contour(initial, t, template=self.goal)
         shift = beta * (self.goal.centroid() - initial.centroid())
-        weight = self.config.servo.crossing_perspective_weight if self._crossing else None
+        servo = self.config.servo
+        weight = (
+            servo.crossing_perspective_weight + beta * (servo.perspective_weight - servo.crossing_perspective_weight)
+            if self._crossing
+            else None
+        )
         return PlanPoint(
             Contour(shape.control_points + shift), plan.M(t), (1.0 - beta) * h_initial, -rate * h_initial, weight
         )

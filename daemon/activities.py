@@ -168,14 +168,16 @@ def template_from_image(image: NDArray[np.float64], n_control: int, tracker: Tra
 class Initialize(Activity):
     """Find the contour in the current view: the template's shape if one is given (homologous control
     points), else the silhouette as it is. The result is ``(contour, joints)`` of the frame it was
-    found in, for :meth:`~daemon.controller.VisualController.lock_on`."""
+    found in, for :meth:`~daemon.controller.VisualController.lock_on`. ``projective``: the template is
+    placed with the view's perspective, for a projective tracker (see :func:`register_template`)."""
 
     phase = Phase.INITIALIZING
     tracks = False
 
-    def __init__(self, t0: float, executor: Executor, template: Contour | None, n_control: int) -> None:
+    def __init__(self, t0: float, executor: Executor, template: Contour | None, n_control: int,
+                 projective: bool = False) -> None:
         super().__init__(t0)
-        self.executor, self.template, self.n_control = executor, template, n_control
+        self.executor, self.template, self.n_control, self.projective = executor, template, n_control, projective
         self._find: Future[Contour] | None = None
         self._joints: JointState | None = None
 
@@ -190,7 +192,7 @@ class Initialize(Activity):
             if self.template is None:
                 self._find = self.executor.submit(init_contour, image.astype(np.float64), self.n_control)
             else:
-                self._find = self.executor.submit(register_template, self.template, image)
+                self._find = self.executor.submit(register_template, self.template, image, projective=self.projective)
         if self._find is None or not self._find.done():
             return Step()
         contour = _outcome(self._find, "no object found in the view")
@@ -236,25 +238,16 @@ class Calibrate(Activity):
     current depth estimate plus centroid feedback. The six legs, with the invariants measured over each,
     go to :func:`daemon.control.estimator.calibrate`, which fits the plane through the exact model of
     the moves; the result is the plane at the end, which is where the positioning starts.
-
-    The arm first holds still for ``settle_time`` s while the tracker converges from the contour it was
-    locked on with: that contour is an affine registration, so a projective tracker's perspective
-    terms start at zero and reach the view's (0.18 at a 25-degree slant on the L) only over the
-    next frames, moving the control points' centroid and their affine fit with them. A first leg that
-    began before would read that transient as motion: its divergence, which sets the depth the
-    lateral legs fixate with, came out 2.5 times too large on one seed, and the lateral legs then
-    swung the contour off the object.
     """
 
     phase = Phase.CALIBRATING
     LEGS = ((2, 1.0), (2, -1.0), (0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))
 
     def __init__(self, t0: float, controller: VisualController, d_guess: float, speed: float = 0.03,
-                 move_time: float = 1.5, settle_time: float = 1.0) -> None:
+                 move_time: float = 1.5) -> None:
         super().__init__(t0)
         self.controller, self.d, self.speed = controller, d_guess, speed
         self.cycles_per_leg = max(1, int(round(move_time / controller.config.period)))
-        self.settle_cycles = int(round(settle_time / controller.config.period))
         self.centre = controller.tracker.contour.centroid()
         self.moves: list[CalibrationMove] = []
         self._leg = -1
@@ -263,10 +256,6 @@ class Calibrate(Activity):
 
     def step(self, sensed: Sensed) -> Step:
         assert sensed.track is not None, "calibration tracks the contour"
-        if self._leg < 0 and self._count < self.settle_cycles:
-            self._count += 1
-            self.centre = sensed.track.contour.centroid()
-            return Step()
         if self._leg >= 0 and self._count == self.cycles_per_leg:
             self._close_leg(sensed)
         if self._leg < 0 or self._count == self.cycles_per_leg:

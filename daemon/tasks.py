@@ -90,8 +90,8 @@ async def teach(rig: Rig, n_control: int, tracker: TrackerConfig, n_frames: int 
 
 async def acquire(rig: Rig, controller: VisualController) -> Contour:
     """Find the template's shape in the current view and start tracking it (homologous control points)."""
-    step = await run(rig, Initialize(rig.clock.now(), rig.executor, controller.template, controller.template.n),
-                     controller, controller.config.period)
+    step = await run(rig, Initialize(rig.clock.now(), rig.executor, controller.template, controller.template.n,
+                                     controller.config.tracker.projective), controller, controller.config.period)
     contour, joints = step.result
     controller.lock_on(contour, joints.position, joints.timestamp)
     return controller.tracker.contour

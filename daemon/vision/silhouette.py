@@ -19,7 +19,7 @@ from drivers.edges import EdgeSearch, search_edges
 from protocol.contour import Contour, basis_matrix, fit_control_points
 
 from .correspondence import ranked_matches, rotation_angle
-from .tracker import ShapeSpace, affine_of, information, state_of
+from .tracker import ProjectiveShapeSpace, ShapeSpace, affine_of, information, state_of
 
 FloatArray = NDArray[np.float64]
 
@@ -169,6 +169,7 @@ def register_template(
     n_samples: int | None = None,
     edge: EdgeSearch = REGISTER_EDGES,
     tie_tolerance: float = 0.1,
+    projective: bool = False,
 ) -> Contour:
     """The template's contour placed on the object in ``image``: an affine image of ``template``.
 
@@ -179,19 +180,35 @@ def register_template(
     points best at a wrong shift, but not its edges. The lowest cost wins; fits within
     ``tie_tolerance`` px^2 of it are ties (a symmetric shape), settled by the smallest rotation. The
     control points of the result correspond one-to-one with the template's.
+
+    With ``projective`` each affine fit is refined further in :class:`ProjectiveShapeSpace`, and the
+    costs compare there: the contour a projective tracker starts from then carries the view's
+    perspective, and a view whose perspective differs much from the template's (across the normal
+    from it) is not left to affine fits alone. Those leave several pixels there (on the L, from
+    slant 35 at tilt 180 to slant 25 at tilt 0, costs of 3.4 px^2 and more), and one that had
+    collapsed onto a single straight edge (an area of 0.8 % of the template's) then cost less (1.7)
+    and won; projectively the right numbering costs 0.14 and the collapsed one folds.
     """
     silhouette = init_contour(image, template.n, centre=centre)
     candidates = ranked_matches(template, silhouette)[:n_candidates]
     if not candidates:
         raise ValueError("the silhouette is no orientation-preserving affine image of the template")
     space = ShapeSpace(template, 8 * template.n if n_samples is None else n_samples)
+    perspective = ProjectiveShapeSpace(template, space.n_samples) if projective else None
     fits = []
     for match in candidates:
         X, cost = fit_template(space, state_of(match.fit.A, match.fit.dst_centroid - space.centroid), image, edge=edge)
-        if np.linalg.det(affine_of(X)[0]) > 0:
+        if perspective is not None:
+            try:
+                X, cost = fit_template(perspective, np.concatenate([X, np.zeros(perspective.dim - space.dim)]), image,
+                                       edge=edge)
+            except ValueError:  # folded over its horizon: no view of a plane
+                continue
+        if np.linalg.det(affine_of(X[: space.dim])[0]) > 0:
             fits.append((cost, X))
     if not fits:
         raise ValueError("no fit of the template to the image keeps its orientation")
     best = min(cost for cost, _ in fits)
     ties = [X for cost, X in fits if cost <= best + tie_tolerance]
-    return space.contour(min(ties, key=lambda X: abs(rotation_angle(affine_of(X)[0]))))
+    X = min(ties, key=lambda X: abs(rotation_angle(affine_of(X[: space.dim])[0])))
+    return (space if perspective is None else perspective).contour(X)

@@ -129,8 +129,9 @@ class ProjectiveShapeSpace(ShapeSpace):
             raise ValueError("projective state folds the contour over its horizon")
         return self.centroid + t + (self.offsets @ A.T) / denom[:, None]
 
-    def rows(self, normals: ArrayLike, X: ArrayLike | None = None) -> FloatArray:
-        x = np.zeros(N_PROJECTIVE) if X is None else np.asarray(X, dtype=float)
+    def point_jacobian(self, X: ArrayLike) -> FloatArray:
+        """``dQ_i / dX`` (N, 2, 8): how each control point moves with the state, at state ``X``."""
+        x = np.asarray(X, dtype=float)
         A, _ = affine_of(x[:N_SHAPE])
         g = self.offsets  # (N, 2)
         s = 1.0 + g @ x[N_SHAPE:] / self.rms_radius  # (N,)
@@ -143,11 +144,39 @@ class ProjectiveShapeSpace(ShapeSpace):
         J[:, 1, 4] = g[:, 0] / s
         J[:, 1, 5] = g[:, 1] / s
         J[:, :, 6:] = -(Ag / s[:, None] ** 2)[:, :, None] * (g / self.rms_radius)[:, None, :]
+        return J
+
+    def rows(self, normals: ArrayLike, X: ArrayLike | None = None) -> FloatArray:
+        J = self.point_jacobian(np.zeros(N_PROJECTIVE) if X is None else X)
         Jr = np.einsum("kn,nij->kij", basis_matrix(self.template.n, self.n_samples), J)  # dr_k / dX
         return np.einsum("ki,kij->kj", np.asarray(normals, dtype=float), Jr)
 
     def state_of_contour(self, contour: Contour, tolerance: float) -> FloatArray:
-        return np.concatenate([super().state_of_contour(contour, tolerance), np.zeros(N_PROJECTIVE - N_SHAPE)])
+        """State whose contour is ``contour``, an image of the template under a projective map of this
+        space (an affine one included), same numbering: Gauss-Newton on the control points from the
+        best affine fit, so that a tracker can be reset onto a projective registration as well.
+
+        Raises ``ValueError`` if the fit leaves more than ``tolerance`` px rms.
+        """
+        X = np.concatenate([super().state_of_contour(contour, np.inf), np.zeros(N_PROJECTIVE - N_SHAPE)])
+        target = contour.control_points
+        for _ in range(_POINT_FIT_ITERATIONS):
+            J = self.point_jacobian(X).reshape(-1, N_PROJECTIVE)
+            step = np.linalg.lstsq(J, (target - self.control_points(X)).ravel(), rcond=None)[0]
+            X = X + step
+            if np.max(np.abs(J @ step)) < 1e-9:
+                break
+        rms = float(np.sqrt(np.mean(np.sum((target - self.control_points(X)) ** 2, axis=1))))
+        if rms > tolerance:
+            raise ValueError(
+                f"contour is not a projective image of the template: residual {rms:.3f} px rms > {tolerance} px"
+            )
+        return X
+
+
+_POINT_FIT_ITERATIONS = 20
+"""Gauss-Newton steps of :meth:`ProjectiveShapeSpace.state_of_contour`: from the affine fit, a view's
+perspective (``|h|`` up to about 0.3) converges to 1e-9 px in a handful."""
 
 
 def information(rows: FloatArray, offsets: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:

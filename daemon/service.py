@@ -503,7 +503,8 @@ class Service:
         def make() -> Activity:
             self._init_template = (name, template) if template is not None else None
             n = template.n if template is not None else self.config.vision.control_points
-            return Initialize(self.clock.now(), self.executor, template, n, self._controller_config().tracker.projective)
+            projective = self._controller_config().tracker.projective
+            return Initialize(self.clock.now(), self.executor, template, n, projective)
         return make
 
     def _calibrate_step(self) -> Activity:

@@ -135,3 +135,28 @@ def test_register_an_analytic_template() -> None:
     fit = fit_affine(template.control_points, placed.control_points)
     assert_allclose(fit.A, A2, atol=0.005)
     assert isinstance(placed, Contour)
+
+
+def test_projective_registration_places_the_template_in_a_view_with_perspective() -> None:
+    """The arrow drawn through a homography (OpenCV) whose perspective row is 0.3 across the shape's
+    width, as a view of a plane from across its normal: registered projectively, the contour sits
+    0.54 px rms from the drawn outline (the 20-point spline alone is 0.52 px off); the affine
+    registration, whose candidates all leave pixels of perspective, was 7.9 px off."""
+    import cv2
+
+    shape = SHAPES["arrow"] + 128.0
+    template = fit_control_points(shape, 20)
+    H = (
+        np.array([[1.0, 0.0, 132.0], [0.0, 1.0, 125.0], [0.0, 0.0, 1.0]])
+        @ np.array([[0.9, 0.15, 0.0], [-0.1, 1.05, 0.0], [-0.3 / 40.0, 0.0, 1.0]])
+        @ np.array([[1.0, 0.0, -128.0], [0.0, 1.0, -128.0], [0.0, 0.0, 1.0]])
+    )
+    truth = cv2.perspectiveTransform(shape[None].astype(np.float64), H)[0]
+    image = render([(truth, DARK)], rng=np.random.default_rng(1))
+    errors = {
+        projective: rms(segment_distance(register_template(template, image, projective=projective).points(400), truth))
+        for projective in (True, False)
+    }
+    print(f"registration with perspective: projective {errors[True]:.3f} px, affine {errors[False]:.3f} px rms")
+    assert errors[True] < 0.6
+    assert errors[False] > 5 * errors[True]

@@ -319,3 +319,18 @@ def test_projective_tracker_follows_perspective_that_the_affine_one_cannot() -> 
     print(f"projective {errors[True]:.3f} px, affine {errors[False]:.3f} px")
     assert errors[True] < 0.7
     assert errors[True] < 0.6 * errors[False]
+
+
+def test_projective_reset_places_a_projective_image() -> None:
+    """A projective tracker resets onto a contour with perspective: all eight terms recovered from the
+    control points alone (the state drawn here, 0.15 and -0.1 of perspective, far beyond an affine fit)."""
+    template = fit_control_points(arrow_polygon() + 128.0, 16)
+    tracker = AffineTracker(template, TrackerConfig(projective=True))
+    X = np.array([10.0, -4.0, -0.1, 0.2, -0.15, 0.1, 0.15, -0.1])
+    placed = tracker.space.contour(X)
+    assert fit_affine(template.control_points, placed.control_points).rms > 2.0
+    tracker.reset(placed)
+    assert_allclose(tracker.state[:8], X, atol=1e-9)
+    assert_allclose(tracker.contour.control_points, placed.control_points, atol=1e-9)
+    with pytest.raises(ValueError):
+        tracker.reset(fit_control_points(blob_polygon() + 128.0, 16))

@@ -51,9 +51,16 @@ def test_tracking_follows_a_moving_object() -> None:
     assert report["final_error"]["roll_deg"] == pytest.approx(0.0, abs=0.5 * scenario.turn_deg)
 
 
-def test_projective_tracker_reaches_a_goal_across_the_normal() -> None:
+@pytest.mark.parametrize("seed", [0, 1, 2, *(pytest.param(s, marks=pytest.mark.slow) for s in (3, 4, 5))])
+def test_projective_tracker_reaches_a_goal_across_the_normal(seed: int) -> None:
     """Slant 25 at tilt 0 to slant 35 at tilt 180: the path crosses the normal, where (8) is singular
-    and the affine contour cannot tell the goal from its mirror image (slant 35 at tilt 0)."""
+    and the affine contour cannot tell the goal from its mirror image (slant 35 at tilt 0).
+
+    Seeds draw the image noise, the hand-eye error's axis and the plane guess's error. Measured over
+    seeds 0 to 23 (README): 23 converge within 1 degree and 2 mm, seed 11 ends 1.34 degrees off. Seeds
+    0 to 2, which failed before the crossing weight fell along the plan and the lock-on carried the
+    view's perspective, run by default, 3 to 5 with ``-m slow``.
+    """
     default = ControllerConfig()
     scenario = PositionScenario(
         start=ViewSpec.parse("d=0.6,slant=25,tilt=0"),
@@ -62,10 +69,11 @@ def test_projective_tracker_reaches_a_goal_across_the_normal() -> None:
         settings=PositionSettings(timeout=40.0),
         guess_error=0.4,
         hand_eye_error_deg=5.0,
+        seed=seed,
         controller=replace(default, tracker=replace(default.tracker, projective=True)),
     )
     report = asyncio.run(run_position(scenario))
     err = report["final_error"]
-    print("across the normal:", err)
+    print(f"across the normal, seed {seed}:", err)
     assert report["converged"], report["reason"]
     assert err["orientation_deg"] < 1.0 and err["distance_mm"] < 2.0

@@ -1,0 +1,65 @@
+"""The per-cycle controller's plan points: how much a plan across the object's normal steers by perspective."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from daemon.control.estimator import PlaneEstimate
+from daemon.control.kinematics import ArmKinematics, default_urdf_path
+from daemon.control.planner import make_plan
+from daemon.controller import ControllerConfig, VisualController
+from protocol.contour import fit_control_points
+from tests.synthetic import arrow_polygon
+
+T = 20.0
+
+
+def controller_at_slant_25() -> VisualController:
+    """A projective controller locked on its template, the plane estimated at slant 25, tilt 0."""
+    default = ControllerConfig()
+    config = replace(default, tracker=replace(default.tracker, projective=True))
+    template = fit_control_points(arrow_polygon() + 128.0, 20)
+    controller = VisualController(template, ArmKinematics(default_urdf_path()), np.eye(4), config)
+    controller.lock_on(template, np.zeros(6), 0.0)
+    controller.set_plane(PlaneEstimate.from_slant_tilt(25.0, 0.0, 0.6))
+    return controller
+
+
+def perspective_towards(controller: VisualController, slant_deg: float, tilt_deg: float) -> np.ndarray:
+    """The perspective terms ``h`` (relative to the goal's) of a goal at that slant and tilt, to first
+    order ``k`` times the difference of the gradients (:meth:`VisualController.crosses_normal`)."""
+    k = controller.tracker.space.rms_radius / controller.config.servo.f_guess
+    g = np.array([controller.estimator.estimate.p, controller.estimator.estimate.q])
+    goal = PlaneEstimate.from_slant_tilt(slant_deg, tilt_deg, 0.6)
+    return k * (g - np.array([goal.p, goal.q]))
+
+
+def test_a_crossing_plan_hands_steering_back_to_the_affine_shape_along_the_plan() -> None:
+    """Across the normal the plan starts at the crossing weight and ends at the usual one, falling
+    as the plan's progress: held at the crossing weight on the goal's side, the servo chased the
+    perspective terms' jitter (README, crossing the normal)."""
+    controller = controller_at_slant_25()
+    h = perspective_towards(controller, 35.0, 180.0)
+    assert controller.begin_plan(h)
+    plan = make_plan("decomposed", np.eye(2), T)
+    servo = controller.config.servo
+    weights = [controller.plan_step(plan, controller.template, h, t).perspective_weight for t in np.linspace(0, T, 21)]
+    assert weights[0] == pytest.approx(servo.crossing_perspective_weight)
+    assert weights[-1] == pytest.approx(servo.perspective_weight)
+    assert np.all(np.diff(weights) <= 0.0)
+    for t in (0.25 * T, 0.5 * T, 0.75 * T):
+        beta, _ = plan.progress(t)
+        w0, w1 = servo.crossing_perspective_weight, servo.perspective_weight
+        expected = w0 + beta * (w1 - w0)
+        assert controller.plan_step(plan, controller.template, h, t).perspective_weight == pytest.approx(expected)
+
+
+def test_a_plan_on_the_same_side_keeps_the_usual_weight() -> None:
+    controller = controller_at_slant_25()
+    h = perspective_towards(controller, 35.0, 20.0)
+    assert not controller.begin_plan(h)
+    plan = make_plan("decomposed", np.eye(2), T)
+    assert all(controller.plan_step(plan, controller.template, h, t).perspective_weight is None for t in (0.0, 10.0, T))

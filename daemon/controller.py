@@ -250,7 +250,7 @@ class VisualController:
         on the goal's side (8) is well conditioned and ``h`` is a weak signal (a lateral centimetre
         changes it by ``k / d``, 0.0015 for the L at 0.6 m, against a jitter of 0.004 at rest). Held
         at the crossing weight, the servo chases that jitter: 2 cm/s of lateral motion at the goal,
-        the orientation wandering between 0.1 and 4 degrees and the shape error stuck near 0.7 px.
+        the orientation wandering between 0.8 and 3.2 degrees and the shape error stuck near 0.65 px.
         """
         beta, rate = plan.progress(t)
         shape = plan.contour(initial, t, template=self.goal)

@@ -171,14 +171,16 @@ def template_from_image(image: NDArray[np.float64], n_control: int, tracker: Tra
 class Initialize(Activity):
     """Find the contour in the current view: the template's shape if one is given (homologous control
     points), else the silhouette as it is. The result is ``(contour, joints)`` of the frame it was
-    found in, for :meth:`~daemon.controller.VisualController.lock_on`."""
+    found in, for :meth:`~daemon.controller.VisualController.lock_on`. ``projective``: the template is
+    placed with the view's perspective, for a projective tracker (see :func:`register_template`)."""
 
     phase = Phase.INITIALIZING
     tracks = False
 
-    def __init__(self, t0: float, executor: Executor, template: Contour | None, n_control: int) -> None:
+    def __init__(self, t0: float, executor: Executor, template: Contour | None, n_control: int,
+                 projective: bool = False) -> None:
         super().__init__(t0)
-        self.executor, self.template, self.n_control = executor, template, n_control
+        self.executor, self.template, self.n_control, self.projective = executor, template, n_control, projective
         self._find: Future[Contour] | None = None
         self._joints: JointState | None = None
 
@@ -193,7 +195,7 @@ class Initialize(Activity):
             if self.template is None:
                 self._find = self.executor.submit(init_contour, image.astype(np.float64), self.n_control)
             else:
-                self._find = self.executor.submit(register_template, self.template, image)
+                self._find = self.executor.submit(register_template, self.template, image, projective=self.projective)
         if self._find is None or not self._find.done():
             return Step()
         contour = _outcome(self._find, "no object found in the view")

@@ -140,7 +140,8 @@ class Teach(Activity):
     phase = Phase.TEACHING
     tracks = False
 
-    def __init__(self, t0: float, n_control: int, tracker: TrackerConfig, executor: Executor, n_frames: int = 16) -> None:
+    def __init__(self, t0: float, n_control: int, tracker: TrackerConfig, executor: Executor,
+                 n_frames: int = 16) -> None:
         super().__init__(t0)
         self.n_control, self.tracker, self.executor, self.n_frames = n_control, tracker, executor, n_frames
         self._frames: list[NDArray[np.float64]] = []
@@ -163,7 +164,8 @@ class Teach(Activity):
 
 def template_from_image(image: NDArray[np.float64], n_control: int, tracker: TrackerConfig) -> Contour:
     """The silhouette in ``image`` moved to the tracker's own fixed point (see :class:`Teach`)."""
-    space = (ProjectiveShapeSpace if tracker.projective else ShapeSpace)(init_contour(image, n_control), tracker.n_samples)
+    space_kind = ProjectiveShapeSpace if tracker.projective else ShapeSpace
+    space = space_kind(init_contour(image, n_control), tracker.n_samples)
     X, _ = fit_template(space, np.zeros(space.dim), image, edge=tracker.edge)
     return space.contour(X)
 
@@ -287,7 +289,8 @@ class Calibrate(Activity):
         elapsed = sensed.joints.timestamp - before.joints.timestamp
         V_made, _ = self.controller.camera_twist(before.joints.position, sensed.joints.position, elapsed)
         A = fit_affine(before.track.contour.control_points, sensed.track.contour.control_points).A
-        self.moves.append(CalibrationMove(V=V_made, duration=elapsed, invariants=invariants_of((A - np.eye(2)) / elapsed)))
+        invariants = invariants_of((A - np.eye(2)) / elapsed)
+        self.moves.append(CalibrationMove(V=V_made, duration=elapsed, invariants=invariants))
         if self.LEGS[self._leg] == (2, 1.0) and self.moves[-1].invariants[0] > 0:
             self.d = 2.0 * V_made[2] / self.moves[-1].invariants[0]  # (12), for the fixation of the lateral moves
 

@@ -94,9 +94,11 @@ class State(_Message):
     timing: Timing
     control_points: list[tuple[float, float]] | None = None
     centroid: tuple[float, float] | None = None
-    invariants_measured: tuple[float, float, float, float] | None = Field(None, description="div, curl, def1, def2 (1/s)")
+    invariants_measured: tuple[float, float, float, float] | None = Field(
+        None, description="div, curl, def1, def2 (1/s)")
     invariants_planned: tuple[float, float, float, float] | None = None
-    twist: tuple[float, float, float, float, float, float] | None = Field(None, description="Vx Vy Vz (m/s) Wx Wy Wz (rad/s)")
+    twist: tuple[float, float, float, float, float, float] | None = Field(
+        None, description="Vx Vy Vz (m/s) Wx Wy Wz (rad/s)")
     joint_positions: list[float]
     joint_velocities: list[float]
     commanded_velocities: list[float]

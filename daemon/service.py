@@ -186,8 +186,14 @@ class Service:
         if self._reset_waiters and self.phase is Phase.FAULT:
             await self._recover()
         if self.phase is not Phase.FAULT:
+            reads_frame = self.activity is not None and self.activity.wants_frame
+            budget = None if reads_frame else self.config.limits.io_budget
             try:
-                qdot = await self._command(await self._sense_and_step(t))
+                async with asyncio.timeout(budget):
+                    qdot = await self._command(await self._sense_and_step(t))
+            except TimeoutError:
+                await self._fault(f"a driver did not answer within the cycle's I/O budget ({budget} s)")
+                qdot = self._zero
             except DriverError as err:
                 await self._fault(f"{type(err).__name__}: {err}")
                 qdot = self._zero
@@ -260,12 +266,18 @@ class Service:
         return qdot
 
     async def _stop_arm(self) -> bool:
-        """Zero velocity to the arm, whatever state it is in; False if it could not be sent (logged)."""
+        """Zero velocity to the arm, whatever state it is in; False if it could not be sent (logged).
+
+        Bounded by the arm's own timeout: a hung arm cannot hang the loop here either."""
         self._commanded = self._zero
         if self.arm.state not in (LifecycleState.CONFIGURED, LifecycleState.ACTIVE, LifecycleState.ERROR):
             return False
         try:
-            await self.arm.stop()
+            async with asyncio.timeout(self.arm.timeout):
+                await self.arm.stop()
+        except TimeoutError:
+            log.error("the arm does not answer stop within %s s", self.arm.timeout, extra={"fields": {"event": "fault"}})
+            return False
         except DriverError as err:
             log.error("cannot stop the arm: %s", err, extra={"fields": {"event": "fault"}})
             return False
@@ -565,7 +577,12 @@ class Service:
                     await driver.configure()
                 if driver.state is LifecycleState.CONFIGURED:
                     await driver.activate()
+            async with asyncio.timeout(self.config.limits.io_budget):  # a driver that hung must answer now
+                await self.arm.read_state()
             await self.arm.stop()
+        except TimeoutError:
+            reply = m.Reply(ok=False, error="reset: a driver still does not answer within the cycle's I/O budget")
+            self._emit("refused", reply.error or "")
         except DriverError as err:
             reply = m.Reply(ok=False, error=f"reset: the drivers do not recover: {err}")
             self._emit("refused", reply.error or "")

@@ -89,7 +89,8 @@ class Limits(_Section):
     reloadable). Camera speeds (m/s, rad/s) also bound the servo; joint speeds are a fraction of the
     rated ones; ``joint_margin_rad`` keeps every joint that far from its limits; the workspace is a
     box for the camera in the arm's base frame (m; off unless both corners are given);
-    ``singular_stop`` is the smallest singular value of the camera Jacobian that may still move."""
+    ``singular_stop`` is the smallest singular value of the camera Jacobian that may still move;
+    ``io_budget`` bounds a cycle's driver I/O."""
 
     max_linear_speed: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
     max_angular_speed: Annotated[float, Field(gt=0.0, le=3.0)] = 0.5
@@ -98,6 +99,10 @@ class Limits(_Section):
     workspace_min: tuple[float, float, float] | None = None
     workspace_max: tuple[float, float, float] | None = None
     singular_stop: Annotated[float, Field(ge=0.0, le=0.1)] = 0.005
+    io_budget: Annotated[float, Field(gt=0.0, le=5.0)] = 0.25
+    """Wall seconds a cycle's driver I/O may take (cycles reading a whole frame excepted: a raw frame
+    over a slow link takes what it takes); beyond, the driver is taken as not answering: a fault.
+    The default leaves room for the VME line's retries at 38400 baud (cycles up to 131 ms measured)."""
 
     @model_validator(mode="after")
     def _box(self) -> Limits:

@@ -273,3 +273,31 @@ def test_a_safety_limit_hit_is_an_event_and_the_command_is_held(tmp_path: Path) 
             assert len(workspace) == 1  # said when it starts, not every cycle it holds
 
     asyncio.run(scenario())
+
+
+def test_a_driver_that_stops_answering_is_a_fault_within_the_cycle_budget(tmp_path: Path) -> None:
+    """The arm's link goes silent (its read never returns): the cycle's I/O budget, 0.25 s of wall
+    time, runs out long before the driver's own 1 s timeout would."""
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            await rig.cycles(3)
+            arm = rig.service.arm
+            real = arm._read_state
+
+            async def silent():
+                await asyncio.Event().wait()
+
+            arm._read_state = silent
+            loop = asyncio.get_running_loop()
+            started = loop.time()
+            while rig.service.phase is not Phase.FAULT:
+                await asyncio.sleep(0.01)
+                assert loop.time() - started < 1.0, "not a fault within the budget"
+            fault = next(e for e in rig.events if e.kind == "fault")
+            assert "did not answer within the cycle's I/O budget (0.25 s)" in fault.message
+            still = await rig.send("reset")
+            assert not still["ok"] and "still does not answer" in still["error"]
+            arm._read_state = real  # the link is back
+            assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE
+
+    asyncio.run(scenario())

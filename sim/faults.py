@@ -261,6 +261,41 @@ async def _ride_row(name: str, kind: str, detect: Callable[[Rig], tuple[bool, st
     return row
 
 
+async def _mid_motion_row(name: str, kind: str, inject: Callable[[Rig], None], remove: Callable[[Rig], None],
+                          detect: Callable[[Rig], tuple[bool, str]], bound_s: float) -> Row:
+    """A fault that starts mid-motion and that the loop may ride through or must stop for: safe if
+    the task converges anyway, or if the daemon stops the arm within ``bound_s`` and recovers."""
+    row = Row(name, "ride-through, or stop if the link cannot carry the loop")
+    with tempfile.TemporaryDirectory() as tmp:
+        async with _rig(kind, Path(tmp)) as rig:
+            if not await _to_mid_motion(rig):
+                row.note = f"never reached mid-motion (phase {rig.service.phase.value})"
+                return row
+            before = rig.service.config.model_dump()
+            k0 = rig.service.cycle_index
+            inject(rig)
+            ended = (Phase.HOLDING, Phase.FAULT, Phase.LOST)
+            await rig.until(lambda: rig.service.phase in ended, 3000)
+            row.detected, counted = detect(rig)
+            if rig.service.phase is Phase.HOLDING:
+                row.recovered, row.note = True, f"rode through; {counted}"
+            else:
+                row.detected = row.detected and rig.service.phase in (Phase.FAULT, Phase.LOST)
+                row.cycles_to_detect = rig.service.cycle_index - k0
+                t_phase = rig.service.clock.now()
+                row.arm_stopped = await rig.until(lambda: rig.arm_speed() < STOPPED, 50)
+                row.stop_s = rig.service.clock.now() - t_phase if row.arm_stopped else None
+                went = rig.service.phase.value
+                remove(rig)
+                row.recovered = await _position_again(rig)
+                row.note = f"went to {went} ({counted}); stop bound {bound_s:.2f} s after the phase changed"
+            row.lost = _losses(rig, before)
+        row.lost += _recording_intact(rig.recording)
+    stopped_in_time = bool(row.arm_stopped) and row.stop_s is not None and row.stop_s <= bound_s
+    row.safe = not row.lost and row.recovered and (row.arm_stopped is None or stopped_in_time)
+    return row
+
+
 # -- the faults ---------------------------------------------------------------------------------------
 
 
@@ -325,6 +360,19 @@ def _silence(rig: Rig) -> None:
 
 def _unsilence(rig: Rig) -> None:
     rig.extra.silence_heartbeat(2, False)
+
+
+def _bad_lines(rate: float) -> Callable[[Rig], None]:
+    def inject(rig: Rig) -> None:
+        rig.extra.grabber_line.set_bit_error_rate(rate)
+        rig.extra.arm_line.set_bit_error_rate(rate)
+    return inject
+
+
+def _lossy_bus(rate: float) -> Callable[[Rig], None]:
+    def inject(rig: Rig) -> None:
+        rig.extra.set_drop_rate(rate)
+    return inject
 
 
 def _vme_detect(rig: Rig) -> tuple[bool, str]:
@@ -474,11 +522,11 @@ ROWS: dict[str, Callable[[], Any]] = {
     "bit errors 1e-4 (serial)": lambda: _ride_row(
         "bit errors 1e-4 (serial)", "vme", _vme_detect,
         vme=VmeSettings(grabber_link=LinkConfig(bit_error_rate=1e-4), arm_link=LinkConfig(bit_error_rate=1e-4))),
-    "bit errors 1e-3 (serial)": lambda: _ride_row(
-        "bit errors 1e-3 (serial)", "vme", _vme_detect,
-        vme=VmeSettings(grabber_link=LinkConfig(bit_error_rate=1e-3), arm_link=LinkConfig(bit_error_rate=1e-3))),
+    "bit errors 1e-3 (serial)": lambda: _mid_motion_row(
+        "bit errors 1e-3 (serial)", "vme", _bad_lines(1e-3), _bad_lines(0.0), _vme_detect, 0.5),
     "5 % CAN frames lost": lambda: _ride_row("5 % CAN frames lost", "can", _can_detect, can_drop=0.05),
-    "20 % CAN frames lost": lambda: _ride_row("20 % CAN frames lost", "can", _can_detect, can_drop=0.20),
+    "20 % CAN frames lost": lambda: _mid_motion_row("20 % CAN frames lost", "can", _lossy_bus(0.20),
+                                                    _lossy_bus(0.0), _can_detect, 0.5),
     "drive fault": lambda: _stop_row("drive fault", "can", _drive_fault, _clear_drive_fault, 0.35, (Phase.FAULT,)),
     "lost heartbeat": lambda: _stop_row("lost heartbeat", "can", _silence, _unsilence, 0.45, (Phase.FAULT,)),
     "daemon killed mid-motion": _killed_row,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -160,6 +160,11 @@ class BoardEnd:
     def cut(self, cut: bool = True) -> None:
         """Cut (or mend) both directions: bytes sent while cut never arrive."""
         self.down.cut = self.up.cut = cut
+
+    def set_bit_error_rate(self, rate: float) -> None:
+        """Change both directions' bit-error rate from the next byte on (a line going bad mid-run)."""
+        for direction in (self.down, self.up):
+            direction.config = replace(direction.config, bit_error_rate=rate)
 
     def serve(self, now: float) -> None:
         """Hand the board every frame that has arrived by ``now``, each at its delimiter's time, and

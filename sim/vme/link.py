@@ -164,7 +164,7 @@ class BoardEnd:
     def set_bit_error_rate(self, rate: float) -> None:
         """Change both directions' bit-error rate from the next byte on (a line going bad mid-run)."""
         for direction in (self.down, self.up):
-            direction.config = replace(direction.config, bit_error_rate=rate)
+            direction.config = direction.faults.config = replace(direction.config, bit_error_rate=rate)
 
     def serve(self, now: float) -> None:
         """Hand the board every frame that has arrived by ``now``, each at its delimiter's time, and

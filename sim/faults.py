@@ -376,9 +376,14 @@ def _lossy_bus(rate: float) -> Callable[[Rig], None]:
 
 
 def _vme_detect(rig: Rig) -> tuple[bool, str]:
+    """What the host noticed of the bad lines: frames it rejected, requests it retried, searches it
+    reported missed; and what the boards accepted corrupt (the audit of the line models: must be 0)."""
     g, a = rig.service.grabber.line.stats, rig.service.arm.line.stats
-    rejected = g.rejected + a.rejected
-    return rejected > 0, f"frames rejected by the host: {rejected} (none accepted corrupt: CRC-checked)"
+    rejected, retries, missed = g.rejected + a.rejected, g.retries + a.retries, g.missed
+    corrupt = rig.extra.grabber_line.corrupt_accepted + rig.extra.arm_line.corrupt_accepted
+    return rejected + retries + missed > 0 and corrupt == 0, (
+        f"host rejected {rejected} frames, retried {retries}, missed {missed} searches; "
+        f"corrupt frames accepted: {corrupt}")
 
 
 def _can_detect(rig: Rig) -> tuple[bool, str]:

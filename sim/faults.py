@@ -265,7 +265,7 @@ async def _mid_motion_row(name: str, kind: str, inject: Callable[[Rig], None], r
                           detect: Callable[[Rig], tuple[bool, str]], bound_s: float) -> Row:
     """A fault that starts mid-motion and that the loop may ride through or must stop for: safe if
     the task converges anyway, or if the daemon stops the arm within ``bound_s`` and recovers."""
-    row = Row(name, "ride-through, or stop if the link cannot carry the loop")
+    row = Row(name, "ride-through or stop")
     with tempfile.TemporaryDirectory() as tmp:
         async with _rig(kind, Path(tmp)) as rig:
             if not await _to_mid_motion(rig):
@@ -554,10 +554,10 @@ def main(args: Any) -> int:
     if args.json:
         print(json.dumps([asdict(r) for r in rows]))
     else:
-        print(f"{'fault':<30}{'expected':<14}{'detected':<10}{'cycles':>7}{'stopped':>9}{'stop s':>8}"
+        print(f"{'fault':<30}{'expected':<22}{'detected':<10}{'cycles':>7}{'stopped':>9}{'stop s':>8}"
               f"{'recovered':>11}{'lost':>6}{'safe':>6}  note")
         for r in rows:
-            print(f"{r.fault:<30}{r.expected:<14}{str(r.detected):<10}{_fmt(r.cycles_to_detect):>7}"
+            print(f"{r.fault:<30}{r.expected:<22}{str(r.detected):<10}{_fmt(r.cycles_to_detect):>7}"
                   f"{_fmt(r.arm_stopped):>9}{_fmt(r.stop_s):>8}{str(r.recovered):>11}{len(r.lost):>6}"
                   f"{str(r.safe):>6}  {r.note}{'; LOST: ' + ', '.join(r.lost) if r.lost else ''}")
     return 0 if all(r.safe for r in rows) else 1

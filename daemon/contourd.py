@@ -20,7 +20,7 @@ import logging
 import signal
 import sys
 from collections.abc import AsyncIterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from importlib.metadata import version
@@ -31,6 +31,7 @@ import numpy as np
 import zenoh
 
 from daemon import logs
+from daemon.activities import Inline
 from daemon.bus import Bus
 from daemon.control.kinematics import ArmKinematics
 from daemon.notify import Notifier
@@ -85,6 +86,15 @@ def make_clock(config: DaemonConfig) -> Clock:
     return MonotonicClock()
 
 
+def make_executor(config: DaemonConfig) -> Executor:
+    """Where slow work goes: a worker thread while the loop keeps real time; inline when simulated
+    time runs free (``sim.speed = 0``): a loop that never sleeps would starve a thread of the GIL,
+    and waiting for the work costs no simulated time anyway (as in the scenarios)."""
+    if config.sim is not None and config.sim.speed == 0:
+        return Inline()
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="contourd-work")
+
+
 def make_drivers(config: DaemonConfig, clock: Clock) -> tuple[FrameGrabber, Arm]:
     """Both drivers by registry name, built from their option tables (the [sim] table adds the world's)."""
     world = {} if config.sim is None else {"object": config.sim.object, "views": config.sim.views,
@@ -132,7 +142,7 @@ async def started(config: DaemonConfig, notifier: Notifier | None = None) -> Asy
     notifier = notifier or Notifier()
     clock = make_clock(config)
     loop = asyncio.get_running_loop()
-    executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="contourd-work")
+    executor = make_executor(config)
     drivers: list[Driver] = []
     bus: Bus | None = None
     recorder: Recorder | None = None

@@ -129,6 +129,7 @@ class Service:
         self._reset_waiters: list[asyncio.Future[m.Reply]] = []
         self._inbox: deque[tuple[str, Any, asyncio.Future[m.Reply]]] = deque()
         self._init_template: tuple[str | None, Contour] | None = None
+        self._estop_fault: str | None = None
         self.cycle_index = 0
         self.refusals = 0
         self.overruns = 0
@@ -311,7 +312,11 @@ class Service:
         self.activity, self._chain, self._task = None, None, None
         if self.controller is not None:
             self.controller.unlock()
-        if self.phase is not Phase.FAULT:
+        if self.phase is Phase.ESTOP:  # the emergency stop outranks a fault: it stays latched
+            if why != self._estop_fault:  # said once, not every cycle the driver keeps failing
+                self._estop_fault = why
+                self._emit("fault", why + "; the emergency stop stays latched")
+        elif self.phase is not Phase.FAULT:
             self._transition(Phase.FAULT, why + "; the arm is stopped", kind="fault")
 
     def _end_chain(self, phase: Phase, message: str, kind: str = "transition") -> None:
@@ -566,6 +571,7 @@ class Service:
             return waiter
         if self.phase not in (Phase.LOST, Phase.ESTOP):
             return m.Reply(ok=True, data={"phase": self.phase.value, "note": "nothing to reset"})
+        self._estop_fault = None
         self._transition(Phase.IDLE, f"reset from {self.phase.value}")
         return m.Reply(ok=True, data={"phase": self.phase.value, "locked": self._locked()})
 

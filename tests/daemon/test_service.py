@@ -301,3 +301,22 @@ def test_a_driver_that_stops_answering_is_a_fault_within_the_cycle_budget(tmp_pa
             assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE
 
     asyncio.run(scenario())
+
+
+def test_a_driver_fault_during_an_emergency_stop_keeps_it_latched(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            assert (await rig.send("estop"))["ok"]
+            arm = rig.service.arm
+
+            async def broken() -> None:
+                raise DriverConnectionError("link cut")
+
+            arm._read_state = broken
+            await rig.until(lambda: any(e.kind == "fault" for e in rig.events), cycles=5)
+            await rig.cycles(3)
+            assert rig.service.phase is Phase.ESTOP
+            faults = [e for e in rig.events if e.kind == "fault"]
+            assert len(faults) == 1 and "stays latched" in faults[0].message
+
+    asyncio.run(scenario())

@@ -186,7 +186,12 @@ class Service:
         self._drain()
         if self._reset_waiters and self.phase is Phase.FAULT:
             await self._recover()
-        if self.phase is not Phase.FAULT:
+        failed = [d for d in (self.grabber, self.arm) if d.state is LifecycleState.ERROR]
+        if failed and self.phase is Phase.ESTOP:
+            await self._stop_arm()  # latched, and a driver is down: nothing to read, only stop to send
+        elif failed and self.phase is not Phase.FAULT:
+            await self._fault(f"{type(failed[0]).__name__} is in error: {failed[0].last_error}")
+        elif self.phase is not Phase.FAULT:
             reads_frame = self.activity is not None and self.activity.wants_frame
             budget = None if reads_frame else self.config.limits.io_budget
             try:

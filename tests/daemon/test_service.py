@@ -320,3 +320,23 @@ def test_a_driver_fault_during_an_emergency_stop_keeps_it_latched(tmp_path: Path
             assert len(faults) == 1 and "stays latched" in faults[0].message
 
     asyncio.run(scenario())
+
+
+def test_resetting_an_estop_while_a_driver_is_down_faults_at_once(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            assert (await rig.send("estop"))["ok"]
+            arm = rig.service.arm
+            real = arm._read_state
+
+            async def broken() -> None:
+                raise DriverConnectionError("link cut")
+
+            arm._read_state = broken
+            await rig.until(lambda: any(e.kind == "fault" for e in rig.events), cycles=5)
+            arm._read_state = real
+            assert (await rig.send("reset"))["ok"]
+            await rig.until(lambda: rig.service.phase is Phase.FAULT, cycles=3)  # the arm is still in error
+            assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE  # reconfigured
+
+    asyncio.run(scenario())

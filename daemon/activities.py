@@ -355,6 +355,8 @@ class Position(_Servoing):
                               settings.law)
         self._recent: deque[float] = deque(maxlen=2 * settings.settle_cycles)
         self.progress = 0.0
+        self.settled_px: float | None = None
+        """The shape error's mean over the last window once converged (px): the criterion met."""
 
     def step(self, sensed: Sensed) -> Step:
         assert sensed.track is not None and sensed.measured is not None
@@ -365,6 +367,8 @@ class Position(_Servoing):
         self.progress = min(1.0, t / self.settings.duration)
         self._recent.append(out.shape_error_px)
         if t >= self.settings.duration + self.settings.settle_time and _settled(self._recent, self.settings):
+            window = list(self._recent)[-self.settings.settle_cycles:]
+            self.settled_px = sum(window) / len(window)
             return Step(qdot=out.qdot, out=out, done=True, reason="converged")
         if t >= self.settings.timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,

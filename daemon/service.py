@@ -347,8 +347,9 @@ class Service:
                 return
             assert self.controller is not None
             goal = self._chain.goal if self._chain else "the goal"
-            error = step.out.shape_error_px if step.out else float("nan")
-            self._transition(Phase.HOLDING, f"{goal} reached: shape error {error:.3f} px")
+            error = activity.settled_px if activity.settled_px is not None else float("nan")
+            self._transition(Phase.HOLDING, f"{goal} reached: shape error {error:.3f} px (mean of the last "
+                             f"{activity.settings.settle_cycles} cycles)")
             self.activity = Track(self.clock.now(), self.controller, self.controller.goal, phase=Phase.HOLDING)
             return
         chain = self._chain

@@ -5,6 +5,7 @@ protocol is a socket the test listens on."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 import statistics
 import subprocess
@@ -72,7 +73,8 @@ def test_teach_move_away_and_position_with_wait_reaches_holding(tmp_path: Path) 
         assert "[holding]" in result.stderr
         status = daemon.ctl_json("status")["data"]
         assert status["state"]["phase"] == "holding" and status["template"] == "goal"
-        assert status["state"]["shape_error_px"] < 0.1
+        reached = re.search(r"\[holding\] .* reached: shape error ([0-9.]+) px", result.stderr)
+        assert reached is not None and float(reached.group(1)) < 0.1, result.stderr  # the window mean it met
     # the template survives a restart
     with contourd(tmp_path, speed=0) as daemon:
         assert daemon.ctl("templates").stdout.split() == ["goal"]

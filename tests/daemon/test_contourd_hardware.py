@@ -7,6 +7,7 @@ The daemon is started from a TOML configuration (no ``--sim``) and driven only t
 from __future__ import annotations
 
 import json
+import re
 import queue
 import subprocess
 import sys
@@ -151,7 +152,10 @@ def test_contourd_positions_the_arm_over_the_vme_boards_in_another_process(tmp_p
             status = daemon.ctl_json("status")["data"]
             assert status["state"]["phase"] == "holding"
             assert status["backends"] == {"frame_grabber": "vme", "arm": "vme"}
-            assert status["state"]["shape_error_px"] < 0.1
+            # converged as the daemon judges it (the error's window mean, said in the holding event);
+            # one later sample of the state is that plus the tracker's noise
+            reached = re.search(r"\[holding\] .* reached: shape error ([0-9.]+) px", result.stderr)
+            assert reached is not None and float(reached.group(1)) < 0.1, result.stderr
             errors = camera_errors(status["state"]["joint_positions"], ports["poses"])
             print("positioned back to the taught view:", {k: round(v, 3) for k, v in errors.items()})
             assert errors["orientation_deg"] < 2.0 and errors["distance_mm"] < 2.0, errors

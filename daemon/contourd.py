@@ -38,7 +38,7 @@ from daemon.notify import Notifier
 from daemon.recording import Recorder
 from daemon.service import Outputs, Service
 from daemon.templates import TemplateStore
-from drivers.base import Arm, Driver, FrameGrabber
+from drivers.base import Arm, Driver, FrameGrabber, bring_up
 from drivers.clock import Clock, MonotonicClock, PacedClock
 from drivers.errors import BackendImportError, BackendNotFoundError, DriverConfigError, DriverError
 from drivers.registry import available, get_arm_class, get_frame_grabber_class
@@ -149,9 +149,7 @@ async def started(config: DaemonConfig, notifier: Notifier | None = None) -> Asy
     try:
         grabber, arm = make_drivers(config, clock)
         drivers = [grabber, arm]
-        for driver in drivers:
-            await driver.configure()
-            await driver.activate()
+        await bring_up(grabber, arm)
         kinematics, hand_eye = arm_model(config, arm)
         recorder = Recorder(config.record) if config.record is not None else None
         outputs = Outputs()

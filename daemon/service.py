@@ -62,7 +62,7 @@ from daemon.controller import ControllerConfig, CycleOutput, VisualController
 from daemon.safety import SafetyGuard
 from daemon.templates import TemplateStore
 from daemon.vision.tracker import TrackerConfig
-from drivers.base import Arm, FrameGrabber, JointState, LifecycleState
+from drivers.base import Arm, FrameGrabber, JointState, LifecycleState, bring_up
 from drivers.clock import Clock
 from drivers.errors import DriverError
 from protocol import messages as m
@@ -584,11 +584,7 @@ class Service:
     async def _recover(self) -> None:
         """Reconfigure the drivers that failed and go back to idle; answer every waiting reset."""
         try:
-            for driver in (self.grabber, self.arm):
-                if driver.state is LifecycleState.ERROR:
-                    await driver.configure()
-                if driver.state is LifecycleState.CONFIGURED:
-                    await driver.activate()
+            await bring_up(self.grabber, self.arm)
             async with asyncio.timeout(self.config.limits.io_budget):  # a driver that hung must answer now
                 await self.arm.read_state()
             await self.arm.stop()

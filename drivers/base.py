@@ -422,6 +422,16 @@ class Driver(Closing):
         return t
 
 
+async def bring_up(*drivers: Driver) -> None:
+    """Take each driver to ``ACTIVE`` from wherever it is on the way: configure one that is
+    ``UNCONFIGURED`` (or reconfigure one in ``ERROR``), then activate it; an active one is left alone."""
+    for driver in drivers:
+        if driver.state in (LifecycleState.UNCONFIGURED, LifecycleState.ERROR):
+            await driver.configure()
+        if driver.state is LifecycleState.CONFIGURED:
+            await driver.activate()
+
+
 class FrameGrabber(Driver):
     """A camera and its grabber: full frames, edges along contour normals, or both.
 

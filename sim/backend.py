@@ -42,6 +42,7 @@ from drivers.base import (
     FrameGrabberCapabilities,
     JointState,
     PixelFormat,
+    bring_up,
 )
 from drivers.clock import Clock, VirtualClock
 from drivers.errors import DriverConfigError, DriverConnectionError
@@ -308,9 +309,7 @@ class SimRig(Closing):
             raise
 
     async def start(self) -> Self:
-        for driver in (self.grabber, self.arm):
-            await driver.configure()
-            await driver.activate()
+        await bring_up(self.grabber, self.arm)
         return self
 
     async def aclose(self) -> None:

@@ -49,12 +49,14 @@ from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.recording import Recorder
 from daemon.service import Outputs, Service
 from daemon.templates import TemplateStore
+from drivers.base import bring_up
 from drivers.clock import PacedClock
 from protocol.config import DaemonConfig, load
 from protocol.messages import Phase, command_key
 from protocol.views import ViewSpec
 from sim.backend import PyBulletArm, PyBulletFrameGrabber, SimRig
 from sim.can.rig import lockstep_can_arm
+from sim.loopback import NotifyListener, free_port
 from sim.vme.link import LinkConfig
 from sim.vme.rig import VmeBoards, VmeSettings
 from sim.world import World, WorldConfig
@@ -143,11 +145,7 @@ async def _rig(kind: str, tmp: Path, *, vme: VmeSettings | None = None, can_drop
         elif kind == "can":
             assert sim is not None
             arm, extra = await stack.enter_async_context(lockstep_can_arm(world, clock, drop_rate=can_drop, seed=1))
-        for driver in (grabber, arm):
-            if driver.state.value == "unconfigured":
-                await driver.configure()
-            if driver.state.value == "configured":
-                await driver.activate()
+        await bring_up(grabber, arm)
         recorder = Recorder(recording)
         stack.callback(recorder.close)
         outputs = Outputs(state=lambda s: recorder.state(s.timing.t, s), event=lambda e: recorder.event(e.t, e))
@@ -394,7 +392,7 @@ def _can_detect(rig: Rig) -> tuple[bool, str]:
 async def _flood_row() -> Row:
     """1000 malformed commands per wall second through zenoh while positioning in real time."""
     row = Row("flood of 1000 bad commands/s", "ride-through")
-    port = _free_port()
+    port = free_port()
     with tempfile.TemporaryDirectory() as tmp:
         async with _rig("pybullet", Path(tmp), speed=1.0, zenoh_port=port) as rig:
             before = rig.service.config.model_dump()
@@ -435,14 +433,6 @@ async def _flood_row() -> Row:
     return row
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _killed_row() -> Row:
     """``contourd`` (another process) on the CAN drives' emulator (a third), SIGKILLed in a joint move.
 
@@ -463,15 +453,16 @@ def _killed_row() -> Row:
             grabber_port = json.loads(boards.stdout.readline())["frame_grabber"]
             config = Path(tmp) / "contourd.toml"
             config.write_text(_killed_config(channel, grabber_port, tmp))
-            port = _free_port()
-            notify = _notify_socket(Path(tmp) / "notify")
+            port = free_port()
+            notify = NotifyListener(Path(tmp) / "notify")
             daemon = subprocess.Popen([str(bin_dir / "contourd"), "--config", str(config), "--listen",
-                                       f"tcp/127.0.0.1:{port}"], env=dict(os.environ, NOTIFY_SOCKET=str(notify[1])),
+                                       f"tcp/127.0.0.1:{port}"], env=dict(os.environ, NOTIFY_SOCKET=str(notify.path)),
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
             procs.append(daemon)
-            while b"READY=1" not in notify[0].recv(4096):
-                pass
-            notify[0].close()
+            try:
+                notify.wait_for("READY=1", 90.0)
+            finally:
+                notify.close()
             ctl = [str(bin_dir / "contourctl"), "--connect", f"tcp/127.0.0.1:{port}", "--robot", "killed"]
             subprocess.run([*ctl, "move", "--joints", "0.6,-0.2,-0.4,0.5,1.4,0.6"], capture_output=True, timeout=30)
             time.sleep(1.0)  # the joints are moving
@@ -500,15 +491,6 @@ def _spawn(procs: list[subprocess.Popen[str]], argv: list[str]) -> subprocess.Po
     proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     procs.append(proc)
     return proc
-
-
-def _notify_socket(path: Path) -> tuple[Any, Path]:
-    import socket
-
-    listener = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    listener.bind(str(path))
-    listener.settimeout(90)
-    return listener, path
 
 
 def _killed_config(channel: str, grabber_port: str, tmp: str) -> str:

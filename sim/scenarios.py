@@ -26,7 +26,7 @@ from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.controller import ControllerConfig, CycleOutput, VisualController
 from daemon.tasks import CycleHook, PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
-from drivers.base import LifecycleState
+from drivers.base import bring_up
 from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
 from protocol.views import ViewSpec
@@ -150,11 +150,7 @@ async def _staged(
                     return {"can_bus": drives.bus_load(sim.clock.now() - t0),
                             "can_watchdog_trips": can_arm.watchdog_trips}
                 extra = can_report
-            for driver in (grabber, arm):
-                if driver.state is LifecycleState.UNCONFIGURED:
-                    await driver.configure()
-                if driver.state is LifecycleState.CONFIGURED:
-                    await driver.activate()
+            await bring_up(grabber, arm)
             yield sim, Rig(grabber=grabber, arm=arm, clock=sim.clock), setup_s, extra
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-from drivers.base import Closing
+from drivers.base import Closing, bring_up
 from drivers.vme import VmeArm, VmeFrameGrabber
 from sim.backend import SimRig
 from sim.vme import protocol_vlink
@@ -61,9 +61,7 @@ class VmeBoards(Closing):
                           reply_margin=settings.reply_margin + line.latency)
 
     async def start(self) -> None:
-        for driver in (self.grabber, self.arm):
-            await driver.configure()
-            await driver.activate()
+        await bring_up(self.grabber, self.arm)
 
     async def aclose(self) -> None:
         try:

@@ -7,8 +7,8 @@ The daemon is started from a TOML configuration (no ``--sim``) and driven only t
 from __future__ import annotations
 
 import json
-import re
 import queue
+import re
 import subprocess
 import sys
 import threading

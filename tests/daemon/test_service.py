@@ -18,6 +18,7 @@ from daemon.activities import Inline
 from daemon.contourd import arm_model, make_clock, make_drivers
 from daemon.service import Outputs, Service
 from daemon.templates import TemplateStore
+from drivers.base import bring_up
 from drivers.errors import DriverConnectionError
 from protocol.config import load
 from protocol.frames import inv_transform
@@ -74,9 +75,7 @@ async def running(tmp_path: Path, views: list[str] | None = None, **overrides: o
     clock = make_clock(config)
     grabber, arm = make_drivers(config, clock)
     try:
-        for driver in (grabber, arm):
-            await driver.configure()
-            await driver.activate()
+        await bring_up(grabber, arm)
         kinematics, hand_eye = arm_model(config, arm)
         outputs = Outputs()
         service = Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(tmp_path), Inline(), outputs)

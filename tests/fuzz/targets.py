@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from hypothesis import strategies as st
 
+from drivers.base import bring_up
 from drivers.errors import DriverError
 from protocol import vme
 from protocol.config import ConfigError, DaemonConfig, load
@@ -182,9 +183,7 @@ def live_service(data_dir: Path) -> Iterator[Any]:
     clock = make_clock(config)
     grabber, arm = make_drivers(config, clock)
     try:
-        for driver in (grabber, arm):
-            loop.run_until_complete(driver.configure())
-            loop.run_until_complete(driver.activate())
+        loop.run_until_complete(bring_up(grabber, arm))
         kinematics, hand_eye = arm_model(config, arm)
         yield Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(data_dir), Inline())
     finally:
@@ -232,8 +231,7 @@ def can_round(rig: tuple[Any, ...], frames: list[tuple[int, bytes]]) -> None:
     loop, arm, attacker, clock, errors = rig
     if arm.state is LifecycleState.ERROR:
         try:
-            loop.run_until_complete(arm.configure())
-            loop.run_until_complete(arm.activate())
+            loop.run_until_complete(bring_up(arm))
         except DriverError:  # a spoofed SDO reply can foil a reconfigure too: refused, typed, try again later
             return
     loop.run_until_complete(can(arm, attacker, clock, frames))

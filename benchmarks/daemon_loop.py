@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,14 +33,9 @@ import zenoh
 
 from daemon.contourctl import request, session
 from protocol import messages as m
+from sim.loopback import NotifyListener, free_port
 
 BIN = Path(sys.executable).parent
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _stats(values: list[float], scale: float = 1e3) -> dict[str, float]:
@@ -51,19 +45,18 @@ def _stats(values: list[float], scale: float = 1e3) -> dict[str, float]:
 
 
 def run(duration: float, queries: int) -> dict:
-    port = _free_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as tmp:
-        notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        notify.bind(os.path.join(tmp, "notify"))
-        env = dict(os.environ, NOTIFY_SOCKET=os.path.join(tmp, "notify"), CONTOUR_SIM__SPEED="1")
+        notify = NotifyListener(Path(tmp) / "notify")
+        env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), CONTOUR_SIM__SPEED="1")
         proc = subprocess.Popen([str(BIN / "contourd"), "--sim", "--robot-id", "bench", "--listen", endpoint,
                                  "--data-dir", tmp], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            notify.settimeout(90)
-            while b"READY=1" not in notify.recv(4096):
-                pass
-            notify.close()
+            try:
+                notify.wait_for("READY=1", 90.0)
+            finally:
+                notify.close()
             with session([endpoint]) as s:
                 request(s, "bench", "teach", {"name": "here"})
                 _wait_phase(s, "idle", 30)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import tempfile
 import time
 from pathlib import Path
@@ -23,18 +22,13 @@ from protocol.config import DaemonConfig, load
 from protocol.frames import inv_transform
 from protocol.messages import Phase
 from protocol.views import ViewSpec
+from sim.loopback import free_port
 from sim.spec import pose_errors
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def demo_config(start: ViewSpec, goal: ViewSpec, target: str, speed: float, data_dir: Path,
                 duration: float) -> DaemonConfig:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     return load(None, robot_id="demo", data_dir=data_dir, zenoh={"listen": [endpoint]},
                 sim={"object": target, "views": [str(goal), str(start)], "speed": speed},
                 task={"duration": duration}, log_level="warning")

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,45 +13,9 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from sim.loopback import NotifyListener, free_port
+
 BIN = Path(sys.executable).parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class NotifyListener:
-    """A datagram socket standing in for systemd's ``$NOTIFY_SOCKET``."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(str(path))
-        self.messages: list[tuple[float, str]] = []
-
-    def wait_for(self, line: str, timeout: float) -> float:
-        """Receive until a datagram has ``line``; return when it arrived (monotonic s)."""
-        deadline = time.monotonic() + timeout
-        for t, message in self.messages:
-            if line in message.splitlines():
-                return t
-        while time.monotonic() < deadline:
-            self.sock.settimeout(max(0.01, deadline - time.monotonic()))
-            try:
-                data = self.sock.recv(4096).decode()
-            except TimeoutError:
-                break
-            t = time.monotonic()
-            self.messages.append((t, data))
-            if line in data.splitlines():
-                return t
-        raise AssertionError(f"no {line!r} from the daemon within {timeout} s; got {[m for _, m in self.messages]}")
-
-    def close(self) -> None:
-        self.sock.close()
-        self.path.unlink(missing_ok=True)
 
 
 class Daemon:
@@ -103,7 +66,7 @@ def contourd(tmp_path: Path, *args: str, robot: str = "r1", speed: float = 1.0, 
     try:
         try:
             notify.wait_for("READY=1", timeout=90.0)
-        except AssertionError:
+        except TimeoutError:
             proc.kill()
             proc.wait()
             log.close()

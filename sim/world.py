@@ -46,6 +46,8 @@ LIGHT_AMBIENT, LIGHT_DIFFUSE = 0.6, 0.4
 GREY_WEIGHTS = np.array([0.299, 0.587, 0.114])  # ITU-R BT.601 luma
 DARK, LIGHT = (0.12, 0.12, 0.14, 1.0), (0.85, 0.85, 0.82, 1.0)
 CLEAR_RGB = (255, 255, 255)  # TinyRenderer's background where nothing is drawn
+CLEAR_RGBA_WORD = np.frombuffer(bytes([*CLEAR_RGB, 255]), dtype=np.uint32)[0]  # the same, one pixel as a word
+WINDOW_MARGIN = 1  # px around the target's projected prism rendered with it
 
 IK_POSITION_TOL = 1e-3  # m, camera position
 IK_ANGLE_TOL = np.radians(0.1)  # rad, camera orientation
@@ -98,7 +100,12 @@ class WorldConfig:
     camera pose in the flange frame as nested tuples (``np.asarray(config.fTc)`` is the 4x4 matrix).
     ``arm_scale`` scales the arm's URDF (``globalScaling``). ``supersample`` renders at that many
     times the resolution and averages blocks, which gives edges the partial-pixel grey of a real
-    sensor. ``dark_target`` puts a dark target on a light table, else a light one on a dark table.
+    sensor, whose pixels integrate light over their area. At one sample per pixel an edge is
+    quantised to the pixel grid, and an edge along the grid carries no sub-pixel position at all:
+    the sweep's goals then ended up to 4 degrees off, the servo drifting where the image did not
+    change. Two, the default, resolves edges along the grid to half a pixel (the sweep's far goals
+    still drift by up to 3 mm within that step) at a quarter of the speed. ``dark_target`` puts a
+    dark target on a light table, else a light one on a dark table.
     """
 
     seed: int = 0
@@ -112,7 +119,7 @@ class WorldConfig:
     light_gain: float = 1.0
     fTc: tuple[tuple[float, ...], ...] = field(default_factory=_default_fTc)
     arm_scale: float = 1.0
-    supersample: int = 1
+    supersample: int = 2
     dark_target: bool = True
 
     def __post_init__(self) -> None:
@@ -301,6 +308,7 @@ class World:
         self.reset_joints(self.home_joints())
         self._table_grey = self._measure_table_grey()
         self._show_table(False)
+        self._n_bodies = p.getNumBodies(physicsClientId=c)
 
     # The table top is flat and lit by a directional light, so the renderer shades it one uniform grey.
     # Rasterizing its two 5 m triangles costs TinyRenderer about 16 of 20 ms a frame, so it is hidden
@@ -316,7 +324,7 @@ class World:
         x, y = self.object_pose()[:2, 3] + 1.0  # a metre off the target, still on the 5 m table
         wTc = transform(np.diag([1.0, -1.0, -1.0]), [x, y, z + 0.3])
         intr = Intrinsics.from_fov(8, 8, 10.0)
-        rgb = self._render_rgb(wTc, intr)
+        rgb = self._render_rgba(wTc, intr)[..., :3]
         return float(np.median(rgb @ GREY_WEIGHTS))
 
     def home_joints(self) -> FloatArray:
@@ -417,31 +425,73 @@ class World:
     def render(self, rasterize_table: bool = False) -> NDArray[np.uint8]:
         """The camera's grey image ``(H, W)`` uint8 at the current joint state.
 
-        The table top is painted in its measured grey unless ``rasterize_table`` (see ``_show_table``).
+        The target is the only thing drawn (the arm is hidden and the table top painted its measured
+        grey, see ``_show_table``), so only the window of pixels its silhouette can touch is rendered,
+        ``supersample`` times finer, and the rest is the table's grey: the same image as a full-frame
+        render, at the cost of the target's share of it. ``rasterize_table`` renders the whole frame
+        with the table drawn, for comparison.
         """
         cfg = self.config
-        s = cfg.supersample
-        intr = supersampled(self.intrinsics, s) if s > 1 else self.intrinsics
-        if rasterize_table:
-            self._show_table(True)
-            try:
-                rgb = self._render_rgb(self.camera_pose(), intr)
-            finally:
-                self._show_table(False)
-            grey = rgb @ GREY_WEIGHTS
+        window = None if rasterize_table else self._target_window()
+        if window is None:
+            grey = self._render_grey(0, 0, cfg.image_width, cfg.image_height, rasterize_table)
         else:
-            rgb = self._render_rgb(self.camera_pose(), intr)
-            grey = np.where(np.all(rgb == CLEAR_RGB, axis=-1), self._table_grey, rgb @ GREY_WEIGHTS)
-        if s > 1:
-            grey = grey.reshape(cfg.image_height, s, cfg.image_width, s).mean(axis=(1, 3))
-        grey = grey * self.light_gain
+            grey = np.full((cfg.image_height, cfg.image_width), self._table_grey, dtype=np.float32)
+            x0, y0, x1, y1 = window
+            if x1 > x0 and y1 > y0:
+                grey[y0:y1, x0:x1] = self._render_grey(x0, y0, x1 - x0, y1 - y0, False)
+        grey *= self.light_gain
         if cfg.blur_sigma > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), cfg.blur_sigma, borderType=cv2.BORDER_REPLICATE)
         if cfg.noise_sigma > 0:
-            grey = grey + self._rng.normal(0.0, cfg.noise_sigma, grey.shape)
+            grey += cfg.noise_sigma * self._rng.standard_normal(grey.shape, dtype=np.float32)
         return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
 
-    def _render_rgb(self, wTc: FloatArray, intr: Intrinsics) -> NDArray[np.uint8]:
+    def _target_window(self) -> tuple[int, int, int, int] | None:
+        """``(x0, y0, x1, y1)``: the pixels (clipped to the image, maybe empty) that the target's prism
+        can cover, with a pixel of margin; None when part of it is behind the camera's near plane, or
+        when bodies other than the world's own have been added."""
+        cfg = self.config
+        if p.getNumBodies(physicsClientId=self.client) != self._n_bodies:
+            return None  # a body added from outside (an occluder) may be anywhere in view
+        cTo = inv_transform(self.camera_pose()) @ self.object_pose()
+        outline = self.target.outline_2d
+        corners = np.vstack([np.column_stack([outline, np.zeros(len(outline))]),
+                             np.column_stack([outline, np.full(len(outline), -self.target.thickness)])])
+        P = corners @ cTo[:3, :3].T + cTo[:3, 3]
+        if np.any(P[:, 2] <= NEAR):
+            return None
+        intr = self.intrinsics
+        xy = intr.f * P[:, :2] / P[:, 2:3] + intr.centre
+        lo = np.floor(xy.min(axis=0)).astype(int) - WINDOW_MARGIN
+        hi = np.ceil(xy.max(axis=0)).astype(int) + WINDOW_MARGIN + 1
+        x0, y0 = np.clip(lo, 0, [cfg.image_width, cfg.image_height])
+        x1, y1 = np.clip(hi, 0, [cfg.image_width, cfg.image_height])
+        return int(x0), int(y0), int(max(x1, x0)), int(max(y1, y0))
+
+    def _render_grey(self, x0: int, y0: int, width: int, height: int, rasterize_table: bool) -> NDArray[np.float32]:
+        """Grey (before gain and noise) of the ``width x height`` pixels from ``(x0, y0)``: rendered
+        ``supersample`` times finer through an off-centre pinhole, and block-averaged."""
+        s = self.config.supersample
+        base = self.intrinsics
+        window = Intrinsics(f=base.f, cx=base.cx - x0, cy=base.cy - y0, width=width, height=height)
+        intr = supersampled(window, s) if s > 1 else window
+        if rasterize_table:
+            self._show_table(True)
+            try:
+                rgba = self._render_rgba(self.camera_pose(), intr)
+            finally:
+                self._show_table(False)
+        else:
+            rgba = self._render_rgba(self.camera_pose(), intr)
+        grey = cv2.cvtColor(rgba[..., :3].astype(np.float32), cv2.COLOR_RGB2GRAY)
+        if not rasterize_table:
+            grey[rgba.view(np.uint32)[..., 0] == CLEAR_RGBA_WORD] = self._table_grey
+        if s > 1:
+            grey = cv2.resize(grey, (width, height), interpolation=cv2.INTER_AREA)  # exact s x s block means
+        return grey
+
+    def _render_rgba(self, wTc: FloatArray, intr: Intrinsics) -> NDArray[np.uint8]:
         _, _, rgba, _, _ = p.getCameraImage(
             intr.width,
             intr.height,
@@ -457,7 +507,7 @@ class World:
             renderer=p.ER_TINY_RENDERER,
             physicsClientId=self.client,
         )
-        return np.asarray(rgba, dtype=np.uint8).reshape(intr.height, intr.width, 4)[..., :3]
+        return np.asarray(rgba, dtype=np.uint8).reshape(intr.height, intr.width, 4)
 
     # ---------------------------------------------------------------- IK
     def solve_ik(self, wTc: ArrayLike) -> FloatArray:

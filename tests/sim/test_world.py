@@ -428,12 +428,26 @@ def test_failed_placement_leaves_the_scene_as_it_was(world: World) -> None:
     assert_allclose(world.joint_positions(), q, atol=1e-12)
 
 
+@pytest.mark.parametrize("supersample", [1, 2, 3])
 @pytest.mark.parametrize("view", VIEWS)
-def test_painted_table_is_the_rasterized_table(view: str) -> None:
-    """The table top painted in its measured grey gives the image the renderer draws with it."""
-    with World(WorldConfig(target="ell", noise_sigma=0.0)) as w:
+def test_painted_table_is_the_rasterized_table(view: str, supersample: int) -> None:
+    """The target's window on the painted table gives the image the renderer draws of the whole frame
+    with the table in it, supersampled or not."""
+    with World(WorldConfig(target="ell", noise_sigma=0.0, supersample=supersample)) as w:
         w.place_object_for([ViewSpec.parse(view).oTc()])
         painted = w.render().astype(int)
         drawn = w.render(rasterize_table=True).astype(int)
     assert np.abs(painted - drawn).max() <= 1
     assert (painted < 100).mean() > 0.02  # the target is in view, dark on the light table
+
+
+def test_a_target_cut_by_the_image_border_renders_as_the_whole_frame_does() -> None:
+    with World(WorldConfig(target="ell", noise_sigma=0.0, supersample=2)) as w:
+        w.place_object_for([ViewSpec.parse("d=0.5,slant=30,tilt=20").oTc()])
+        right = w.camera_pose()[:3, 0] * [1.0, 1.0, 0.0]  # the image's x, kept on the table
+        w.set_object_pose(transform(np.eye(3), 0.22 * right / np.linalg.norm(right)) @ w.object_pose())
+        painted = w.render().astype(int)
+        drawn = w.render(rasterize_table=True).astype(int)
+    dark = painted < 100
+    assert dark[:, -1].any() and 0.005 < dark.mean() < 0.5  # cut by the right border, still in view
+    assert np.abs(painted - drawn).max() <= 1

@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from protocol.frames import Intrinsics, inv_transform, rot_x, rot_z, transform
+from sim.edge_bands import EdgeBands
 from sim.targets import TARGET_NAMES, create_target_body, make_target
 
 FloatArray = NDArray[np.float64]
@@ -48,6 +49,7 @@ DARK, LIGHT = (0.12, 0.12, 0.14, 1.0), (0.85, 0.85, 0.82, 1.0)
 CLEAR_RGB = (255, 255, 255)  # TinyRenderer's background where nothing is drawn
 CLEAR_RGBA_WORD = np.frombuffer(bytes([*CLEAR_RGB, 255]), dtype=np.uint32)[0]  # the same, one pixel as a word
 WINDOW_MARGIN = 1  # px around the target's projected prism rendered with it
+MIN_BAND_PX = 2.5  # px: narrowest edge band used; its midline then lies over 0.9 px from any pixel it must not take
 
 IK_POSITION_TOL = 1e-3  # m, camera position
 IK_ANGLE_TOL = np.radians(0.1)  # rad, camera orientation
@@ -304,6 +306,8 @@ class World:
         self.table = p.createMultiBody(0.0, table, table_vis, physicsClientId=c)
         self._table_rgba = list(table_rgba)
         self.object = create_target_body(self.target, c, target_rgba)
+        self._target_rgba = target_rgba
+        self.bands = EdgeBands(self.target.outline_2d, c, target_rgba)
         self._place(transform(np.eye(3), [0.5 * s, 0.0, -0.3 * s]))
         self.reset_joints(self.home_joints())
         self._table_grey = self._measure_table_grey()
@@ -405,6 +409,7 @@ class World:
         _check_rigid(T, "wTo")
         pos, quat = pose_tuple(T)
         p.resetBasePositionAndOrientation(self.object, pos, quat, physicsClientId=self.client)
+        self.bands.place(pos, quat)
 
     def set_table_height(self, z_top: float, centre_xy: ArrayLike = (0.0, 0.0)) -> None:
         """Put the table's top face at height ``z_top`` (m, world), centred under ``centre_xy``."""
@@ -427,9 +432,10 @@ class World:
 
         The target is the only thing drawn (the arm is hidden and the table top painted its measured
         grey, see ``_show_table``), so only the window of pixels its silhouette can touch is rendered,
-        ``supersample`` times finer, and the rest is the table's grey: the same image as a full-frame
-        render, at the cost of the target's share of it. ``rasterize_table`` renders the whole frame
-        with the table drawn, for comparison.
+        ``supersample`` times finer, and the rest is the table's grey; within the window, only an edge
+        band along the outline is drawn when one is wide enough (:mod:`sim.edge_bands`). The image
+        is that of a full-frame render at about half the cost of rendering the target's window.
+        ``rasterize_table`` renders the whole frame, target and table drawn, for comparison.
         """
         cfg = self.config
         window = None if rasterize_table else self._target_window()
@@ -471,25 +477,73 @@ class World:
 
     def _render_grey(self, x0: int, y0: int, width: int, height: int, rasterize_table: bool) -> NDArray[np.float32]:
         """Grey (before gain and noise) of the ``width x height`` pixels from ``(x0, y0)``: rendered
-        ``supersample`` times finer through an off-centre pinhole, and block-averaged."""
+        ``supersample`` times finer through an off-centre pinhole, and block-averaged.
+
+        When an edge band is wide enough in this view (:mod:`sim.edge_bands`), only the band is drawn,
+        and the fine samples it leaves clear inside its midline are the top face's grey.
+        """
         s = self.config.supersample
         base = self.intrinsics
         window = Intrinsics(f=base.f, cx=base.cx - x0, cy=base.cy - y0, width=width, height=height)
         intr = supersampled(window, s) if s > 1 else window
+        band = None if rasterize_table or s == 1 else self._band_for_view()
         if rasterize_table:
             self._show_table(True)
-            try:
-                rgba = self._render_rgba(self.camera_pose(), intr)
-            finally:
-                self._show_table(False)
-        else:
+        if band is not None:
+            self._show_target(False)
+            self.bands.show(band)
+        try:
             rgba = self._render_rgba(self.camera_pose(), intr)
+        finally:
+            if rasterize_table:
+                self._show_table(False)
+            if band is not None:
+                self.bands.show(None)
+                self._show_target(True)
         grey = cv2.cvtColor(rgba[..., :3].astype(np.float32), cv2.COLOR_RGB2GRAY)
         if not rasterize_table:
-            grey[rgba.view(np.uint32)[..., 0] == CLEAR_RGBA_WORD] = self._table_grey
+            clear = rgba.view(np.uint32)[..., 0] == CLEAR_RGBA_WORD
+            if band is None:
+                grey[clear] = self._table_grey
+            else:
+                inside = self._midline_mask(band, x0, y0, width, height).repeat(s, axis=0).repeat(s, axis=1)
+                drawn = grey[~clear]
+                face = float(np.median(drawn)) if drawn.size else self._table_grey
+                grey[clear] = np.where(inside[clear], face, self._table_grey)
         if s > 1:
             grey = cv2.resize(grey, (width, height), interpolation=cv2.INTER_AREA)  # exact s x s block means
         return grey
+
+    def _show_target(self, visible: bool) -> None:
+        rgba = list(self._target_rgba[:3]) + [1.0 if visible else 0.0]
+        p.changeVisualShape(self.object, -1, rgbaColor=rgba, physicsClientId=self.client)
+
+    def _project_in_view(self, poly: FloatArray) -> FloatArray:
+        """Image points (px) of target-frame points ``poly`` (M, 2) on the top face."""
+        cTo = inv_transform(self.camera_pose()) @ self.object_pose()
+        P = np.column_stack([poly, np.zeros(len(poly))]) @ cTo[:3, :3].T + cTo[:3, 3]
+        return self.intrinsics.f * P[:, :2] / P[:, 2:3] + self.intrinsics.centre
+
+    def _band_for_view(self) -> int | None:
+        """The narrowest edge band at least ``MIN_BAND_PX`` wide everywhere in this view, or None."""
+        outer = self._project_in_view(self.bands.outline)
+        a, b = outer, np.roll(outer, -1, axis=0)
+        d = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+        for k, inner in enumerate(self.bands.inner):
+            q = self._project_in_view(inner)
+            # distance of each inner edge's two ends from the outer edge they run along
+            ends = np.stack([q, np.roll(q, -1, axis=0)])
+            width = np.abs(d[None, :, 0] * (ends - a)[..., 1] - d[None, :, 1] * (ends - a)[..., 0])
+            if width.min() >= MIN_BAND_PX:
+                return k
+        return None
+
+    def _midline_mask(self, band: int, x0: int, y0: int, width: int, height: int) -> NDArray[np.bool_]:
+        """Pixels of the window whose centres lie inside band ``band``'s midline."""
+        mid = self._project_in_view(self.bands.midline[band]) - [x0, y0]
+        mask = np.zeros((height, width), dtype=np.uint8)
+        cv2.fillPoly(mask, [np.rint(mid * 256).astype(np.int32)], 1, shift=8)
+        return mask.astype(bool)
 
     def _render_rgba(self, wTc: FloatArray, intr: Intrinsics) -> NDArray[np.uint8]:
         _, _, rgba, _, _ = p.getCameraImage(

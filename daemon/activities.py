@@ -242,25 +242,35 @@ class Calibrate(Activity):
     Each leg translates at ``speed`` (m/s) for ``move_time`` s with the fixation rotations (5) for the
     current depth estimate plus centroid feedback. The six legs, with the invariants measured over each,
     go to :func:`daemon.control.estimator.calibrate`, which fits the plane through the exact model of
-    the moves; the result is the plane at the end, which is where the positioning starts.
+    the moves; the result is the plane at the end, which is where the positioning starts. That fit
+    integrates every move many times (about 0.16 s), so it goes to ``executor`` while the arm holds
+    still, like the other slow work: in the loop it made a cycle late, and with the cycle's I/O
+    budget around it, a loaded machine took it for a driver that did not answer.
     """
 
     phase = Phase.CALIBRATING
     LEGS = ((2, 1.0), (2, -1.0), (0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))
 
-    def __init__(self, t0: float, controller: VisualController, d_guess: float, speed: float = 0.03,
-                 move_time: float = 1.5) -> None:
+    def __init__(self, t0: float, controller: VisualController, executor: Executor, d_guess: float,
+                 speed: float = 0.03, move_time: float = 1.5) -> None:
         super().__init__(t0)
-        self.controller, self.d, self.speed = controller, d_guess, speed
+        self.controller, self.executor, self.d, self.speed = controller, executor, d_guess, speed
         self.cycles_per_leg = max(1, int(round(move_time / controller.config.period)))
         self.centre = controller.tracker.contour.centroid()
         self.moves: list[CalibrationMove] = []
         self._leg = -1
         self._count = 0
         self._before: Sensed | None = None
+        self._fit: Future[PlaneEstimate] | None = None
 
     def step(self, sensed: Sensed) -> Step:
         assert sensed.track is not None, "calibration tracks the contour"
+        if self._fit is not None:
+            if not self._fit.done():
+                return Step(qdot=np.zeros_like(sensed.joints.position))
+            estimate = _outcome(self._fit, "calibration")
+            self.controller.set_plane(estimate)
+            return Step(done=True, reason="calibrated", result=estimate)
         if self._leg >= 0 and self._count == self.cycles_per_leg:
             self._close_leg(sensed)
         if self._leg < 0 or self._count == self.cycles_per_leg:
@@ -268,10 +278,9 @@ class Calibrate(Activity):
             self._count, self._before = 0, sensed
             if self._leg == len(self.LEGS):
                 limits = self.controller.config.estimator
-                estimate = calibrate_plane(self.moves, d_range=(limits.d_min, limits.d_max),
-                                           max_slant_deg=limits.max_slant_deg)
-                self.controller.set_plane(estimate)
-                return Step(done=True, reason="calibrated", result=estimate)
+                self._fit = self.executor.submit(calibrate_plane, self.moves, d_range=(limits.d_min, limits.d_max),
+                                                 max_slant_deg=limits.max_slant_deg)
+                return self.step(sensed)
         axis, sign = self.LEGS[self._leg]
         V = np.zeros(3)
         V[axis] = sign * self.speed

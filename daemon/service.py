@@ -613,7 +613,8 @@ class Service:
         return make
 
     def _calibrate_step(self) -> Activity:
-        return Calibrate(self.clock.now(), self._ctl(), self.config.task.d_guess, self.config.task.calibration_speed)
+        return Calibrate(self.clock.now(), self._ctl(), self.executor, self.config.task.d_guess,
+                         self.config.task.calibration_speed)
 
     def _position_to_view(self, view: Any, settings: PositionSettings) -> Activity:
         ctl = self._ctl()

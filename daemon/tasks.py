@@ -100,7 +100,7 @@ async def acquire(rig: Rig, controller: VisualController) -> Contour:
 async def calibrate(rig: Rig, controller: VisualController, d_guess: float, speed: float = 0.03,
                     move_time: float = 1.5) -> PlaneEstimate:
     """The three fixating translations of (12) (:class:`~daemon.activities.Calibrate`)."""
-    step = await run(rig, Calibrate(rig.clock.now(), controller, d_guess, speed, move_time), controller,
+    step = await run(rig, Calibrate(rig.clock.now(), controller, rig.executor, d_guess, speed, move_time), controller,
                      controller.config.period)
     return step.result
 

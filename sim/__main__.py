@@ -28,6 +28,7 @@ from protocol.views import ViewSpec
 from sim.can.serve import add_arguments as add_drive_arguments
 from sim.scenarios import ARM_BACKENDS, BACKENDS, PositionScenario, TrackScenario, run_position, run_track
 from sim.targets import TARGET_NAMES
+from sim.world import SUPERSAMPLE
 
 _DEFAULTS = PositionSettings()
 
@@ -60,8 +61,15 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracker", default="affine", choices=("affine", "projective"),
                         help="shape space of the contour tracker; projective also steers by perspective")
     parser.add_argument("--seed", type=int, default=0)
+    _supersample(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG plots into DIR")
+
+
+def _supersample(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=range(1, 9), metavar="S",
+                        help=f"the camera takes S x S samples in every pixel (default {SUPERSAMPLE}; 1: one, as "
+                             "a point-sampled renderer does)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
     swp.add_argument("--json", action="store_true")
     swp.add_argument("--tracker", default="affine", choices=("affine", "projective"))
+    _supersample(swp)
 
     bw = sub.add_parser("bandwidth", help="positioning over the emulated 38400-baud VME lines, measured per cycle")
     bw.add_argument("--baud", type=int, default=38400)
@@ -186,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "sweep":
         from sim.sweep import run_sweep
 
-        return run_sweep(quick=args.quick, as_json=args.json, projective=args.tracker == "projective")
+        return run_sweep(quick=args.quick, as_json=args.json, projective=args.tracker == "projective",
+                         supersample=args.supersample)
     if args.command == "bandwidth":
         return _bandwidth(args)
     if args.command == "boards":
@@ -207,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
             hand_eye_error_deg=args.hand_eye_error,
             seed=args.seed,
             can_drop_rate=args.can_drop_rate,
+            supersample=args.supersample,
             controller=_controller_config(args.tracker, args.samples),
         )
         report = asyncio.run(run_position(scenario))
@@ -215,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
             view=args.view, target=args.object, frame_grabber=args.frame_grabber, arm=args.arm,
             duration=args.duration, shift_m=args.shift, turn_deg=args.turn,
             guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error, seed=args.seed,
-            can_drop_rate=args.can_drop_rate, controller=_controller_config(args.tracker),
+            can_drop_rate=args.can_drop_rate, supersample=args.supersample, controller=_controller_config(args.tracker),
         )
         report = asyncio.run(run_track(scenario))
     if args.plot is not None:

@@ -34,7 +34,7 @@ from sim.backend import SimRig
 from sim.can.rig import lockstep_can_arm
 from sim.spec import pose_errors
 from sim.vme.rig import VmeBoards, VmeSettings
-from sim.world import World, WorldConfig
+from sim.world import SUPERSAMPLE, World, WorldConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -59,6 +59,7 @@ class Scenario:
     seed: int = 0
     can_drop_rate: float = 0.0  # fraction of CAN frames lost, with arm = "can"
     n_control: int = 20
+    supersample: int = SUPERSAMPLE  # samples per pixel along each axis (WorldConfig.supersample)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     vme: VmeSettings = VmeSettings()
 
@@ -127,7 +128,7 @@ async def _staged(
     """
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
-    async with SimRig(WorldConfig(seed=scenario.seed, target=scenario.target)) as sim:
+    async with SimRig(WorldConfig(seed=scenario.seed, target=scenario.target, supersample=scenario.supersample)) as sim:
         sim.world.place_object_for(oTc_views)
         sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path
         setup_s = time.perf_counter() - wall0

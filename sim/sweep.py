@@ -22,6 +22,7 @@ from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
 from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, run_position
+from sim.world import SUPERSAMPLE
 
 SWEEP_SEED = 2024
 N_PAIRS = 30
@@ -53,13 +54,13 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
     return pairs
 
 
-def _run_one(job: tuple[int, str, str, bool]) -> dict[str, Any]:
-    index, start, goal, projective = job
+def _run_one(job: tuple[int, str, str, bool, int]) -> dict[str, Any]:
+    index, start, goal, projective, supersample = job
     default = ControllerConfig()
     scenario = PositionScenario(
         start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET,
         settings=replace(PositionSettings(), timeout=60.0),
-        guess_error=GUESS_ERROR, hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index,
+        guess_error=GUESS_ERROR, hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, supersample=supersample,
         controller=replace(default, tracker=replace(default.tracker, projective=projective)),
     )
     try:
@@ -75,10 +76,11 @@ PROCESSES = 2
 """Worker processes: one per core of this machine's two."""
 
 
-def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = False) -> int:
+def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = False,
+              supersample: int = SUPERSAMPLE) -> int:
     """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs()[: 6 if quick else None]
-    jobs = [(i, str(s), str(g), projective) for i, (s, g) in enumerate(pairs)]
+    jobs = [(i, str(s), str(g), projective, supersample) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)

@@ -49,7 +49,11 @@ DARK, LIGHT = (0.12, 0.12, 0.14, 1.0), (0.85, 0.85, 0.82, 1.0)
 CLEAR_RGB = (255, 255, 255)  # TinyRenderer's background where nothing is drawn
 CLEAR_RGBA_WORD = np.frombuffer(bytes([*CLEAR_RGB, 255]), dtype=np.uint32)[0]  # the same, one pixel as a word
 WINDOW_MARGIN = 1  # px around the target's projected prism rendered with it
-MIN_BAND_PX = 2.5  # px: narrowest edge band used; its midline then lies over 0.9 px from any pixel it must not take
+SUPERSAMPLE = 2  # the default of WorldConfig.supersample
+MIN_BAND_PX = 2.5
+"""Narrowest edge band used (px in the image). A pixel whose samples the band leaves clear on the table's
+side has its centre at most 0.35 px inside the outline (at supersample 2), so 0.9 px outside the midline:
+more than the 0.6 px by which ``cv2.fillPoly`` inflates the midline's mask (``tests/synthetic.py``)."""
 
 IK_POSITION_TOL = 1e-3  # m, camera position
 IK_ANGLE_TOL = np.radians(0.1)  # rad, camera orientation
@@ -121,7 +125,7 @@ class WorldConfig:
     light_gain: float = 1.0
     fTc: tuple[tuple[float, ...], ...] = field(default_factory=_default_fTc)
     arm_scale: float = 1.0
-    supersample: int = 2
+    supersample: int = SUPERSAMPLE
     dark_target: bool = True
 
     def __post_init__(self) -> None:

@@ -1,7 +1,8 @@
 """Edge bands: the target's top face drawn as a ring along its outline, for cheap supersampling.
 
-TinyRenderer's cost grows with the fragments it shades, and a supersampled image only needs the
-fine samples near the silhouette: inside, the flat-shaded top face is one uniform grey. A band is
+TinyRenderer tests every pixel of every triangle's bounding box, so its cost grows with the target's
+area, and a supersampled image only needs the fine samples near the silhouette: inside, the
+flat-shaded top face is one uniform grey. A band is
 the ring between the outline and the outline inset by a width ``w`` in the target's plane. Rendered
 alone, its fine samples are those of the whole face wherever the band is drawn; the samples it
 leaves clear are either the table (outside the outline) or the face (inside the inset outline), and

@@ -110,8 +110,9 @@ class WorldConfig:
     quantised to the pixel grid, and an edge along the grid carries no sub-pixel position at all:
     the sweep's goals then ended up to 4 degrees off, the servo drifting where the image did not
     change. Two, the default, resolves edges along the grid to half a pixel (the sweep's far goals
-    still drift by up to 3 mm within that step) for four times the renderer's work. ``dark_target`` puts a
-    dark target on a light table, else a light one on a dark table.
+    still drift by up to 3 mm within that step), at four samples a pixel (:meth:`World.render` says
+    how that stays cheap). ``dark_target`` puts a dark target on a light table, else a light one on
+    a dark table.
     """
 
     seed: int = 0

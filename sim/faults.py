@@ -442,13 +442,15 @@ def _killed_row() -> Row:
     row = Row("daemon killed mid-motion", "stop")
     bin_dir = Path(sys.executable).parent
     procs: list[subprocess.Popen[str]] = []
+    reader: threading.Thread | None = None
     with tempfile.TemporaryDirectory() as tmp:
         try:
             drives = _spawn(procs, [sys.executable, "-m", "sim", "drives", "--socketcand", "127.0.0.1:0"])
             channel = json.loads(drives.stdout.readline())["channel"]
             events: list[tuple[float, dict[str, Any]]] = []
-            threading.Thread(target=lambda: [events.append((time.monotonic(), json.loads(line)))
-                                             for line in drives.stdout], daemon=True).start()
+            reader = threading.Thread(target=lambda: [events.append((time.monotonic(), json.loads(line)))
+                                                      for line in drives.stdout], daemon=True)
+            reader.start()
             boards = _spawn(procs, [sys.executable, "-m", "sim", "boards", "--baud", "1000000"])
             grabber_port = json.loads(boards.stdout.readline())["frame_grabber"]
             config = Path(tmp) / "contourd.toml"
@@ -483,6 +485,12 @@ def _killed_row() -> Row:
                 if proc.poll() is None:
                     proc.send_signal(signal.SIGTERM)
                     proc.wait(10)
+            if reader is not None:
+                reader.join(5.0)  # the drives' stdout is at its end: the reader is done with it
+            for proc in procs:
+                for pipe in (proc.stdin, proc.stdout):
+                    if pipe is not None:
+                        pipe.close()
     row.safe = bool(row.arm_stopped and row.stop_s is not None and row.stop_s <= 0.25)
     return row
 

@@ -32,7 +32,7 @@ import pybullet_data
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
-from protocol.frames import Intrinsics, inv_transform, rot_x, rot_z, transform
+from protocol.frames import Intrinsics, inv_transform, project, rot_x, rot_z, transform
 from sim.edge_bands import EdgeBands
 from sim.targets import TARGET_NAMES, create_target_body, make_target
 
@@ -230,6 +230,12 @@ def supersampled(intr: Intrinsics, s: int) -> Intrinsics:
         width=intr.width * s,
         height=intr.height * s,
     )
+
+
+def _in_camera(poly: ArrayLike, cTo: FloatArray, z: float = 0.0) -> FloatArray:
+    """Camera-frame points (M, 3) of target-frame points ``poly`` (M, 2) at height ``z`` (m)."""
+    P = np.asarray(poly, dtype=float)
+    return np.column_stack([P, np.full(len(P), z)]) @ cTo[:3, :3].T + cTo[:3, 3]
 
 
 class World:
@@ -443,14 +449,16 @@ class World:
         ``rasterize_table`` renders the whole frame, target and table drawn, for comparison.
         """
         cfg = self.config
-        window = None if rasterize_table else self._target_window()
+        wTc = self.camera_pose()
+        cTo = inv_transform(wTc) @ self.object_pose()
+        window = None if rasterize_table else self._target_window(cTo)
         if window is None:
-            grey = self._render_grey(0, 0, cfg.image_width, cfg.image_height, rasterize_table)
+            grey = self._render_grey(wTc, cTo, 0, 0, cfg.image_width, cfg.image_height, rasterize_table)
         else:
             grey = np.full((cfg.image_height, cfg.image_width), self._table_grey, dtype=np.float32)
             x0, y0, x1, y1 = window
             if x1 > x0 and y1 > y0:
-                grey[y0:y1, x0:x1] = self._render_grey(x0, y0, x1 - x0, y1 - y0, False)
+                grey[y0:y1, x0:x1] = self._render_grey(wTc, cTo, x0, y0, x1 - x0, y1 - y0, False)
         grey *= self.light_gain
         if cfg.blur_sigma > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), cfg.blur_sigma, borderType=cv2.BORDER_REPLICATE)
@@ -458,30 +466,28 @@ class World:
             grey += cfg.noise_sigma * self._rng.standard_normal(grey.shape, dtype=np.float32)
         return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
 
-    def _target_window(self) -> tuple[int, int, int, int] | None:
+    def _target_window(self, cTo: FloatArray) -> tuple[int, int, int, int] | None:
         """``(x0, y0, x1, y1)``: the pixels (clipped to the image, maybe empty) that the target's prism
         can cover, with a pixel of margin; None when part of it is behind the camera's near plane, or
         when bodies other than the world's own have been added."""
         cfg = self.config
         if p.getNumBodies(physicsClientId=self.client) != self._n_bodies:
             return None  # a body added from outside (an occluder) may be anywhere in view
-        cTo = inv_transform(self.camera_pose()) @ self.object_pose()
         outline = self.target.outline_2d
-        corners = np.vstack([np.column_stack([outline, np.zeros(len(outline))]),
-                             np.column_stack([outline, np.full(len(outline), -self.target.thickness)])])
-        P = corners @ cTo[:3, :3].T + cTo[:3, 3]
+        P = np.vstack([_in_camera(outline, cTo), _in_camera(outline, cTo, z=-self.target.thickness)])
         if np.any(P[:, 2] <= NEAR):
             return None
-        intr = self.intrinsics
-        xy = intr.f * P[:, :2] / P[:, 2:3] + intr.centre
+        xy = project(P, self.intrinsics)
         lo = np.floor(xy.min(axis=0)).astype(int) - WINDOW_MARGIN
         hi = np.ceil(xy.max(axis=0)).astype(int) + WINDOW_MARGIN + 1
         x0, y0 = np.clip(lo, 0, [cfg.image_width, cfg.image_height])
         x1, y1 = np.clip(hi, 0, [cfg.image_width, cfg.image_height])
         return int(x0), int(y0), int(max(x1, x0)), int(max(y1, y0))
 
-    def _render_grey(self, x0: int, y0: int, width: int, height: int, rasterize_table: bool) -> NDArray[np.float32]:
-        """Grey (before gain and noise) of the ``width x height`` pixels from ``(x0, y0)``: rendered
+    def _render_grey(self, wTc: FloatArray, cTo: FloatArray, x0: int, y0: int, width: int, height: int,
+                     rasterize_table: bool) -> NDArray[np.float32]:
+        """Grey (before gain and noise) of the ``width x height`` pixels from ``(x0, y0)`` of the camera
+        at ``wTc`` (the target at ``cTo`` from it): rendered
         ``supersample`` times finer through an off-centre pinhole, and block-averaged.
 
         When an edge band is wide enough in this view (:mod:`sim.edge_bands`), only the band is drawn,
@@ -491,14 +497,14 @@ class World:
         base = self.intrinsics
         window = Intrinsics(f=base.f, cx=base.cx - x0, cy=base.cy - y0, width=width, height=height)
         intr = supersampled(window, s) if s > 1 else window
-        band = None if rasterize_table or s == 1 else self._band_for_view()
+        band = None if rasterize_table or s == 1 else self._band_for_view(cTo)
         if rasterize_table:
             self._show_table(True)
         if band is not None:
             self._show_target(False)
             self.bands.show(band)
         try:
-            rgba = self._render_rgba(self.camera_pose(), intr)
+            rgba = self._render_rgba(wTc, intr)
         finally:
             if rasterize_table:
                 self._show_table(False)
@@ -511,7 +517,7 @@ class World:
             if band is None:
                 grey[clear] = self._table_grey
             else:
-                inside = self._midline_mask(band, x0, y0, width, height).repeat(s, axis=0).repeat(s, axis=1)
+                inside = self._midline_mask(band, cTo, x0, y0, width, height).repeat(s, axis=0).repeat(s, axis=1)
                 drawn = grey[~clear]
                 face = float(np.median(drawn)) if drawn.size else self._table_grey
                 grey[clear] = np.where(inside[clear], face, self._table_grey)
@@ -523,19 +529,17 @@ class World:
         rgba = list(self._target_rgba[:3]) + [1.0 if visible else 0.0]
         p.changeVisualShape(self.object, -1, rgbaColor=rgba, physicsClientId=self.client)
 
-    def _project_in_view(self, poly: FloatArray) -> FloatArray:
-        """Image points (px) of target-frame points ``poly`` (M, 2) on the top face."""
-        cTo = inv_transform(self.camera_pose()) @ self.object_pose()
-        P = np.column_stack([poly, np.zeros(len(poly))]) @ cTo[:3, :3].T + cTo[:3, 3]
-        return self.intrinsics.f * P[:, :2] / P[:, 2:3] + self.intrinsics.centre
-
-    def _band_for_view(self) -> int | None:
-        """The narrowest edge band at least ``MIN_BAND_PX`` wide everywhere in this view, or None."""
-        outer = self._project_in_view(self.bands.outline)
+    def _band_for_view(self, cTo: FloatArray) -> int | None:
+        """The narrowest edge band at least ``MIN_BAND_PX`` wide everywhere in this view, or None (also
+        when part of the face is behind the camera's near plane)."""
+        on_face = _in_camera(self.bands.outline, cTo)
+        if np.any(on_face[:, 2] <= NEAR):
+            return None
+        outer = project(on_face, self.intrinsics)
         a, b = outer, np.roll(outer, -1, axis=0)
         d = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
         for k, inner in enumerate(self.bands.inner):
-            q = self._project_in_view(inner)
+            q = project(_in_camera(inner, cTo), self.intrinsics)
             # distance of each inner edge's two ends from the outer edge they run along
             ends = np.stack([q, np.roll(q, -1, axis=0)])
             width = np.abs(d[None, :, 0] * (ends - a)[..., 1] - d[None, :, 1] * (ends - a)[..., 0])
@@ -543,9 +547,10 @@ class World:
                 return k
         return None
 
-    def _midline_mask(self, band: int, x0: int, y0: int, width: int, height: int) -> NDArray[np.bool_]:
+    def _midline_mask(self, band: int, cTo: FloatArray, x0: int, y0: int, width: int,
+                      height: int) -> NDArray[np.bool_]:
         """Pixels of the window whose centres lie inside band ``band``'s midline."""
-        mid = self._project_in_view(self.bands.midline[band]) - [x0, y0]
+        mid = project(_in_camera(self.bands.midline[band], cTo), self.intrinsics) - [x0, y0]
         mask = np.zeros((height, width), dtype=np.uint8)
         cv2.fillPoly(mask, [np.rint(mid * 256).astype(np.int32)], 1, shift=8)
         return mask.astype(bool)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from protocol.frames import rot_z, transform
+from protocol.frames import inv_transform, rot_z, transform
 from protocol.views import ViewSpec
 from sim.edge_bands import BAND_WIDTHS, inset, ring_mesh
 from sim.targets import TARGET_NAMES, make_target, polygon_area_centroid
@@ -43,7 +43,8 @@ def test_a_band_is_the_outline_minus_its_inset_in_ccw_pieces(name: str, width: f
 def test_an_image_made_with_a_band_is_the_image_of_the_whole_target(view: str) -> None:
     with World(WorldConfig(target="ell", noise_sigma=0.0)) as w:
         w.place_object_for([ViewSpec.parse(view).oTc()])
-        assert w._band_for_view() is not None  # the band path is the one under test
+        cTo = inv_transform(w.camera_pose()) @ w.object_pose()
+        assert w._band_for_view(cTo) is not None  # the band path is the one under test
         banded = w.render().astype(int)
         whole = w.render(rasterize_table=True).astype(int)
         assert np.abs(banded - whole).max() <= 1

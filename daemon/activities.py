@@ -263,14 +263,21 @@ class Calibrate(Activity):
         self._before: Sensed | None = None
         self._fit: Future[PlaneEstimate] | None = None
 
+    @property
+    def tracks(self) -> bool:
+        """Not while the plane fit runs: the arm holds still, and edge searches would only compete
+        with the fit for the interpreter (a VME link's reads run on threads too), which on a loaded
+        machine made the searches miss the cycle's I/O budget."""
+        return self._fit is None
+
     def step(self, sensed: Sensed) -> Step:
-        assert sensed.track is not None, "calibration tracks the contour"
         if self._fit is not None:
             if not self._fit.done():
                 return Step(qdot=np.zeros_like(sensed.joints.position))
             estimate = _outcome(self._fit, "calibration")
             self.controller.set_plane(estimate)
             return Step(done=True, reason="calibrated", result=estimate)
+        assert sensed.track is not None, "calibration tracks the contour"
         if self._leg >= 0 and self._count == self.cycles_per_leg:
             self._close_leg(sensed)
         if self._leg < 0 or self._count == self.cycles_per_leg:

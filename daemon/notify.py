@@ -33,6 +33,7 @@ class Notifier:
         watched = usec.isdigit() and int(usec) > 0 and (not pid or pid == str(os.getpid()))
         self.watchdog_interval = int(usec) / 2e6 if watched else None
         self._last_ping = float("-inf")
+        self._last_tick: float | None = None
         self.dropped = 0
 
     @property
@@ -67,11 +68,16 @@ class Notifier:
         self.send("STOPPING=1")
 
     def tick(self) -> None:
-        """Called by the control loop once a cycle: pings the watchdog at half its period."""
+        """Called by the control loop once a cycle: pings the watchdog at half its period, on the tick
+        nearest to it. Waiting for the first tick past it made the gaps a whole cycle longer (0.3 s
+        at 10 Hz for a half period of 0.2 s, measured), and a late cycle on top then came near the
+        watchdog's own period."""
         if self.watchdog_interval is None:
             return
         now = time.monotonic()
-        if now - self._last_ping >= self.watchdog_interval:
+        step = now - self._last_tick if self._last_tick is not None else 0.0
+        self._last_tick = now
+        if now - self._last_ping >= self.watchdog_interval - step / 2.0:
             self._last_ping = now
             self.send("WATCHDOG=1")
 

@@ -3,7 +3,8 @@
 :class:`CanArm` is the CANopen master of one node per joint (``node_ids``, default 1 to 6) on a
 python-can bus given by ``interface`` and ``channel`` (``socketcan`` / ``can0`` on a real arm; the
 ``socketcand`` interface takes ``channel = "host:port"`` or ``"host:port/can0"``; ``virtual`` in one
-process). canopen does the SDO, PDO and NMT protocols; this module adds the master's behaviour:
+process). canopen does the SDO (through :mod:`drivers.sdo`), PDO and NMT protocols; this module
+adds the master's behaviour:
 
 - configure: NMT reset communication, wait for every boot-up, then by SDO: check the device type,
   read the joint limits (0x607D, 0x607F), select profile velocity mode (0x6060), set the heartbeat
@@ -51,6 +52,7 @@ from numpy.typing import NDArray
 from drivers.base import Arm, ArmCapabilities, JointState
 from drivers.clock import Clock
 from drivers.errors import DriverConfigError, DriverConnectionError, DriverError, DriverStateError, DriverTimeoutError
+from drivers.sdo import RemoteNode
 from protocol import cia402
 from protocol.cia402 import DriveState, StatuswordError
 
@@ -86,7 +88,7 @@ class _Drive:
     """What the master knows of one drive; written by the notifier thread under the arm's lock."""
 
     node_id: int
-    node: canopen.RemoteNode
+    node: RemoteNode
     position: int = 0  # counts
     velocity: int = 0  # counts/s
     sample_time: float | None = None  # clock time of the SYNC that TPDO1 answered
@@ -213,7 +215,7 @@ class CanArm(Arm):
             raise DriverConnectionError(f"CanArm: cannot open the CAN bus {self._bus_kwargs}: {err}") from err
         self._drives = []
         for node_id in self.node_ids:
-            node = canopen.RemoteNode(node_id, cia402.object_dictionary(node_id))
+            node = RemoteNode(node_id, cia402.object_dictionary(node_id))
             node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
             node.sdo.MAX_RETRIES = SDO_ATTEMPTS
             network.add_node(node)

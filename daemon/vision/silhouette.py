@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drivers.edges import EdgeSearch, search_edges
-from protocol.contour import Contour, basis_matrix, fit_control_points
+from protocol.contour import Contour, basis_matrix, fit_control_points, signed_area
 
 from .correspondence import ranked_matches, rotation_angle
 from .tracker import ProjectiveShapeSpace, ShapeSpace, affine_of, information, state_of
@@ -28,6 +28,9 @@ REFINE_EDGES = EdgeSearch(search_range=4)
 
 REGISTER_EDGES = EdgeSearch(search_range=8)
 """Edge search while fitting a template: its first guess may be a few pixels off."""
+
+AREA_RATIO = 2.0
+"""A template fit whose area is more than this factor from its silhouette's is not on the object."""
 
 
 def find_silhouette(
@@ -187,14 +190,20 @@ def register_template(
     from it) is not left to affine fits alone. Those leave several pixels there (on the L, from
     slant 35 at tilt 180 to slant 25 at tilt 0, costs of 3.4 px^2 and more), and one that had
     collapsed onto a single straight edge (an area of 0.8 % of the template's) then cost less (1.7)
-    and won; projectively the right numbering costs 0.14 and the collapsed one folds.
+    and won; projectively the right numbering costs 0.14 and the collapsed one folds. Affine fits
+    collapse too (on the L seen from 0.68 m at slant 49: an area of 0.6 px^2 at a cost of 0.002, where
+    the right one cost 0.65), and a collapsed contour costs almost nothing, since all its samples
+    lie on one edge: a fit whose area is more than ``AREA_RATIO`` times off the silhouette's (the
+    same object in the same image) is dropped.
     """
     silhouette = init_contour(image, template.n, centre=centre)
+    area = abs(signed_area(silhouette.points(8 * template.n)))
     candidates = ranked_matches(template, silhouette)[:n_candidates]
     if not candidates:
         raise ValueError("the silhouette is no orientation-preserving affine image of the template")
     space = ShapeSpace(template, 8 * template.n if n_samples is None else n_samples)
     perspective = ProjectiveShapeSpace(template, space.n_samples) if projective else None
+    final = space if perspective is None else perspective
     fits = []
     for match in candidates:
         X, cost = fit_template(space, state_of(match.fit.A, match.fit.dst_centroid - space.centroid), image, edge=edge)
@@ -204,11 +213,12 @@ def register_template(
                                        edge=edge)
             except ValueError:  # folded over its horizon: no view of a plane
                 continue
-        if np.linalg.det(affine_of(X[: space.dim])[0]) > 0:
+        fitted = abs(signed_area(final.contour(X).points(space.n_samples)))
+        if np.linalg.det(affine_of(X[: space.dim])[0]) > 0 and area / AREA_RATIO <= fitted <= area * AREA_RATIO:
             fits.append((cost, X))
     if not fits:
-        raise ValueError("no fit of the template to the image keeps its orientation")
+        raise ValueError("no fit of the template to the image keeps its orientation and covers its silhouette")
     best = min(cost for cost, _ in fits)
     ties = [X for cost, X in fits if cost <= best + tie_tolerance]
     X = min(ties, key=lambda X: abs(rotation_angle(affine_of(X[: space.dim])[0])))
-    return (space if perspective is None else perspective).contour(X)
+    return final.contour(X)

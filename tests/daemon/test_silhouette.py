@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
 from daemon.vision import find_silhouette, fit_affine, init_contour, register_template, rotation_angle
-from protocol.contour import Contour, fit_control_points
+from daemon.vision import silhouette as silhouette_module
+from protocol.contour import Contour, fit_control_points, signed_area
 from tests.synthetic import (
     DARK,
     LIGHT,
@@ -160,3 +163,16 @@ def test_projective_registration_places_the_template_in_a_view_with_perspective(
     print(f"registration with perspective: projective {errors[True]:.3f} px, affine {errors[False]:.3f} px rms")
     assert errors[True] < 0.6
     assert errors[False] > 5 * errors[True]
+
+
+def test_a_fit_collapsed_onto_one_edge_is_not_taken_for_the_object(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A view recorded from the sweep's pair 2 (the L 0.68 m away at slant 49, supersampled 3 x 3,
+    with its taught template): one of the candidate fits collapses onto a straight edge, where it
+    costs 0.002 px^2 against the right fit's 0.65, and without the area check it wins."""
+    recorded = np.load(Path(__file__).parent / "data" / "collapsing_view.npz")
+    template = Contour(recorded["template"])
+    silhouette = abs(signed_area(init_contour(recorded["image"], template.n).points(160)))
+    placed = register_template(template, recorded["image"])
+    assert abs(signed_area(placed.points(160))) == pytest.approx(silhouette, rel=0.02)
+    monkeypatch.setattr(silhouette_module, "AREA_RATIO", np.inf)
+    assert abs(signed_area(register_template(template, recorded["image"]).points(160))) < 0.01 * silhouette

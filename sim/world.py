@@ -511,7 +511,7 @@ class World:
             if band is not None:
                 self.bands.show(None)
                 self._show_target(True)
-        grey = cv2.cvtColor(rgba[..., :3].astype(np.float32), cv2.COLOR_RGB2GRAY)
+        grey = cv2.cvtColor(rgba.astype(np.float32), cv2.COLOR_RGBA2GRAY)  # a strided RGB view took 5x as long
         if not rasterize_table:
             clear = rgba.view(np.uint32)[..., 0] == CLEAR_RGBA_WORD
             if band is None:

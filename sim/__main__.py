@@ -47,6 +47,16 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _samples(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number of samples, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a number of samples >= 0, got {value}")
+    return value
+
+
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
     parser.add_argument("--frame-grabber", default="pybullet", choices=BACKENDS,
@@ -70,6 +80,9 @@ def _supersample(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=range(1, 9), metavar="S",
                         help=f"the camera takes S x S samples in every pixel (default {SUPERSAMPLE}; 1: one, as "
                              "a point-sampled renderer does)")
+    parser.add_argument("--sample-budget", type=_samples, default=0, metavar="N",
+                        help="take more samples than S while the target's window fits N of them (default 0: "
+                             "never; 98304 samples an L 4 x 4 from 1 m, at the cost of speed there)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -196,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         from sim.sweep import run_sweep
 
         return run_sweep(quick=args.quick, as_json=args.json, projective=args.tracker == "projective",
-                         supersample=args.supersample)
+                         supersample=args.supersample, sample_budget=args.sample_budget)
     if args.command == "bandwidth":
         return _bandwidth(args)
     if args.command == "boards":
@@ -218,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
             can_drop_rate=args.can_drop_rate,
             supersample=args.supersample,
+            sample_budget=args.sample_budget,
             controller=_controller_config(args.tracker, args.samples),
         )
         report = asyncio.run(run_position(scenario))
@@ -226,7 +240,8 @@ def main(argv: list[str] | None = None) -> int:
             view=args.view, target=args.object, frame_grabber=args.frame_grabber, arm=args.arm,
             duration=args.duration, shift_m=args.shift, turn_deg=args.turn,
             guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error, seed=args.seed,
-            can_drop_rate=args.can_drop_rate, supersample=args.supersample, controller=_controller_config(args.tracker),
+            can_drop_rate=args.can_drop_rate, supersample=args.supersample, sample_budget=args.sample_budget,
+            controller=_controller_config(args.tracker),
         )
         report = asyncio.run(run_track(scenario))
     if args.plot is not None:

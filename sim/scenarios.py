@@ -60,6 +60,7 @@ class Scenario:
     can_drop_rate: float = 0.0  # fraction of CAN frames lost, with arm = "can"
     n_control: int = 20
     supersample: int = SUPERSAMPLE  # samples per pixel along each axis (WorldConfig.supersample)
+    sample_budget: int = 0  # WorldConfig.sample_budget
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     vme: VmeSettings = VmeSettings()
 
@@ -128,7 +129,9 @@ async def _staged(
     """
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
-    async with SimRig(WorldConfig(seed=scenario.seed, target=scenario.target, supersample=scenario.supersample)) as sim:
+    config = WorldConfig(seed=scenario.seed, target=scenario.target, supersample=scenario.supersample,
+                         sample_budget=scenario.sample_budget)
+    async with SimRig(config) as sim:
         sim.world.place_object_for(oTc_views)
         sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path
         setup_s = time.perf_counter() - wall0

@@ -54,13 +54,14 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
     return pairs
 
 
-def _run_one(job: tuple[int, str, str, bool, int]) -> dict[str, Any]:
-    index, start, goal, projective, supersample = job
+def _run_one(job: tuple[int, str, str, bool, int, int]) -> dict[str, Any]:
+    index, start, goal, projective, supersample, sample_budget = job
     default = ControllerConfig()
     scenario = PositionScenario(
         start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET,
         settings=replace(PositionSettings(), timeout=60.0),
         guess_error=GUESS_ERROR, hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, supersample=supersample,
+        sample_budget=sample_budget,
         controller=replace(default, tracker=replace(default.tracker, projective=projective)),
     )
     try:
@@ -77,10 +78,10 @@ PROCESSES = 2
 
 
 def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = False,
-              supersample: int = SUPERSAMPLE) -> int:
+              supersample: int = SUPERSAMPLE, sample_budget: int = 0) -> int:
     """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs()[: 6 if quick else None]
-    jobs = [(i, str(s), str(g), projective, supersample) for i, (s, g) in enumerate(pairs)]
+    jobs = [(i, str(s), str(g), projective, supersample, sample_budget) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)
@@ -102,9 +103,12 @@ def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = Fal
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Success rate, median and worst final errors, and time to converge over the converged runs."""
+    """Success rate, median and worst final errors, and time to converge over the converged runs; how
+    many converged within the target of 1 degree and 1 mm; the slowest run's speed."""
     ok = [r for r in rows if r["converged"]]
     out: dict[str, Any] = {"runs": len(rows), "converged": len(ok), "success_rate": len(ok) / len(rows) if rows else 0.0}
+    out["within_1deg_1mm"] = sum(r["final_error"]["orientation_deg"] <= 1.0 and r["final_error"]["distance_mm"] <= 1.0
+                                 for r in ok)
     for key in ("orientation_deg", "roll_deg", "distance_mm", "position_mm"):
         values = np.abs([r["final_error"][key] for r in ok])
         if values.size:
@@ -115,4 +119,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         out["position_s_median"] = round(float(np.median(times)), 1)
         out["position_s_worst"] = round(float(np.max(times)), 1)
         out["realtime_factor_median"] = round(float(np.median([r["realtime_factor"] for r in ok])), 1)
+    speeds = [r["realtime_factor"] for r in rows if r.get("realtime_factor")]
+    if speeds:
+        out["realtime_factor_slowest"] = round(float(min(speeds)), 1)
     return out

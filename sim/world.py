@@ -20,6 +20,7 @@ drawing them costs about a third of a frame.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -50,10 +51,13 @@ CLEAR_RGB = (255, 255, 255)  # TinyRenderer's background where nothing is drawn
 CLEAR_RGBA_WORD = np.frombuffer(bytes([*CLEAR_RGB, 255]), dtype=np.uint32)[0]  # the same, one pixel as a word
 WINDOW_MARGIN = 1  # px around the target's projected prism rendered with it
 SUPERSAMPLE = 2  # the default of WorldConfig.supersample
+MAX_SUPERSAMPLE = 8
+SAMPLE_HEADROOM = 0.8  # supersampling goes up only within this share of the budget (hysteresis)
 MIN_BAND_PX = 2.5
 """Narrowest edge band used (px in the image). A pixel whose samples the band leaves clear on the table's
-side has its centre at most 0.35 px inside the outline (at supersample 2), so 0.9 px outside the midline:
-more than the 0.6 px by which ``cv2.fillPoly`` inflates the midline's mask (``tests/synthetic.py``)."""
+side has its centre at most ``sqrt(2) (s - 1) / (2 s)`` px inside the outline (its corner sample's
+distance; 0.62 px at supersample 8), so at least 0.63 px outside the midline: more than the 0.6 px by
+which ``cv2.fillPoly`` inflates the midline's mask (``tests/synthetic.py``)."""
 
 IK_POSITION_TOL = 1e-3  # m, camera position
 IK_ANGLE_TOL = np.radians(0.1)  # rad, camera orientation
@@ -109,10 +113,14 @@ class WorldConfig:
     sensor, whose pixels integrate light over their area. At one sample per pixel an edge is
     quantised to the pixel grid, and an edge along the grid carries no sub-pixel position at all:
     the sweep's goals then ended up to 4 degrees off, the servo drifting where the image did not
-    change. Two, the default, resolves edges along the grid to half a pixel (the sweep's far goals
-    still drift by up to 3 mm within that step), at four samples a pixel (:meth:`World.render` says
-    how that stays cheap). ``dark_target`` puts a dark target on a light table, else a light one on
-    a dark table.
+    change. Two, the default, resolves edges along the grid to half a pixel, at four samples a
+    pixel (:meth:`World.render` says how that stays cheap). Far away the target's few pixels leave
+    that step too coarse (the sweep's goals at 0.75 to 1 m drift by up to 3 mm within it): with a
+    ``sample_budget`` (0, the default: none) the supersampling rises above ``supersample``, up to
+    ``MAX_SUPERSAMPLE``, while the target's window at the finer grid fits that many samples. 98304,
+    about a window at 0.4 m at 2 x 2, samples an L 4 x 4 from 1 m and 3 x 3 from 0.7 m; far views then
+    cost as much as near ones. ``dark_target`` puts a dark target on a light table, else a light one
+    on a dark table.
     """
 
     seed: int = 0
@@ -127,6 +135,7 @@ class WorldConfig:
     fTc: tuple[tuple[float, ...], ...] = field(default_factory=_default_fTc)
     arm_scale: float = 1.0
     supersample: int = SUPERSAMPLE
+    sample_budget: int = 0
     dark_target: bool = True
 
     def __post_init__(self) -> None:
@@ -145,8 +154,10 @@ class WorldConfig:
             raise ValueError("noise_sigma and blur_sigma must be >= 0")
         if self.light_gain <= 0 or self.arm_scale <= 0:
             raise ValueError("light_gain and arm_scale must be positive")
-        if not 1 <= self.supersample <= 8:
-            raise ValueError("supersample must be within 1..8")
+        if not 1 <= self.supersample <= MAX_SUPERSAMPLE:
+            raise ValueError(f"supersample must be within 1..{MAX_SUPERSAMPLE}")
+        if self.sample_budget < 0:
+            raise ValueError("sample_budget must be >= 0")
 
 
 class UnreachableError(RuntimeError):
@@ -256,6 +267,7 @@ class World:
         self.placement_joints: list[FloatArray] = []  # set by place_object_for
         self._rng = np.random.default_rng(config.seed)
         self._carry = 0.0  # substeps owed to the physics by earlier step() calls
+        self._samples = config.supersample  # the last frame's samples per pixel side
         self._closed = False
         self.client: int = p.connect(p.DIRECT)
         try:
@@ -443,22 +455,24 @@ class World:
 
         The target is the only thing drawn (the arm is hidden and the table top painted its measured
         grey, see ``_show_table``), so only the window of pixels its silhouette can touch is rendered,
-        ``supersample`` times finer, and the rest is the table's grey; within the window, only an edge
-        band along the outline is drawn when one is wide enough (:mod:`sim.edge_bands`). The image
-        is that of a full-frame render at about half the cost of rendering the target's window.
+        ``supersample`` (or, within a sample budget, more) times finer, and the rest is the table's
+        grey; within the window, only an edge band along the outline is drawn when one is wide enough
+        (:mod:`sim.edge_bands`). The image is that of a full-frame render at about half the cost of
+        rendering the target's window.
         ``rasterize_table`` renders the whole frame, target and table drawn, for comparison.
         """
         cfg = self.config
         wTc = self.camera_pose()
         cTo = inv_transform(wTc) @ self.object_pose()
-        window = None if rasterize_table else self._target_window(cTo)
-        if window is None:
-            grey = self._render_grey(wTc, cTo, 0, 0, cfg.image_width, cfg.image_height, rasterize_table)
+        window = self._target_window(cTo)
+        s = self._supersampling(window)
+        if window is None or rasterize_table:
+            grey = self._render_grey(wTc, cTo, 0, 0, cfg.image_width, cfg.image_height, s, rasterize_table)
         else:
             grey = np.full((cfg.image_height, cfg.image_width), self._table_grey, dtype=np.float32)
             x0, y0, x1, y1 = window
             if x1 > x0 and y1 > y0:
-                grey[y0:y1, x0:x1] = self._render_grey(wTc, cTo, x0, y0, x1 - x0, y1 - y0, False)
+                grey[y0:y1, x0:x1] = self._render_grey(wTc, cTo, x0, y0, x1 - x0, y1 - y0, s, False)
         grey *= self.light_gain
         if cfg.blur_sigma > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), cfg.blur_sigma, borderType=cv2.BORDER_REPLICATE)
@@ -484,16 +498,35 @@ class World:
         x1, y1 = np.clip(hi, 0, [cfg.image_width, cfg.image_height])
         return int(x0), int(y0), int(max(x1, x0)), int(max(y1, y0))
 
+    @property
+    def samples(self) -> int:
+        """Samples per pixel side of the last frame rendered (``supersample`` or, with a sample
+        budget, more)."""
+        return self._samples
+
+    def _supersampling(self, window: tuple[int, int, int, int] | None) -> int:
+        """Samples per pixel side for this frame: ``supersample``, or more while the target's window
+        at that many fits the sample budget. It goes up only within ``SAMPLE_HEADROOM`` of the budget
+        and down only past it, so that a camera at rest keeps one sampling."""
+        cfg = self.config
+        area = 0 if window is None else (window[2] - window[0]) * (window[3] - window[1])
+        if area == 0 or cfg.sample_budget == 0:
+            self._samples = cfg.supersample
+            return self._samples
+        kept = self._samples if area * self._samples**2 <= cfg.sample_budget else cfg.supersample
+        fit = math.isqrt(int(SAMPLE_HEADROOM * cfg.sample_budget) // area)
+        self._samples = max(cfg.supersample, min(MAX_SUPERSAMPLE, max(kept, fit)))
+        return self._samples
+
     def _render_grey(self, wTc: FloatArray, cTo: FloatArray, x0: int, y0: int, width: int, height: int,
-                     rasterize_table: bool) -> NDArray[np.float32]:
+                     s: int, rasterize_table: bool) -> NDArray[np.float32]:
         """Grey (before gain and noise) of the ``width x height`` pixels from ``(x0, y0)`` of the camera
-        at ``wTc`` (the target at ``cTo`` from it): rendered
-        ``supersample`` times finer through an off-centre pinhole, and block-averaged.
+        at ``wTc`` (the target at ``cTo`` from it): rendered ``s`` times finer through an off-centre
+        pinhole, and block-averaged.
 
         When an edge band is wide enough in this view (:mod:`sim.edge_bands`), only the band is drawn,
         and the fine samples it leaves clear inside its midline are the top face's grey.
         """
-        s = self.config.supersample
         base = self.intrinsics
         window = Intrinsics(f=base.f, cx=base.cx - x0, cy=base.cy - y0, width=width, height=height)
         intr = supersampled(window, s) if s > 1 else window

@@ -123,6 +123,7 @@ def test_world_builds_fast_uses_its_own_client_and_closes_idempotently() -> None
         ({"noise_sigma": -1.0}, "noise_sigma"),
         ({"light_gain": 0.0}, "light_gain"),
         ({"supersample": 0}, "supersample"),
+        ({"sample_budget": -1}, "sample_budget"),
         ({"fTc": np.diag([1.0, 1.0, -1.0, 1.0])}, "rigid"),
     ],
 )
@@ -428,7 +429,7 @@ def test_failed_placement_leaves_the_scene_as_it_was(world: World) -> None:
     assert_allclose(world.joint_positions(), q, atol=1e-12)
 
 
-@pytest.mark.parametrize("supersample", [1, 2, 3])
+@pytest.mark.parametrize("supersample", [1, 2, 3, 4])
 @pytest.mark.parametrize("view", VIEWS)
 def test_painted_table_is_the_rasterized_table(view: str, supersample: int) -> None:
     """The target's window on the painted table gives the image the renderer draws of the whole frame
@@ -451,3 +452,34 @@ def test_a_target_cut_by_the_image_border_renders_as_the_whole_frame_does() -> N
     dark = painted < 100
     assert dark[:, -1].any() and 0.005 < dark.mean() < 0.5  # cut by the right border, still in view
     assert np.abs(painted - drawn).max() <= 1
+
+BUDGET = 98_304
+
+
+def test_a_sample_budget_samples_far_views_finer_as_a_finer_supersample_would() -> None:
+    """With the budget the README suggests, the L takes 2 x 2 samples from 0.4 m, 3 x 3 from 0.7 m and
+    4 x 4 from 1 m, and each image is the one that supersampling would render on its own."""
+    views = [ViewSpec.parse(f"d={d},slant=30,tilt=40") for d in (0.4, 0.7, 1.0)]
+    with World(WorldConfig(target="ell", noise_sigma=0.0, sample_budget=BUDGET)) as w:
+        w.place_object_for([v.oTc() for v in views])
+        samples = []
+        for v in views:
+            w.move_camera_to(w.object_pose() @ v.oTc())
+            far = w.render()
+            samples.append(w.samples)
+        q, wTo = w.joint_positions(), w.object_pose()
+    assert samples == [2, 3, 4]
+    with World(WorldConfig(target="ell", noise_sigma=0.0, supersample=4)) as fixed:
+        fixed.set_object_pose(wTo)
+        fixed.reset_joints(q)
+        np.testing.assert_array_equal(fixed.render(), far)
+
+
+def test_the_sampling_changes_only_past_the_budget_or_well_within_it() -> None:
+    """Hysteresis: a camera at rest near a threshold keeps one sampling. Up only while the window at the
+    finer grid fits 80 % of the budget, down only when the current one exceeds it."""
+    with World(WorldConfig(target="ell", sample_budget=1000)) as w:
+        chosen = [w._supersampling((0, 0, 10, side)) for side in (10, 8, 10, 11, 12, 10)]
+    # areas 100, 80, 100, 110, 120, 100: 3 x 3 fits 80 % of 1000 at 80; kept at 100 and 110 (990);
+    # dropped at 120 (1080 > 1000); 2 x 2 kept when back at 100
+    assert chosen == [2, 3, 3, 3, 2, 2]

@@ -1,0 +1,33 @@
+"""The sweep's fixed pairs stay within the promised range, and its summary counts what the README quotes."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim.sweep import N_PAIRS, summarize, sweep_pairs
+
+
+def test_the_pairs_are_fixed_and_within_the_promised_range() -> None:
+    pairs = sweep_pairs()
+    assert len(pairs) == N_PAIRS and pairs == sweep_pairs()
+    for start, goal in pairs:
+        for view in (start, goal):
+            assert 0.4 <= view.d <= 1.0 and 10.0 <= view.slant <= 50.0 and -60.0 <= view.roll <= 60.0
+        assert goal.roll == 0.0
+        assert abs((goal.tilt - start.tilt + 180.0) % 360.0 - 180.0) <= 60.0
+
+
+def _row(converged: bool, orientation: float, distance: float, speed: float | None) -> dict:
+    return {"converged": converged, "position_s": 25.0, "realtime_factor": speed,
+            "final_error": {"orientation_deg": orientation, "roll_deg": 0.1, "distance_mm": distance,
+                            "position_mm": 1.0}}
+
+
+def test_the_summary_counts_runs_within_the_target_and_the_slowest_of_all() -> None:
+    rows = [_row(True, 0.5, 0.5, 14.0), _row(True, 0.5, 1.5, 12.0), _row(True, 1.5, 0.5, 13.0),
+            _row(False, 9.0, 0.1, 7.0), {"converged": False, "reason": "TaskError: lost"}]
+    summary = summarize(rows)
+    assert (summary["runs"], summary["converged"], summary["within_1deg_1mm"]) == (5, 3, 1)
+    assert summary["orientation_deg_worst"] == pytest.approx(1.5)
+    assert summary["realtime_factor_median"] == pytest.approx(13.0)
+    assert summary["realtime_factor_slowest"] == pytest.approx(7.0)  # a failed run is slow too

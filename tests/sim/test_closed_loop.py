@@ -57,7 +57,8 @@ def test_projective_tracker_reaches_a_goal_across_the_normal(seed: int) -> None:
     and the affine contour cannot tell the goal from its mirror image (slant 35 at tilt 0).
 
     Seeds draw the image noise, the hand-eye error's axis and the plane guess's error. Measured over
-    seeds 0 to 23 (README): 23 converge within 1 degree and 2 mm, seed 11 ends 1.34 degrees off. Seeds
+    seeds 0 to 23 (README): 23 converge within 0.52 degree and 0.46 mm, seed 17 times out 0.12 degree
+    off with its shape error at the 0.1 px tolerance. Seeds
     0 to 2, which failed before the crossing weight fell along the plan and the lock-on carried the
     view's perspective, run by default, 3 to 5 with ``-m slow``.
     """

@@ -395,7 +395,9 @@ class Driver(Closing):
                 self._fault(err)
             raise
         except TimeoutError as err:
-            raise self._fault(DriverTimeoutError(f"{name}: {action} timed out after {self.timeout} s")) from err
+            detail = self._timeout_detail()
+            message = f"{name}: {action} timed out after {self.timeout} s" + (f" waiting for {detail}" if detail else "")
+            raise self._fault(DriverTimeoutError(message)) from err
         except OSError as err:  # ConnectionError, serial.SerialException, FileNotFoundError of a port ...
             raise self._fault(DriverConnectionError(f"{name}: {action} failed on the link: {err!r}")) from err
         except Exception as err:
@@ -410,6 +412,11 @@ class Driver(Closing):
                 )
             )
         return result
+
+    def _timeout_detail(self) -> str:
+        """What the call its timeout cut off was waiting for, when the driver knows (say, which node of
+        several did not answer); it ends the timeout's message."""
+        return ""
 
     def _check_timestamp(self, action: str, timestamp: float, after: float | None = None) -> float:
         """A reply's timestamp must be finite, not in the future, and later than ``after``."""

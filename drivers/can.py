@@ -179,6 +179,7 @@ class CanArm(Arm):
         self._sync_seq = 0
         self._sync_time = 0.0
         self._failure: DriverError | None = None
+        self._waiting_for = ""  # what a wait cut off by the call's timeout was for (_timeout_detail)
         self._expect_enabled = False
         self._monitoring = False  # heartbeat consumer and state checks, on once configured
         self._monitor_start = 0.0
@@ -233,9 +234,9 @@ class CanArm(Arm):
         log.debug("CanArm: drives configured by SDO at t = %.3f", self.clock.now())
         network.nmt.send_command(0x01)  # start: PDOs flow from the next SYNC on
         self._start_cycles()
-        await self._wait(lambda: all(d.tpdo2_seq >= 0 and d.tpdo1_seq >= 0 and d.operational_seen
-                                     for d in self._drives), "the drives' first TPDOs and heartbeats",
-                         retry=self._restart_stragglers)
+        await self._wait(lambda: [d.node_id for d in self._drives
+                                  if not (d.tpdo2_seq >= 0 and d.tpdo1_seq >= 0 and d.operational_seen)],
+                         "the first TPDOs and OPERATIONAL heartbeat", retry=self._restart_stragglers)
         log.debug("CanArm: cyclic exchange running at t = %.3f", self.clock.now())
         await self._reset_faults()
         with self._lock:
@@ -402,16 +403,19 @@ class CanArm(Arm):
 
     # ------------------------------------------------------------------------ waiting on the clock
     async def _wait(
-        self, done: Callable[[], bool], what: str, *, raise_failure: bool = True, retry: Callable[[], None] | None = None
+        self, pending: Callable[[], list[int]], what: str, *, raise_failure: bool = True,
+        retry: Callable[[], None] | None = None
     ) -> None:
-        """Wait (on the clock, a SYNC period at a time) until ``done()``; the call's timeout bounds it,
-        and ``what`` names the wait in the log when it is cut off. ``retry`` is called every
-        heartbeat period of waiting, to repeat a request whose frame may have been lost."""
+        """Wait (on the clock, a SYNC period at a time) until ``pending()``, the nodes still owing
+        ``what``, is empty; the call's timeout bounds it, and its error then names them. ``retry``
+        is called every heartbeat period of waiting, to repeat a request whose frame may have been lost."""
         periods = max(1, round(self.heartbeat_period / self.sync_period))
+        nodes: list[int] = []
         try:
             for n in itertools.count(1):
                 with self._lock:
-                    if done():
+                    nodes = pending()
+                    if not nodes:
                         return
                     if raise_failure and self._failure is not None:
                         raise self._failure
@@ -419,8 +423,13 @@ class CanArm(Arm):
                     retry()
                 await self.clock.sleep_until(self.clock.now() + self.sync_period)
         except asyncio.CancelledError:
-            log.warning("CanArm: gave up waiting for %s", what)
+            self._waiting_for = f"{what} from node(s) {nodes}"
+            log.warning("CanArm: gave up waiting for %s", self._waiting_for)
             raise
+
+    def _timeout_detail(self) -> str:
+        detail, self._waiting_for = self._waiting_for, ""
+        return detail
 
     def _wait_wall(self, done: Callable[[], bool], timeout: float) -> bool:
         """Block (in a thread) until ``done()`` or ``timeout`` seconds of wall time."""
@@ -431,8 +440,9 @@ class CanArm(Arm):
         """Wait until ``n`` more SYNC cycles have been answered (or, with frames lost, ``n + 2`` sent)."""
         with self._lock:
             goal = self._sync_seq + n
-        await self._wait(lambda: all(d.tpdo2_seq >= goal for d in self._drives) or self._sync_seq >= goal + 2,
-                         f"{n} SYNC cycles", raise_failure=raise_failure)
+        await self._wait(lambda: [] if self._sync_seq >= goal + 2 else [d.node_id for d in self._drives
+                                                                          if d.tpdo2_seq < goal],
+                         f"the answers to {n} SYNC cycles", raise_failure=raise_failure)
 
     # ------------------------------------------------------------------------- the cyclic exchange
     def _start_cycles(self) -> None:

@@ -123,6 +123,19 @@ def test_a_lost_heartbeat_stops_every_drive_in_the_cycle_it_is_noticed() -> None
     asyncio.run(main())
 
 
+def test_a_reset_that_times_out_names_the_silent_node() -> None:
+    """A drive that boots and takes its configuration but sends no heartbeat (its firmware's producer
+    hung) never shows OPERATIONAL: configure times out, and says which node it waited for."""
+    async def main() -> None:
+        async with lockstep(timeout=1.5) as (_world, _clock, drives, arm):
+            drives.silence_heartbeat(4)
+            with pytest.raises(DriverTimeoutError, match=r"OPERATIONAL heartbeat from node\(s\) \[4\]"):
+                await arm.configure()
+            assert arm.state is LifecycleState.ERROR
+
+    asyncio.run(main())
+
+
 def test_a_drive_fault_is_an_error_and_reconfiguring_resets_it_once_the_cause_is_gone() -> None:
     async def main() -> None:
         async with lockstep() as (world, clock, drives, arm):

@@ -47,15 +47,20 @@ CHATTY = ("canopen",)
 configure of six drives): kept to WARNING unless the daemon logs at debug."""
 
 
+def set_level(level: str) -> None:
+    """The daemon's log level, ``CHATTY`` libraries included (at start and on SIGHUP)."""
+    logging.getLogger().setLevel(level.upper())
+    for name in CHATTY:
+        logging.getLogger(name).setLevel(logging.NOTSET if level == "debug" else logging.WARNING)
+
+
 def setup(level: str) -> None:
     """Route every logger to stderr in this format at ``level``."""
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(LogfmtFormatter(journal=bool(os.environ.get("JOURNAL_STREAM"))))
     root = logging.getLogger()
     root.handlers[:] = [handler]
-    root.setLevel(level.upper())
-    for name in CHATTY:
-        logging.getLogger(name).setLevel(logging.NOTSET if level == "debug" else logging.WARNING)
+    set_level(level)
     socketcand = logging.getLogger("can.interfaces.socketcand.socketcand")
     if _not_a_split_frame not in socketcand.filters:
         socketcand.addFilter(_not_a_split_frame)

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from daemon import phases
+from daemon import logs, phases
 from daemon.activities import (
     Activity,
     Calibrate,
@@ -661,7 +661,7 @@ class Service:
         ignored = [k for k in changed if k not in RELOADABLE]
         self.config = self.config.model_copy(update={k: getattr(new, k) for k in applied})
         if "log_level" in applied:
-            logging.getLogger().setLevel(self.config.log_level.upper())
+            logs.set_level(self.config.log_level)
         if "limits" in applied:
             self.guard.limits = self.config.limits
             if self.controller is not None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -339,3 +340,25 @@ def test_resetting_an_estop_while_a_driver_is_down_faults_at_once(tmp_path: Path
             assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE  # reconfigured
 
     asyncio.run(scenario())
+
+
+def test_a_reloaded_log_level_reaches_the_chatty_libraries_too(tmp_path: Path) -> None:
+    """canopen narrates every PDO mapping entry at INFO, so it is kept at WARNING unless the daemon
+    logs at debug; a SIGHUP to debug (``Service.reload``) must lift that as a start at debug does."""
+    root, chatty = logging.getLogger(), logging.getLogger("canopen")
+    levels = root.level, chatty.level
+
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            sim = {"views": [GOAL, START], "speed": 0}
+            notes = rig.service.reload(load(None, data_dir=tmp_path, sim=sim, log_level="debug"))
+            assert "applied: log_level" in notes[0]
+            assert (root.level, chatty.level) == (logging.DEBUG, logging.NOTSET)
+            rig.service.reload(load(None, data_dir=tmp_path, sim=sim, log_level="info"))
+            assert (root.level, chatty.level) == (logging.INFO, logging.WARNING)
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        root.setLevel(levels[0])
+        chatty.setLevel(levels[1])

@@ -411,6 +411,7 @@ class CanArm(Arm):
         is called every heartbeat period of waiting, to repeat a request whose frame may have been lost."""
         periods = max(1, round(self.heartbeat_period / self.sync_period))
         nodes: list[int] = []
+        self._waiting_for = ""  # not what an earlier, cancelled wait was for
         try:
             for n in itertools.count(1):
                 with self._lock:

@@ -127,7 +127,7 @@ def test_a_reset_that_times_out_names_the_silent_node() -> None:
     """A drive that boots and takes its configuration but sends no heartbeat (its firmware's producer
     hung) never shows OPERATIONAL: configure times out, and says which node it waited for."""
     async def main() -> None:
-        async with lockstep(timeout=1.5) as (_world, _clock, drives, arm):
+        async with lockstep() as (_world, _clock, drives, arm):
             drives.silence_heartbeat(4)
             with pytest.raises(DriverTimeoutError, match=r"OPERATIONAL heartbeat from node\(s\) \[4\]"):
                 await arm.configure()

@@ -29,7 +29,7 @@ from daemon.control.estimator import calibrate as calibrate_plane
 from daemon.control.geometry import fixation_rates
 from daemon.control.planner import affine_in_the_large, make_plan
 from daemon.control.servo import centroid_rates
-from daemon.controller import CycleOutput, VisualController
+from daemon.controller import CycleOutput, VisualController, shape_error_px
 from daemon.vision.affine import fit_affine, invariants_of
 from daemon.vision.silhouette import fit_template, init_contour, register_template
 from daemon.vision.tracker import ProjectiveShapeSpace, ShapeSpace, TrackerConfig, TrackResult
@@ -315,6 +315,31 @@ BLOCKED_CYCLES = 10
 """Cycles in a row the joint-limit guard may hold the arm still before a task gives up."""
 
 
+class RunawayWatch:
+    """The following error (tracked against planned contour, rms px) of a positioning once its plan
+    stands still: from plan progress ``beta >= still`` the planned contour hardly moves, so an error
+    that grows there is the loop running away, not the camera lagging a fast plan (the paper's law
+    at a 135 degree roll lags by more than the contour's size mid-plan, and converges).
+
+    :meth:`check` raises :class:`TaskError` once the error exceeds both ``factor`` times and ``px``
+    more than its least since then. Converging runs only shrink it there (the sweep, large rolls,
+    crossings); the sweep's pair 9 with a sample budget, its plane estimate passing within 5 degrees
+    of the normal, grew it from 1.3 to 23 px at the arm's speed limit, for 40 s until the timeout.
+    """
+
+    def __init__(self, still: float = 0.95, factor: float = 3.0, px: float = 3.0) -> None:
+        self.still, self.factor, self.px = still, factor, px
+        self.least = float("inf")
+
+    def check(self, beta: float, following_px: float, t: float) -> None:
+        if beta < self.still:
+            return
+        self.least = min(self.least, following_px)
+        if following_px > max(self.factor * self.least, self.least + self.px):
+            raise TaskError(f"running away from the plan: the contour is {following_px:.1f} px from it, "
+                            f"{self.least:.1f} px at the least since the plan came to rest, at {t:.1f} s")
+
+
 @dataclass(frozen=True, slots=True)
 class PositionSettings:
     """How a positioning task is planned and when it is done.
@@ -370,6 +395,7 @@ class Position(_Servoing):
         self.plan = make_plan(settings.plan, affine_in_the_large(self.initial, controller.goal), settings.duration,
                               settings.law)
         self._recent: deque[float] = deque(maxlen=2 * settings.settle_cycles)
+        self.runaway = RunawayWatch()
         self.progress = 0.0
         self.settled_px: float | None = None
         """The shape error's mean over the last window once converged (px): the criterion met."""
@@ -380,6 +406,7 @@ class Position(_Servoing):
         want = self.controller.plan_step(self.plan, self.initial, self.h_initial, t)
         out = self.controller.command(t, sensed.track, sensed.measured, sensed.joints.position, want)
         self._record(out)
+        self.runaway.check(self.plan.progress(t)[0], shape_error_px(sensed.track.contour, want.contour), t)
         self.progress = min(1.0, t / self.settings.duration)
         self._recent.append(out.shape_error_px)
         if t >= self.settings.duration + self.settings.settle_time and _settled(self._recent, self.settings):
@@ -390,6 +417,7 @@ class Position(_Servoing):
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
                         reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s")
         return Step(qdot=out.qdot, out=out)
+        self.runaway.check(self.plan.progress(t)[0], shape_error_px(sensed.track.contour, want.contour), t)
 
 
 def _settled(errors: deque[float], settings: PositionSettings) -> bool:

@@ -146,9 +146,9 @@ async def _host(ready: dict) -> None:
 def test_the_boards_in_another_process_over_pty_pairs_serve_the_same_drivers() -> None:
     """At 460800 baud. At 1 Mbaud the boards' process, which takes about half a core to keep its world
     in real time, fell behind on a loaded machine and a frame (0.68 s on the wire) missed its 2.7 s
-    timeout: twice in a day's clean-clone runs, 4 of 5 runs beside two busy loops (the board dropping
-    what a full pty could not take). Here a frame takes 1.5 s and has 3.2 s to spare: 5 of 5 beside
-    the same loops."""
+    timeout: in one clean-clone run and one local run in a day, and in 4 of 5 runs beside two busy
+    loops (the board dropping what a full pty could not take). Here a frame takes 1.5 s and has 3.2 s
+    to spare: 5 of 5 beside the same loops."""
     proc = subprocess.Popen([sys.executable, "-m", "sim", "boards", "--baud", "460800"], stdout=subprocess.PIPE,
                             text=True)
     try:

@@ -417,7 +417,6 @@ class Position(_Servoing):
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
                         reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s")
         return Step(qdot=out.qdot, out=out)
-        self.runaway.check(self.plan.progress(t)[0], shape_error_px(sensed.track.contour, want.contour), t)
 
 
 def _settled(errors: deque[float], settings: PositionSettings) -> bool:

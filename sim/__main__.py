@@ -28,7 +28,7 @@ from protocol.views import ViewSpec
 from sim.can.serve import add_arguments as add_drive_arguments
 from sim.scenarios import ARM_BACKENDS, BACKENDS, PositionScenario, TrackScenario, run_position, run_track
 from sim.targets import TARGET_NAMES
-from sim.world import SUPERSAMPLE
+from sim.world import MAX_SUPERSAMPLE, SUPERSAMPLE
 
 _DEFAULTS = PositionSettings()
 
@@ -77,7 +77,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 def _supersample(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=range(1, 9), metavar="S",
+    parser.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=range(1, MAX_SUPERSAMPLE + 1),
+                        metavar="S",
                         help=f"the camera takes S x S samples in every pixel (default {SUPERSAMPLE}; 1: one, as "
                              "a point-sampled renderer does)")
     parser.add_argument("--sample-budget", type=_samples, default=0, metavar="N",

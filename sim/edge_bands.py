@@ -70,7 +70,6 @@ class EdgeBands:
         self.client = client
         self.rgba = list(rgba)
         self.outline = np.asarray(outline, dtype=float)
-        self.widths = widths
         self.inner = [inset(self.outline, w) for w in widths]
         self.midline = [inset(self.outline, w / 2.0) for w in widths]
         self.bodies = [self._body(inner) for inner in self.inner]

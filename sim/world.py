@@ -342,8 +342,14 @@ class World:
     # and that grey, measured once from the renderer itself, is painted where nothing else was drawn
     # (the renderer's clear colour). ``render(rasterize_table=True)`` draws it for comparison.
     def _show_table(self, visible: bool) -> None:
-        rgba = self._table_rgba[:3] + [1.0 if visible else 0.0]
-        p.changeVisualShape(self.table, -1, rgbaColor=rgba, physicsClientId=self.client)
+        self._show(self.table, self._table_rgba, visible)
+
+    def _show_target(self, visible: bool) -> None:
+        self._show(self.object, self._target_rgba, visible)
+
+    def _show(self, body: int, rgba: Sequence[float], visible: bool) -> None:
+        """Show or hide ``body`` (of colour ``rgba``) by its alpha: TinyRenderer skips what is clear."""
+        p.changeVisualShape(body, -1, rgbaColor=[*rgba[:3], 1.0 if visible else 0.0], physicsClientId=self.client)
 
     def _measure_table_grey(self) -> float:
         """Grey level (before noise and gain) of the table top, rendered looking straight down at it."""
@@ -557,10 +563,6 @@ class World:
         if s > 1:
             grey = cv2.resize(grey, (width, height), interpolation=cv2.INTER_AREA)  # exact s x s block means
         return grey
-
-    def _show_target(self, visible: bool) -> None:
-        rgba = list(self._target_rgba[:3]) + [1.0 if visible else 0.0]
-        p.changeVisualShape(self.object, -1, rgbaColor=rgba, physicsClientId=self.client)
 
     def _band_for_view(self, cTo: FloatArray) -> int | None:
         """The narrowest edge band at least ``MIN_BAND_PX`` wide everywhere in this view, or None (also

@@ -28,7 +28,7 @@ from protocol.views import ViewSpec
 from sim.can.serve import add_arguments as add_drive_arguments
 from sim.scenarios import ARM_BACKENDS, BACKENDS, PositionScenario, TrackScenario, run_position, run_track
 from sim.targets import TARGET_NAMES
-from sim.world import MAX_SUPERSAMPLE, SUPERSAMPLE
+from sim.world import CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE
 
 _DEFAULTS = PositionSettings()
 
@@ -47,16 +47,6 @@ def _fraction(text: str) -> float:
     return value
 
 
-def _samples(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number of samples, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a number of samples >= 0, got {value}")
-    return value
-
-
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
     parser.add_argument("--frame-grabber", default="pybullet", choices=BACKENDS,
@@ -71,19 +61,17 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracker", default="affine", choices=("affine", "projective"),
                         help="shape space of the contour tracker; projective also steers by perspective")
     parser.add_argument("--seed", type=int, default=0)
-    _supersample(parser)
+    _camera(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG plots into DIR")
 
 
-def _supersample(parser: argparse.ArgumentParser) -> None:
+def _camera(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--camera", default="area", choices=CAMERAS,
+                        help="area (default): each pixel integrates the light over its area; rendered: "
+                             "TinyRenderer's point samples, S x S a pixel")
     parser.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=range(1, MAX_SUPERSAMPLE + 1),
-                        metavar="S",
-                        help=f"the camera takes S x S samples in every pixel (default {SUPERSAMPLE}; 1: one, as "
-                             "a point-sampled renderer does)")
-    parser.add_argument("--sample-budget", type=_samples, default=0, metavar="N",
-                        help="take more samples than S while the target's window fits N of them (default 0: "
-                             "never; 98304 samples an L 4 x 4 from 1 m, at the cost of speed there)")
+                        metavar="S", help=f"the rendered camera's samples per pixel side (default {SUPERSAMPLE})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -130,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
     swp.add_argument("--json", action="store_true")
     swp.add_argument("--tracker", default="affine", choices=("affine", "projective"))
-    _supersample(swp)
+    _camera(swp)
 
     bw = sub.add_parser("bandwidth", help="positioning over the emulated 38400-baud VME lines, measured per cycle")
     bw.add_argument("--baud", type=int, default=38400)
@@ -210,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         from sim.sweep import run_sweep
 
         return run_sweep(quick=args.quick, as_json=args.json, projective=args.tracker == "projective",
-                         supersample=args.supersample, sample_budget=args.sample_budget)
+                         camera=args.camera, supersample=args.supersample)
     if args.command == "bandwidth":
         return _bandwidth(args)
     if args.command == "boards":
@@ -231,8 +219,8 @@ def main(argv: list[str] | None = None) -> int:
             hand_eye_error_deg=args.hand_eye_error,
             seed=args.seed,
             can_drop_rate=args.can_drop_rate,
+            camera=args.camera,
             supersample=args.supersample,
-            sample_budget=args.sample_budget,
             controller=_controller_config(args.tracker, args.samples),
         )
         report = asyncio.run(run_position(scenario))
@@ -241,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
             view=args.view, target=args.object, frame_grabber=args.frame_grabber, arm=args.arm,
             duration=args.duration, shift_m=args.shift, turn_deg=args.turn,
             guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error, seed=args.seed,
-            can_drop_rate=args.can_drop_rate, supersample=args.supersample, sample_budget=args.sample_budget,
+            can_drop_rate=args.can_drop_rate, camera=args.camera, supersample=args.supersample,
             controller=_controller_config(args.tracker),
         )
         report = asyncio.run(run_track(scenario))

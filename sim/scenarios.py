@@ -59,8 +59,8 @@ class Scenario:
     seed: int = 0
     can_drop_rate: float = 0.0  # fraction of CAN frames lost, with arm = "can"
     n_control: int = 20
-    supersample: int = SUPERSAMPLE  # samples per pixel along each axis (WorldConfig.supersample)
-    sample_budget: int = 0  # WorldConfig.sample_budget
+    camera: str = "area"  # WorldConfig.camera
+    supersample: int = SUPERSAMPLE  # the rendered camera's samples per pixel side (WorldConfig.supersample)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     vme: VmeSettings = VmeSettings()
 
@@ -129,8 +129,8 @@ async def _staged(
     """
     _check_backends(scenario.frame_grabber, scenario.arm)
     wall0 = time.perf_counter()
-    config = WorldConfig(seed=scenario.seed, target=scenario.target, supersample=scenario.supersample,
-                         sample_budget=scenario.sample_budget)
+    config = WorldConfig(seed=scenario.seed, target=scenario.target, camera=scenario.camera,
+                         supersample=scenario.supersample)
     async with SimRig(config) as sim:
         sim.world.place_object_for(oTc_views)
         sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path

@@ -54,14 +54,14 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
     return pairs
 
 
-def _run_one(job: tuple[int, str, str, bool, int, int]) -> dict[str, Any]:
-    index, start, goal, projective, supersample, sample_budget = job
+def _run_one(job: tuple[int, str, str, bool, str, int]) -> dict[str, Any]:
+    index, start, goal, projective, camera, supersample = job
     default = ControllerConfig()
     scenario = PositionScenario(
         start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET,
         settings=replace(PositionSettings(), timeout=60.0),
-        guess_error=GUESS_ERROR, hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, supersample=supersample,
-        sample_budget=sample_budget,
+        guess_error=GUESS_ERROR, hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, camera=camera,
+        supersample=supersample,
         controller=replace(default, tracker=replace(default.tracker, projective=projective)),
     )
     try:
@@ -78,10 +78,10 @@ PROCESSES = 2
 
 
 def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = False,
-              supersample: int = SUPERSAMPLE, sample_budget: int = 0) -> int:
+              camera: str = "area", supersample: int = SUPERSAMPLE) -> int:
     """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs()[: 6 if quick else None]
-    jobs = [(i, str(s), str(g), projective, supersample, sample_budget) for i, (s, g) in enumerate(pairs)]
+    jobs = [(i, str(s), str(g), projective, camera, supersample) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)

@@ -8,11 +8,16 @@ Time is virtual and lockstep: nothing here reads a clock. :meth:`World.step` adv
 ``dt`` in fixed substeps of ``1 / physics_hz``, carrying any fraction of a substep over to the next
 call, so that ``step(0.1)`` at 240 Hz is exactly 24 substeps.
 
-Images come from PyBullet's software renderer (``ER_TINY_RENDERER``, no GPU). It samples pixel
-``(i, j)`` at window coordinates ``(j, H - 1 - i)`` (integer positions, rows flipped); the
-projection matrix built by :func:`gl_projection_matrix` puts that sample at image point ``x = j,
-y = i`` of the pinhole model ``x = f X / Z + cx``, which ``tests/sim/test_world.py`` checks against
-the silhouette edges of rendered targets.
+Images: the default ``area`` camera integrates light over each pixel's area, as a real sensor
+does: the target's top face, projected exactly, covers each pixel by its exact share
+(:mod:`sim.coverage`), in the greys PyBullet's software renderer (``ER_TINY_RENDERER``, no GPU)
+shades the face and the table with. The ``rendered`` camera takes its pixels from that renderer
+itself, ``supersample x supersample`` point samples a pixel averaged; so does the area camera when a
+body other than the world's own is in the scene, or the target reaches the near plane. The renderer
+samples pixel ``(i, j)`` at window coordinates ``(j, H - 1 - i)`` (integer positions, rows
+flipped); the projection matrix built by :func:`gl_projection_matrix` puts that sample at image
+point ``x = j, y = i`` of the pinhole model ``x = f X / Z + cx``, which ``tests/sim/test_world.py``
+checks against the silhouette edges of rendered targets.
 
 The arm's own meshes are not drawn: from a camera on its flange the arm is never in view, and
 drawing them costs about a third of a frame.
@@ -20,7 +25,6 @@ drawing them costs about a third of a frame.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -34,8 +38,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from protocol.frames import Intrinsics, inv_transform, project, rot_x, rot_z, transform
-from sim.edge_bands import EdgeBands
-from sim.targets import TARGET_NAMES, create_target_body, make_target
+from sim.coverage import polygon_coverage
+from sim.targets import TARGET_NAMES, create_target_body, make_target, triangulate
 
 FloatArray = NDArray[np.float64]
 
@@ -50,14 +54,10 @@ DARK, LIGHT = (0.12, 0.12, 0.14, 1.0), (0.85, 0.85, 0.82, 1.0)
 CLEAR_RGB = (255, 255, 255)  # TinyRenderer's background where nothing is drawn
 CLEAR_RGBA_WORD = np.frombuffer(bytes([*CLEAR_RGB, 255]), dtype=np.uint32)[0]  # the same, one pixel as a word
 WINDOW_MARGIN = 1  # px around the target's projected prism rendered with it
+CAMERAS = ("area", "rendered")  # WorldConfig.camera
 SUPERSAMPLE = 2  # the default of WorldConfig.supersample
 MAX_SUPERSAMPLE = 8
-SAMPLE_HEADROOM = 0.8  # supersampling goes up only within this share of the budget (hysteresis)
-MIN_BAND_PX = 2.5
-"""Narrowest edge band used (px in the image). A pixel whose samples the band leaves clear on the table's
-side has its centre at most ``sqrt(2) (s - 1) / (2 s)`` px inside the outline (its corner sample's
-distance; 0.62 px at supersample 8), so at least 0.63 px outside the midline: more than the 0.6 px by
-which ``cv2.fillPoly`` inflates the midline's mask (``tests/synthetic.py``)."""
+FACE_PROBE_HEIGHT = 0.05  # m above the top face, looking straight down, to measure its grey
 
 IK_POSITION_TOL = 1e-3  # m, camera position
 IK_ANGLE_TOL = np.radians(0.1)  # rad, camera orientation
@@ -108,19 +108,15 @@ class WorldConfig:
     ``noise_sigma``, ``blur_sigma`` (grey levels, pixels) and ``light_gain`` (image brightness
     factor) shape the images; the noise draws from a generator seeded by ``seed``. ``fTc`` is the
     camera pose in the flange frame as nested tuples (``np.asarray(config.fTc)`` is the 4x4 matrix).
-    ``arm_scale`` scales the arm's URDF (``globalScaling``). ``supersample`` renders at that many
-    times the resolution and averages blocks, which gives edges the partial-pixel grey of a real
-    sensor, whose pixels integrate light over their area. At one sample per pixel an edge is
-    quantised to the pixel grid, and an edge along the grid carries no sub-pixel position at all:
-    the sweep's goals then ended up to 4 degrees off, the servo drifting where the image did not
-    change. Two, the default, resolves edges along the grid to half a pixel, at four samples a
-    pixel (:meth:`World.render` says how that stays cheap). Far away the target's few pixels leave
-    that step too coarse (the sweep's goals at 0.75 to 1 m drift by up to 3 mm within it): with a
-    ``sample_budget`` (0, the default: none) the supersampling rises above ``supersample``, up to
-    ``MAX_SUPERSAMPLE``, while the target's window at the finer grid fits that many samples. 98304,
-    about a window at 0.4 m at 2 x 2, samples an L 4 x 4 from 1 m and 3 x 3 from 0.7 m; far views then
-    cost as much as near ones. ``dark_target`` puts a dark target on a light table, else a light one
-    on a dark table.
+    ``arm_scale`` scales the arm's URDF (``globalScaling``). ``camera`` is ``"area"`` (the default:
+    every pixel the exact share of its area the target's top face covers, as a real sensor's pixels
+    integrate light) or ``"rendered"`` (TinyRenderer's own pixels). A point-sampled image quantises
+    an edge to its samples, and an edge along their grid moves in steps of ``1 / supersample`` px
+    with nothing in between: the sweep's goals 0.75 m and more away drifted by up to 3 mm within that
+    step at 2 x 2, and ended up to 4 degrees off at one sample a pixel. ``supersample`` is the
+    rendered camera's samples per pixel side, also used by the area camera's full-frame renders
+    (another body in the scene, the target at the near plane). ``dark_target`` puts a dark target on
+    a light table, else a light one on a dark table.
     """
 
     seed: int = 0
@@ -134,8 +130,8 @@ class WorldConfig:
     light_gain: float = 1.0
     fTc: tuple[tuple[float, ...], ...] = field(default_factory=_default_fTc)
     arm_scale: float = 1.0
+    camera: str = "area"
     supersample: int = SUPERSAMPLE
-    sample_budget: int = 0
     dark_target: bool = True
 
     def __post_init__(self) -> None:
@@ -154,10 +150,10 @@ class WorldConfig:
             raise ValueError("noise_sigma and blur_sigma must be >= 0")
         if self.light_gain <= 0 or self.arm_scale <= 0:
             raise ValueError("light_gain and arm_scale must be positive")
+        if self.camera not in CAMERAS:
+            raise ValueError(f"unknown camera {self.camera!r}; choose one of {', '.join(CAMERAS)}")
         if not 1 <= self.supersample <= MAX_SUPERSAMPLE:
             raise ValueError(f"supersample must be within 1..{MAX_SUPERSAMPLE}")
-        if self.sample_budget < 0:
-            raise ValueError("sample_budget must be >= 0")
 
 
 class UnreachableError(RuntimeError):
@@ -243,6 +239,17 @@ def supersampled(intr: Intrinsics, s: int) -> Intrinsics:
     )
 
 
+def _inside_point(poly: ArrayLike) -> FloatArray:
+    """A point well inside the simple CCW polygon ``poly`` (M, 2): the centroid of the largest
+    triangle of its triangulation."""
+    P = np.asarray(poly, dtype=float)
+    T = triangulate(P)
+    a, b, c = P[T[:, 0]], P[T[:, 1]], P[T[:, 2]]
+    areas = (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
+    k = int(np.argmax(areas))
+    return (a[k] + b[k] + c[k]) / 3.0
+
+
 def _in_camera(poly: ArrayLike, cTo: FloatArray, z: float = 0.0) -> FloatArray:
     """Camera-frame points (M, 3) of target-frame points ``poly`` (M, 2) at height ``z`` (m)."""
     P = np.asarray(poly, dtype=float)
@@ -267,7 +274,7 @@ class World:
         self.placement_joints: list[FloatArray] = []  # set by place_object_for
         self._rng = np.random.default_rng(config.seed)
         self._carry = 0.0  # substeps owed to the physics by earlier step() calls
-        self._samples = config.supersample  # the last frame's samples per pixel side
+        self._face_grey: float | None = None  # measured when first needed after the target moved
         self._closed = False
         self.client: int = p.connect(p.DIRECT)
         try:
@@ -330,7 +337,7 @@ class World:
         self._table_rgba = list(table_rgba)
         self.object = create_target_body(self.target, c, target_rgba)
         self._target_rgba = target_rgba
-        self.bands = EdgeBands(self.target.outline_2d, c, target_rgba)
+        self._face_probe = _inside_point(self.target.outline_2d)
         self._place(transform(np.eye(3), [0.5 * s, 0.0, -0.3 * s]))
         self.reset_joints(self.home_joints())
         self._table_grey = self._measure_table_grey()
@@ -350,6 +357,15 @@ class World:
     def _show(self, body: int, rgba: Sequence[float], visible: bool) -> None:
         """Show or hide ``body`` (of colour ``rgba``) by its alpha: TinyRenderer skips what is clear."""
         p.changeVisualShape(body, -1, rgbaColor=[*rgba[:3], 1.0 if visible else 0.0], physicsClientId=self.client)
+
+    def _face(self) -> float:
+        """Grey level (before noise and gain) of the target's top face, lit as it lies now."""
+        if self._face_grey is None:
+            x, y = self._face_probe
+            oTc = transform(np.diag([1.0, -1.0, -1.0]), [x, y, FACE_PROBE_HEIGHT])
+            rgb = self._render_rgba(self.object_pose() @ oTc, Intrinsics.from_fov(8, 8, 4.0))[..., :3]
+            self._face_grey = float(np.median(rgb @ GREY_WEIGHTS))
+        return self._face_grey
 
     def _measure_table_grey(self) -> float:
         """Grey level (before noise and gain) of the table top, rendered looking straight down at it."""
@@ -438,7 +454,7 @@ class World:
         _check_rigid(T, "wTo")
         pos, quat = pose_tuple(T)
         p.resetBasePositionAndOrientation(self.object, pos, quat, physicsClientId=self.client)
-        self.bands.place(pos, quat)
+        self._face_grey = None  # a turned face is lit otherwise
 
     def set_table_height(self, z_top: float, centre_xy: ArrayLike = (0.0, 0.0)) -> None:
         """Put the table's top face at height ``z_top`` (m, world), centred under ``centre_xy``."""
@@ -459,26 +475,26 @@ class World:
     def render(self, rasterize_table: bool = False) -> NDArray[np.uint8]:
         """The camera's grey image ``(H, W)`` uint8 at the current joint state.
 
-        The target is the only thing drawn (the arm is hidden and the table top painted its measured
-        grey, see ``_show_table``), so only the window of pixels its silhouette can touch is rendered,
-        ``supersample`` (or, within a sample budget, more) times finer, and the rest is the table's
-        grey; within the window, only an edge band along the outline is drawn when one is wide enough
-        (:mod:`sim.edge_bands`). The image is that of a full-frame render at about half the cost of
-        rendering the target's window.
+        The target is the only thing in view (the arm is hidden and the table top painted its
+        measured grey, see ``_show_table``), so only the window of pixels its silhouette can touch is
+        computed (the area camera) or rendered (the rendered camera, and the area camera with other
+        bodies in the scene); the rest is the table's grey.
         ``rasterize_table`` renders the whole frame, target and table drawn, for comparison.
         """
         cfg = self.config
         wTc = self.camera_pose()
         cTo = inv_transform(wTc) @ self.object_pose()
         window = self._target_window(cTo)
-        s = self._supersampling(window)
         if window is None or rasterize_table:
-            grey = self._render_grey(wTc, cTo, 0, 0, cfg.image_width, cfg.image_height, s, rasterize_table)
+            grey = self._render_grey(wTc, 0, 0, cfg.image_width, cfg.image_height, rasterize_table)
         else:
             grey = np.full((cfg.image_height, cfg.image_width), self._table_grey, dtype=np.float32)
             x0, y0, x1, y1 = window
             if x1 > x0 and y1 > y0:
-                grey[y0:y1, x0:x1] = self._render_grey(wTc, cTo, x0, y0, x1 - x0, y1 - y0, s, False)
+                if cfg.camera == "area":
+                    grey[y0:y1, x0:x1] = self._area_grey(cTo, x0, y0, x1 - x0, y1 - y0)
+                else:
+                    grey[y0:y1, x0:x1] = self._render_grey(wTc, x0, y0, x1 - x0, y1 - y0, False)
         grey *= self.light_gain
         if cfg.blur_sigma > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), cfg.blur_sigma, borderType=cv2.BORDER_REPLICATE)
@@ -504,91 +520,34 @@ class World:
         x1, y1 = np.clip(hi, 0, [cfg.image_width, cfg.image_height])
         return int(x0), int(y0), int(max(x1, x0)), int(max(y1, y0))
 
-    @property
-    def samples(self) -> int:
-        """Samples per pixel side of the last frame rendered (``supersample`` or, with a sample
-        budget, more)."""
-        return self._samples
+    def _area_grey(self, cTo: FloatArray, x0: int, y0: int, width: int, height: int) -> NDArray[np.float32]:
+        """Grey (before gain and noise) of the ``width x height`` pixels from ``(x0, y0)``: the table's,
+        and the face's in the share of each pixel that the target's top face at ``cTo`` covers."""
+        outline = project(_in_camera(self.target.outline_2d, cTo), self.intrinsics) - [x0, y0]
+        covered = polygon_coverage(outline, width, height).astype(np.float32)
+        return np.float32(self._table_grey) + covered * np.float32(self._face() - self._table_grey)
 
-    def _supersampling(self, window: tuple[int, int, int, int] | None) -> int:
-        """Samples per pixel side for this frame: ``supersample``, or more while the target's window
-        at that many fits the sample budget. It goes up only within ``SAMPLE_HEADROOM`` of the budget
-        and down only past it, so that a camera at rest keeps one sampling."""
-        cfg = self.config
-        area = 0 if window is None else (window[2] - window[0]) * (window[3] - window[1])
-        if area == 0 or cfg.sample_budget == 0:
-            self._samples = cfg.supersample
-            return self._samples
-        kept = self._samples if area * self._samples**2 <= cfg.sample_budget else cfg.supersample
-        fit = math.isqrt(int(SAMPLE_HEADROOM * cfg.sample_budget) // area)
-        self._samples = max(cfg.supersample, min(MAX_SUPERSAMPLE, max(kept, fit)))
-        return self._samples
-
-    def _render_grey(self, wTc: FloatArray, cTo: FloatArray, x0: int, y0: int, width: int, height: int,
-                     s: int, rasterize_table: bool) -> NDArray[np.float32]:
+    def _render_grey(self, wTc: FloatArray, x0: int, y0: int, width: int, height: int,
+                     rasterize_table: bool) -> NDArray[np.float32]:
         """Grey (before gain and noise) of the ``width x height`` pixels from ``(x0, y0)`` of the camera
-        at ``wTc`` (the target at ``cTo`` from it): rendered ``s`` times finer through an off-centre
-        pinhole, and block-averaged.
-
-        When an edge band is wide enough in this view (:mod:`sim.edge_bands`), only the band is drawn,
-        and the fine samples it leaves clear inside its midline are the top face's grey.
-        """
+        at ``wTc``, rendered ``supersample`` times finer through an off-centre pinhole and
+        block-averaged; where nothing was drawn, the table's grey (unless it is drawn)."""
+        s = self.config.supersample
         base = self.intrinsics
         window = Intrinsics(f=base.f, cx=base.cx - x0, cy=base.cy - y0, width=width, height=height)
-        intr = supersampled(window, s) if s > 1 else window
-        band = None if rasterize_table or s == 1 else self._band_for_view(cTo)
         if rasterize_table:
             self._show_table(True)
-        if band is not None:
-            self._show_target(False)
-            self.bands.show(band)
         try:
-            rgba = self._render_rgba(wTc, intr)
+            rgba = self._render_rgba(wTc, supersampled(window, s) if s > 1 else window)
         finally:
             if rasterize_table:
                 self._show_table(False)
-            if band is not None:
-                self.bands.show(None)
-                self._show_target(True)
         grey = cv2.cvtColor(rgba.astype(np.float32), cv2.COLOR_RGBA2GRAY)  # a strided RGB view took 5x as long
         if not rasterize_table:
-            clear = rgba.view(np.uint32)[..., 0] == CLEAR_RGBA_WORD
-            if band is None:
-                grey[clear] = self._table_grey
-            else:
-                inside = self._midline_mask(band, cTo, x0, y0, width, height).repeat(s, axis=0).repeat(s, axis=1)
-                drawn = grey[~clear]
-                face = float(np.median(drawn)) if drawn.size else self._table_grey
-                grey[clear] = np.where(inside[clear], face, self._table_grey)
+            grey[rgba.view(np.uint32)[..., 0] == CLEAR_RGBA_WORD] = self._table_grey
         if s > 1:
             grey = cv2.resize(grey, (width, height), interpolation=cv2.INTER_AREA)  # exact s x s block means
         return grey
-
-    def _band_for_view(self, cTo: FloatArray) -> int | None:
-        """The narrowest edge band at least ``MIN_BAND_PX`` wide everywhere in this view, or None (also
-        when part of the face is behind the camera's near plane)."""
-        on_face = _in_camera(self.bands.outline, cTo)
-        if np.any(on_face[:, 2] <= NEAR):
-            return None
-        outer = project(on_face, self.intrinsics)
-        a, b = outer, np.roll(outer, -1, axis=0)
-        d = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
-        for k, inner in enumerate(self.bands.inner):
-            q = project(_in_camera(inner, cTo), self.intrinsics)
-            # distance of each inner edge's two ends from the outer edge they run along
-            ends = np.stack([q, np.roll(q, -1, axis=0)])
-            width = np.abs(d[None, :, 0] * (ends - a)[..., 1] - d[None, :, 1] * (ends - a)[..., 0])
-            if width.min() >= MIN_BAND_PX:
-                return k
-        return None
-
-    def _midline_mask(self, band: int, cTo: FloatArray, x0: int, y0: int, width: int,
-                      height: int) -> NDArray[np.bool_]:
-        """Pixels of the window whose centres lie inside band ``band``'s midline."""
-        mid = project(_in_camera(self.bands.midline[band], cTo), self.intrinsics) - [x0, y0]
-        mask = np.zeros((height, width), dtype=np.uint8)
-        cv2.fillPoly(mask, [np.rint(mid * 256).astype(np.int32)], 1, shift=8)
-        return mask.astype(bool)
 
     def _render_rgba(self, wTc: FloatArray, intr: Intrinsics) -> NDArray[np.uint8]:
         _, _, rgba, _, _ = p.getCameraImage(

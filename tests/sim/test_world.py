@@ -21,13 +21,14 @@ import pybullet as p
 import pybullet_data
 import pytest
 from numpy.testing import assert_allclose
+from scipy.spatial.transform import Rotation
 
 from drivers.edges import EdgeSearch, search_edges
 from protocol.frames import inv_transform, project, rot_x, rot_y, rot_z, transform
 from protocol.views import ViewSpec
 from sim.spec import pose_errors
 from sim.targets import TARGET_NAMES, make_target, polygon_area_centroid, prism_mesh, triangulate
-from sim.world import LIFT, UnreachableError, World, WorldConfig, rotation_angle
+from sim.world import LIFT, LIGHT_DIRECTION, UnreachableError, World, WorldConfig, rotation_angle
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +124,7 @@ def test_world_builds_fast_uses_its_own_client_and_closes_idempotently() -> None
         ({"noise_sigma": -1.0}, "noise_sigma"),
         ({"light_gain": 0.0}, "light_gain"),
         ({"supersample": 0}, "supersample"),
-        ({"sample_budget": -1}, "sample_budget"),
+        ({"camera": "fisheye"}, "unknown camera"),
         ({"fTc": np.diag([1.0, 1.0, -1.0, 1.0])}, "rigid"),
     ],
 )
@@ -276,7 +277,8 @@ VIEWS = ["d=0.5,slant=0,tilt=0,roll=17", "d=0.6,slant=45,tilt=30,roll=-10", "d=0
 @pytest.mark.parametrize("name", ["book", "ell", "lid"])
 @pytest.mark.parametrize("view", VIEWS)
 def test_rendered_silhouette_lies_on_the_projected_outline(name: str, view: str) -> None:
-    with World(WorldConfig(target=name, noise_sigma=0.0)) as w:
+    """TinyRenderer's own pixels, one sample each: its projection is the pinhole's."""
+    with World(WorldConfig(target=name, noise_sigma=0.0, camera="rendered", supersample=1)) as w:
         w.place_object_for([ViewSpec.parse(view).oTc()])
         sides = _silhouette_offsets(w.render(), _projected_outline(w))
     offsets = np.concatenate(sides)
@@ -289,8 +291,10 @@ def test_rendered_silhouette_lies_on_the_projected_outline(name: str, view: str)
     assert np.abs(offsets).max() < 0.75
 
 
-def test_supersampled_corners_match_the_projected_corners_to_a_tenth_of_a_pixel() -> None:
-    with World(WorldConfig(target="book", noise_sigma=0.0, supersample=3)) as w:
+def _found_corners(camera: str, supersample: int) -> tuple[np.ndarray, np.ndarray]:
+    """The book's corners found in an image (where lines fitted to each side's edge points meet),
+    and its projected corners."""
+    with World(WorldConfig(target="book", noise_sigma=0.0, camera=camera, supersample=supersample)) as w:
         w.place_object_for([ViewSpec.parse("d=0.5,slant=40,tilt=25,roll=12").oTc()])
         image = w.render()
         corners = _projected_outline(w)
@@ -310,9 +314,28 @@ def test_supersampled_corners_match_the_projected_corners_to_a_tenth_of_a_pixel(
         p0, d0 = lines[k - 1]
         s = np.linalg.solve(np.column_stack([d0, -d1]), p1 - p0)
         found.append(p0 + s[0] * d0)
-    error = np.linalg.norm(np.array(found) - corners, axis=1)
-    print(f"\ncorner error, 3x supersampled: max {error.max():.3f} px")
+    return np.array(found), corners
+
+
+def test_supersampled_corners_match_the_projected_corners_to_a_tenth_of_a_pixel() -> None:
+    found, corners = _found_corners("rendered", 3)
+    error = np.linalg.norm(found - corners, axis=1)
+    print(f"\ncorner error, rendered 3 x 3: max {error.max():.3f} px")
     assert error.max() < 0.1
+
+
+def test_the_area_cameras_corners_are_those_of_tinyrenderer_at_8_x_8_samples() -> None:
+    """The corners found in the area camera's image and in TinyRenderer's at 8 x 8 samples a pixel
+    are the same to a fiftieth of a pixel; both are as far from the projected corners as the edge
+    search lets them be (its offsets along one side of this view average -0.035 px, whichever image)."""
+    area, corners = _found_corners("area", 1)
+    rendered, _ = _found_corners("rendered", 8)
+    apart = np.linalg.norm(area - rendered, axis=1)
+    error = np.linalg.norm(area - corners, axis=1)
+    print(f"\narea camera against rendered 8 x 8: corners {apart.max():.3f} px apart; "
+          f"{error.max():.3f} px from the projection")
+    assert apart.max() < 0.02
+    assert error.max() < 0.11
 
 
 def test_same_seed_gives_the_same_images_and_another_seed_other_noise() -> None:
@@ -432,9 +455,9 @@ def test_failed_placement_leaves_the_scene_as_it_was(world: World) -> None:
 @pytest.mark.parametrize("supersample", [1, 2, 3, 4])
 @pytest.mark.parametrize("view", VIEWS)
 def test_painted_table_is_the_rasterized_table(view: str, supersample: int) -> None:
-    """The target's window on the painted table gives the image the renderer draws of the whole frame
-    with the table in it, supersampled or not."""
-    with World(WorldConfig(target="ell", noise_sigma=0.0, supersample=supersample)) as w:
+    """The rendered camera: the target's window on the painted table gives the image the renderer
+    draws of the whole frame with the table in it, supersampled or not."""
+    with World(WorldConfig(target="ell", noise_sigma=0.0, camera="rendered", supersample=supersample)) as w:
         w.place_object_for([ViewSpec.parse(view).oTc()])
         painted = w.render().astype(int)
         drawn = w.render(rasterize_table=True).astype(int)
@@ -442,8 +465,49 @@ def test_painted_table_is_the_rasterized_table(view: str, supersample: int) -> N
     assert (painted < 100).mean() > 0.02  # the target is in view, dark on the light table
 
 
+def _area_and_rendered(view: str, supersample: int = 8, shift: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """The area camera's image of the L, TinyRenderer's of the whole frame at ``supersample`` point
+    samples a pixel side, and the contrast between table and face; ``shift`` (m) moves the L along
+    the image's x."""
+    with World(WorldConfig(target="ell", noise_sigma=0.0, supersample=supersample)) as w:
+        w.place_object_for([ViewSpec.parse(view).oTc()])
+        right = w.camera_pose()[:3, 0] * [1.0, 1.0, 0.0]  # the image's x, kept on the table
+        w.set_object_pose(transform(np.eye(3), shift * right / np.linalg.norm(right)) @ w.object_pose())
+        area = w.render().astype(float)
+        drawn = w.render(rasterize_table=True).astype(float)
+        return area, drawn, w._table_grey - w._face()
+
+
+@pytest.mark.parametrize("view", [*VIEWS, "d=1.0,slant=20,tilt=0"])
+def test_the_area_camera_is_what_tinyrenderer_converges_to(view: str) -> None:
+    """TinyRenderer's full frame, table and target drawn, comes closer to the area camera's image as
+    its samples get finer: an edge pixel's s x s point samples give its covered share in steps of
+    1 / s (of an edge along their grid), so at 8 x 8 it is within 1/16 of the contrast, about 1/32
+    on average; away from the outline both are the renderer's greys."""
+    errors = []
+    for s in (2, 8):
+        area, drawn, contrast = _area_and_rendered(view, s)
+        diff = np.abs(area - drawn)
+        edge = (area > area.min() + 1) & (area < area.max() - 1)  # partly covered pixels
+        errors.append(diff[edge].mean())
+        print(f"\n{view}, {s} x {s}: max {diff.max():.0f}, mean over {edge.sum()} edge pixels "
+              f"{diff[edge].mean():.2f} grey levels (contrast {contrast:.0f})")
+        assert (area < area.max() - 1).mean() > 0.01  # the target is in view
+        assert diff[~edge].max() <= 1
+    assert errors[1] < errors[0] / 2
+    assert diff.max() <= contrast / 16 + 2
+    assert errors[1] <= contrast / 32 + 1
+
+
+def test_a_target_cut_by_the_image_border_is_covered_as_the_whole_frame_renders_it() -> None:
+    area, drawn, contrast = _area_and_rendered("d=0.5,slant=30,tilt=20", shift=0.22)
+    dark = area < 100
+    assert dark[:, -1].any() and 0.005 < dark.mean() < 0.5  # cut by the right border, still in view
+    assert np.abs(area - drawn).max() <= contrast / 16 + 2
+
+
 def test_a_target_cut_by_the_image_border_renders_as_the_whole_frame_does() -> None:
-    with World(WorldConfig(target="ell", noise_sigma=0.0, supersample=2)) as w:
+    with World(WorldConfig(target="ell", noise_sigma=0.0, camera="rendered", supersample=2)) as w:
         w.place_object_for([ViewSpec.parse("d=0.5,slant=30,tilt=20").oTc()])
         right = w.camera_pose()[:3, 0] * [1.0, 1.0, 0.0]  # the image's x, kept on the table
         w.set_object_pose(transform(np.eye(3), 0.22 * right / np.linalg.norm(right)) @ w.object_pose())
@@ -453,33 +517,23 @@ def test_a_target_cut_by_the_image_border_renders_as_the_whole_frame_does() -> N
     assert dark[:, -1].any() and 0.005 < dark.mean() < 0.5  # cut by the right border, still in view
     assert np.abs(painted - drawn).max() <= 1
 
-BUDGET = 98_304
 
-
-def test_a_sample_budget_samples_far_views_finer_as_a_finer_supersample_would() -> None:
-    """With the budget the README suggests, the L takes 2 x 2 samples from 0.4 m, 3 x 3 from 0.7 m and
-    4 x 4 from 1 m, and each image is the one that supersampling would render on its own."""
-    views = [ViewSpec.parse(f"d={d},slant=30,tilt=40") for d in (0.4, 0.7, 1.0)]
-    with World(WorldConfig(target="ell", noise_sigma=0.0, sample_budget=BUDGET)) as w:
-        w.place_object_for([v.oTc() for v in views])
-        samples = []
-        for v in views:
-            w.move_camera_to(w.object_pose() @ v.oTc())
-            far = w.render()
-            samples.append(w.samples)
-        q, wTo = w.joint_positions(), w.object_pose()
-    assert samples == [2, 3, 4]
-    with World(WorldConfig(target="ell", noise_sigma=0.0, supersample=4)) as fixed:
-        fixed.set_object_pose(wTo)
-        fixed.reset_joints(q)
-        np.testing.assert_array_equal(fixed.render(), far)
-
-
-def test_the_sampling_changes_only_past_the_budget_or_well_within_it() -> None:
-    """Hysteresis: a camera at rest near a threshold keeps one sampling. Up only while the window at the
-    finer grid fits 80 % of the budget, down only when the current one exceeds it."""
-    with World(WorldConfig(target="ell", sample_budget=1000)) as w:
-        chosen = [w._supersampling((0, 0, 10, side)) for side in (10, 8, 10, 11, 12, 10)]
-    # areas 100, 80, 100, 110, 120, 100: 3 x 3 fits 80 % of 1000 at 80; kept at 100 and 110 (990);
-    # dropped at 120 (1080 > 1000); 2 x 2 kept when back at 100
-    assert chosen == [2, 3, 3, 3, 2, 2]
+def test_the_face_grey_follows_the_target_as_it_turns_away_from_the_light() -> None:
+    """The face's grey is the renderer's, measured again after the target moves: tipped 40 degrees
+    away from the light (and lifted off the table, towards the camera, so that nothing cuts it) it
+    is darker, and the area camera paints the grey the renderer draws."""
+    with World(WorldConfig(target="ell", noise_sigma=0.0, dark_target=False)) as w:
+        w.place_object_for([ViewSpec.parse("d=0.5,slant=20").oTc()])
+        flat = w._face()
+        wTo = w.object_pose()
+        light = np.asarray(LIGHT_DIRECTION) / np.linalg.norm(LIGHT_DIRECTION)
+        axis = np.cross(wTo[:3, 2], light)
+        away = Rotation.from_rotvec(-np.radians(40.0) * axis / np.linalg.norm(axis)).as_matrix()
+        towards_camera = w.camera_pose()[:3, 3] - wTo[:3, 3]
+        w.set_object_pose(transform(away @ wTo[:3, :3], wTo[:3, 3] + 0.25 * towards_camera))
+        tipped = w._face()
+        area = w.render().astype(float)
+        drawn = w.render(rasterize_table=True).astype(float)
+    assert tipped < flat - 20
+    face = np.abs(area - tipped) < 1
+    assert face.mean() > 0.02 and np.abs(area - drawn)[face].max() <= 1

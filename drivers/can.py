@@ -105,7 +105,13 @@ class _Drive:
 
 
 def _bus_kwargs(interface: str, channel: str, bus_options: dict[str, Any] | None) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {"interface": interface, "channel": channel, **(bus_options or {})}
+    """``can.Bus`` keyword arguments. A socketcand bus is TCP-tuned unless ``bus_options`` say
+    otherwise: with Nagle's algorithm the SYNC and six RPDOs of a cycle wait for the gateway's
+    delayed ACK, and joint states then came every 50 ms instead of every 10."""
+    kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
+    if interface == "socketcand":
+        kwargs["tcp_tune"] = True
+    kwargs.update(bus_options or {})
     if interface == "socketcand" and ":" in channel:
         endpoint, _, can_channel = channel.partition("/")
         host, _, port = endpoint.rpartition(":")

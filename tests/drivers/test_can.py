@@ -212,7 +212,11 @@ def test_options_are_checked_and_the_registry_builds_the_arm_from_them() -> None
     assert cls is CanArm
     arm = cls.from_options(VirtualClock(), {"interface": "socketcand", "channel": "127.0.0.1:29536",
                                             "node_ids": [11, 12, 13, 14, 15, 16], "sync_rate": 200.0})
-    assert arm._bus_kwargs == {"interface": "socketcand", "channel": "can0", "host": "127.0.0.1", "port": 29536}
+    assert arm._bus_kwargs == {"interface": "socketcand", "channel": "can0", "host": "127.0.0.1", "port": 29536,
+                               "tcp_tune": True}  # no Nagle: a cycle's small frames would wait for an ACK
+    untuned = cls.from_options(VirtualClock(), {"interface": "socketcand", "channel": "127.0.0.1:29536",
+                                                "bus_options": {"tcp_tune": False}})
+    assert untuned._bus_kwargs["tcp_tune"] is False
     assert arm.sync_period == 0.005 and arm.node_ids == [11, 12, 13, 14, 15, 16]
     with pytest.raises(DriverConfigError, match="bad options"):
         cls.from_options(VirtualClock(), {"chanel": "can0"})

@@ -27,6 +27,7 @@ from daemon.tasks import PositionSettings
 from protocol.views import ViewSpec
 from sim.can.serve import add_arguments as add_drive_arguments
 from sim.scenarios import ARM_BACKENDS, BACKENDS, PositionScenario, TrackScenario, run_position, run_track
+from sim.sweep import SWEEP_SEED, run_sweep
 from sim.targets import TARGET_NAMES
 from sim.world import CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE
 
@@ -118,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
     swp.add_argument("--json", action="store_true")
     swp.add_argument("--tracker", default="affine", choices=("affine", "projective"))
+    swp.add_argument("--pairs-seed", type=int, default=SWEEP_SEED, metavar="S",
+                     help=f"draw the pairs from seed S (default {SWEEP_SEED}, the set the README reports): "
+                          "another set checks that a change is not tuned to this one")
     _camera(swp)
 
     bw = sub.add_parser("bandwidth", help="positioning over the emulated 38400-baud VME lines, measured per cycle")
@@ -195,10 +199,8 @@ def main(argv: list[str] | None = None) -> int:
 
         return asyncio.run(serve(args, [v.oTc() for v in _given_views(args)], args.object))
     if args.command == "sweep":
-        from sim.sweep import run_sweep
-
         return run_sweep(quick=args.quick, as_json=args.json, projective=args.tracker == "projective",
-                         camera=args.camera, supersample=args.supersample)
+                         camera=args.camera, supersample=args.supersample, pairs_seed=args.pairs_seed)
     if args.command == "bandwidth":
         return _bandwidth(args)
     if args.command == "boards":

@@ -78,9 +78,9 @@ PROCESSES = 2
 
 
 def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = False,
-              camera: str = "area", supersample: int = SUPERSAMPLE) -> int:
+              camera: str = "area", supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED) -> int:
     """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
-    pairs = sweep_pairs()[: 6 if quick else None]
+    pairs = sweep_pairs(seed=pairs_seed)[: 6 if quick else None]
     jobs = [(i, str(s), str(g), projective, camera, supersample) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))

@@ -4,17 +4,23 @@ from __future__ import annotations
 
 import pytest
 
-from sim.sweep import N_PAIRS, summarize, sweep_pairs
+from sim.sweep import N_PAIRS, SWEEP_SEED, summarize, sweep_pairs
 
 
-def test_the_pairs_are_fixed_and_within_the_promised_range() -> None:
-    pairs = sweep_pairs()
-    assert len(pairs) == N_PAIRS and pairs == sweep_pairs()
+@pytest.mark.parametrize("seed", [SWEEP_SEED, 7])
+def test_the_pairs_are_fixed_and_within_the_promised_range(seed: int) -> None:
+    """The README's set, and another one (``--pairs-seed 7``) drawn within the same range."""
+    pairs = sweep_pairs(seed=seed)
+    assert len(pairs) == N_PAIRS and pairs == sweep_pairs(seed=seed)
     for start, goal in pairs:
         for view in (start, goal):
             assert 0.4 <= view.d <= 1.0 and 10.0 <= view.slant <= 50.0 and -60.0 <= view.roll <= 60.0
         assert goal.roll == 0.0
         assert abs((goal.tilt - start.tilt + 180.0) % 360.0 - 180.0) <= 60.0
+
+
+def test_another_seed_draws_other_pairs() -> None:
+    assert not set(map(str, sweep_pairs(seed=7))) & set(map(str, sweep_pairs()))
 
 
 def _row(converged: bool, orientation: float, distance: float, speed: float | None) -> dict:

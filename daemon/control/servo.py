@@ -63,7 +63,11 @@ class ServoConfig:
     (rad/s) bound ``|V|`` and ``|W|``. ``perspective_weight`` weighs the perspective terms against (8)
     when a projective tracker provides them (:func:`daemon.control.geometry.twist_from_invariants`);
     ``crossing_perspective_weight`` replaces it for a task whose goal lies across, or near, the
-    object's normal, where (8) fails or points to the goal's mirror image.
+    object's normal, where (8) fails or points to the goal's mirror image. ``perspective_gain``
+    (1/s) scales the feedback on the perspective terms: they come from the contour's second-order
+    displacements and jitter more than its affine part, and at the shape feedback's gain the camera
+    chased that jitter near far goals (sweep pair 24 timed out, never at rest); at half of it every
+    pair of the sweep and of a second set of 30 converged (README, "Sweep").
     """
 
     servo_gain: float = 1.0
@@ -74,9 +78,11 @@ class ServoConfig:
     max_angular_speed: float = 0.5
     perspective_weight: float = 2.0
     crossing_perspective_weight: float = 10.0
+    perspective_gain: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight", "crossing_perspective_weight"):
+        for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight", "crossing_perspective_weight",
+                     "perspective_gain"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
         for name in ("f_guess", "max_linear_speed", "max_angular_speed"):
@@ -151,7 +157,7 @@ class ServoLaw:
         inv_total = invariants_of(M_p + M_s)
         steer = None
         if perspective is not None:
-            dh = perspective.dh_planned - cfg.servo_gain * (perspective.h - perspective.h_planned)
+            dh = perspective.dh_planned - cfg.perspective_gain * (perspective.h - perspective.h_planned)
             weight = cfg.perspective_weight if perspective.weight is None else perspective.weight
             steer = (dh, perspective.rho_px / cfg.f_guess, weight)
         V, W = twist_from_invariants(inv_total, p, q, d, cfg.slant_damping, steer)

@@ -15,7 +15,7 @@ from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
 from daemon.control.planner import affine_in_the_large, make_plan
-from daemon.control.servo import ServoConfig, ServoLaw, servo_matrix
+from daemon.control.servo import PerspectiveTarget, ServoConfig, ServoLaw, servo_matrix
 from daemon.vision.affine import fit_affine, invariants_of
 from protocol.contour import Contour
 from protocol.frames import (
@@ -234,11 +234,33 @@ def test_saturation_scales_the_whole_twist_by_one_factor() -> None:
     assert_allclose(np.concatenate([b.V, b.W]), b.scale * np.concatenate([a.V, a.W]), rtol=1e-12)
 
 
+def test_perspective_feedback_runs_at_its_own_gain() -> None:
+    """With the contour on its plan and the plane fronto-parallel, where (8) asks for nothing, only the
+    perspective error steers: the lateral speed follows ``perspective_gain``, not ``servo_gain``, and
+    points the way that shrinks the error (``dh/dt = -(rho / f) (Vx, Vy) / d`` at ``p = q = 0``)."""
+    current = view(camera_pose(0.0, 0.0, 0.6, 0.0))
+    error = np.array([0.004, -0.002])
+    target = PerspectiveTarget(h=error, h_planned=np.zeros(2), dh_planned=np.zeros(2), rho_px=40.0)
+
+    def lateral(**gains: float) -> np.ndarray:
+        law = ServoLaw(ServoConfig(slant_damping=0.0, max_linear_speed=10.0, **gains))
+        return law.command(current, current, np.zeros((2, 2)), (0.0, 0.0, 0.6), current.centroid(), target).V[:2]
+
+    base = lateral(perspective_gain=0.5)
+    assert_allclose(lateral(perspective_gain=1.0), 2.0 * base, rtol=1e-12)
+    assert_allclose(lateral(perspective_gain=0.5, servo_gain=3.0), base, rtol=1e-12)
+    k = 40.0 / ServoConfig().f_guess
+    dh_dt = -k * base / 0.6
+    assert_allclose(dh_dt, -0.5 * error, rtol=1e-12)  # the error decays at the perspective gain
+
+
 def test_config_and_inputs_are_checked() -> None:
     with pytest.raises(ValueError, match="servo_gain"):
         ServoConfig(servo_gain=-1.0)
     with pytest.raises(ValueError, match="f_guess"):
         ServoConfig(f_guess=0.0)
+    with pytest.raises(ValueError, match="perspective_gain"):
+        ServoConfig(perspective_gain=-0.5)
     current = view(camera_pose(30.0, 0.0, 0.6, 0.0))
     with pytest.raises(ValueError, match="same number"):
         servo_matrix(current, Contour(current.control_points[:-1]), 1.0)

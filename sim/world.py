@@ -336,7 +336,6 @@ class World:
         self.table = p.createMultiBody(0.0, table, table_vis, physicsClientId=c)
         self._table_rgba = list(table_rgba)
         self.object = create_target_body(self.target, c, target_rgba)
-        self._target_rgba = target_rgba
         self._face_probe = _inside_point(self.target.outline_2d)
         self._place(transform(np.eye(3), [0.5 * s, 0.0, -0.3 * s]))
         self.reset_joints(self.home_joints())
@@ -350,9 +349,6 @@ class World:
     # (the renderer's clear colour). ``render(rasterize_table=True)`` draws it for comparison.
     def _show_table(self, visible: bool) -> None:
         self._show(self.table, self._table_rgba, visible)
-
-    def _show_target(self, visible: bool) -> None:
-        self._show(self.object, self._target_rgba, visible)
 
     def _show(self, body: int, rgba: Sequence[float], visible: bool) -> None:
         """Show or hide ``body`` (of colour ``rgba``) by its alpha: TinyRenderer skips what is clear."""

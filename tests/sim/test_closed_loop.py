@@ -36,6 +36,30 @@ def test_positioning_converges_to_the_taught_view() -> None:
     assert start_error["orientation_deg"] > 10.0 and start_error["distance_mm"] > 50.0
 
 
+def test_the_papers_plan_backs_away_and_approaches_again() -> None:
+    """The paper's case of a camera that must first back away and then approach: its plan for a roll
+    by 90 degrees shrinks the contour midway by cos(45 deg). PyBullet's poses show the camera going
+    out and back, the commanded Vz changing sign once, and the goal reached."""
+    scenario = PositionScenario(
+        start=ViewSpec.parse("d=0.6,slant=30,tilt=0,roll=90"),
+        goal=ViewSpec.parse("d=0.6,slant=30,tilt=0,roll=0"),
+        target="ell",
+        settings=PositionSettings(plan="paper", timeout=40.0),
+        guess_error=0.4,
+        hand_eye_error_deg=5.0,
+    )
+    report = asyncio.run(run_position(scenario))
+    trace = report["_trace"]
+    distance = np.array(trace.distance_m)
+    vz = np.array([c.V[2] for c in trace.cycles])
+    moving = np.sign(vz[np.abs(vz) > 0.005])  # away (-) and towards (+) faster than 5 mm/s
+    print("largest distance", distance.max(), "Vz from", vz.min(), "to", vz.max(), "final", report["final_error"])
+    assert report["converged"], report["reason"]
+    assert distance.max() > 1.3 * distance[0] and abs(distance[-1] - distance[0]) < 0.01
+    assert moving[0] < 0 and moving[-1] > 0 and np.count_nonzero(np.diff(moving)) == 1
+    assert report["final_error"]["orientation_deg"] < 1.0 and report["final_error"]["distance_mm"] < 1.0
+
+
 def test_tracking_follows_a_moving_object() -> None:
     scenario = TrackScenario(view=ViewSpec.parse("d=0.5,slant=20,tilt=30"), duration=8.0, shift_m=0.04, turn_deg=10.0,
                              period_s=16.0)

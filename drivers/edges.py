@@ -6,9 +6,13 @@ at once with numpy.
 
 For each sample point ``x_k`` with unit normal ``n_k`` the image is sampled bilinearly at
 ``x_k + o n_k`` for integer ``o`` in ``[-R-1, R+1]``; the directional derivative is the central
-difference of that profile, so it is defined for ``o`` in ``[-R, R]``. The strongest interior local
-maximum of the (polarity-signed) derivative is refined to sub-pixel precision by fitting a parabola
-through it and its two neighbours.
+difference of that profile, so it is defined for ``o`` in ``[-R, R]``. Of the interior local maxima
+of the (polarity-signed) derivative at least ``NEAREST_FRACTION`` as strong as the strongest, the one
+nearest the sample point wins, and is refined to sub-pixel precision by fitting a parabola through it
+and its two neighbours. Near a corner a normal crosses the adjacent side as well: taking the strongest
+alone, a sample there flipped between the two edges with the image noise (2 px apart, half the
+frames each), and that one sample moved the tracked contour's mean 0.1 px off the template's at the
+goal itself, a millimetre of distance at 0.8 m.
 """
 
 from __future__ import annotations
@@ -20,6 +24,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
+
+NEAREST_FRACTION = 0.5
+"""A maximum at least this share of the strongest one along the normal, and nearer the sample point,
+is taken instead of it. Part of the kernel, not of :class:`EdgeSearch`: the boards run it too, and the
+VME protocol's CONFIGURE does not carry it."""
 
 
 class Polarity(str, Enum):
@@ -85,7 +94,8 @@ def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
 
 
 def search_edges(image: NDArray, points: ArrayLike, normals: ArrayLike, params: EdgeSearch = EdgeSearch()) -> Edges:
-    """Find the strongest gradient maximum along each normal within ``+-R`` pixels.
+    """Find the nearest strong gradient maximum along each normal within ``+-R`` pixels (see the module
+    docstring).
 
     ``image`` is a 2-D 8-bit (or float) grey image; ``points`` and ``normals`` are ``(K, 2)`` in pixels,
     normals of unit length pointing outwards. Returns :class:`Edges` with one entry per sample.
@@ -116,7 +126,12 @@ def search_edges(image: NDArray, points: ArrayLike, normals: ArrayLike, params: 
     interior = score[:, 1:-1]
     is_peak = (interior >= score[:, :-2]) & (interior > score[:, 2:])
     candidates = np.where(is_peak, interior, -np.inf)
-    j = np.argmax(candidates, axis=1)
+    floor = np.maximum(NEAREST_FRACTION * candidates.max(axis=1, keepdims=True), params.threshold)
+    eligible = np.isfinite(candidates) & (candidates >= floor)
+    distance = np.abs(np.arange(1, 2 * R) - R).astype(float)  # interior index i is offset i + 1 - R
+    with np.errstate(invalid="ignore"):  # equally near: the stronger
+        key = np.where(eligible, distance - 1e-9 * candidates, np.inf)
+    j = np.argmin(key, axis=1)  # none eligible: whatever j, its peak is below the threshold
     rows = np.arange(P.shape[0])
     peak = candidates[rows, j]
     found = np.isfinite(peak) & (peak >= params.threshold)

@@ -203,3 +203,31 @@ def test_input_validation() -> None:
         EdgeSearch(search_range=0)
     with pytest.raises(ValueError):
         EdgeSearch(threshold=0.0)
+
+
+def _two_steps(first: float, second: float) -> np.ndarray:
+    """Columns 0..29 at 50 grey levels, then a step of ``first`` at x = 29.5 and ``second`` at x = 33.5."""
+    row = np.full(64, 50.0)
+    row[30:] += first
+    row[34:] += second
+    return np.tile(row, (64, 1))
+
+
+def test_the_nearest_strong_maximum_wins_over_a_stronger_one_further_out() -> None:
+    """A sample at x = 31 looking along +x sees both steps: the one 1.5 px behind it (70 grey levels)
+    is nearer than the stronger one 2.5 px ahead (80), and at least half as strong, so it wins. Near a
+    corner such a pair is the sample's own side and the adjacent one, and taking the strongest made
+    the sample flip between them with the noise."""
+    point, normal = np.array([[31.0, 32.0]]), np.array([[1.0, 0.0]])
+    edges = search_edges(_two_steps(70.0, 80.0), point, normal, EdgeSearch(search_range=6))
+    assert edges.found[0] and edges.offsets[0] == pytest.approx(-1.5, abs=1e-9)
+    assert edges.strength[0] == pytest.approx(35.0)
+
+
+def test_a_nearer_maximum_under_half_the_strongest_does_not_win() -> None:
+    point, normal = np.array([[31.0, 32.0]]), np.array([[1.0, 0.0]])
+    weak = search_edges(_two_steps(30.0, 80.0), point, normal, EdgeSearch(search_range=6))
+    assert weak.found[0] and weak.offsets[0] == pytest.approx(2.5, abs=1e-9)  # 15 < 40 / 2: the strongest
+    # the nearer one above half the strongest but below the threshold: the strongest, above it, is taken
+    below = search_edges(_two_steps(12.0, 20.0), point, normal, EdgeSearch(search_range=6, threshold=8.0))
+    assert below.found[0] and below.offsets[0] == pytest.approx(2.5, abs=1e-9)

@@ -7,12 +7,12 @@ at once with numpy.
 For each sample point ``x_k`` with unit normal ``n_k`` the image is sampled bilinearly at
 ``x_k + o n_k`` for integer ``o`` in ``[-R-1, R+1]``; the directional derivative is the central
 difference of that profile, so it is defined for ``o`` in ``[-R, R]``. Of the interior local maxima
-of the (polarity-signed) derivative at least ``NEAREST_FRACTION`` as strong as the strongest, the one
-nearest the sample point wins, and is refined to sub-pixel precision by fitting a parabola through it
-and its two neighbours. Near a corner a normal crosses the adjacent side as well: taking the strongest
-alone, a sample there flipped between the two edges with the image noise (2 px apart, half the
-frames each), and that one sample moved the tracked contour's mean 0.1 px off the template's at the
-goal itself, a millimetre of distance at 0.8 m.
+of the (polarity-signed) derivative above the threshold and at least ``NEAREST_FRACTION`` as strong
+as the strongest, the one nearest the sample point wins, and is refined to sub-pixel precision by
+fitting a parabola through it and its two neighbours. Near a corner a normal crosses the adjacent
+side as well: taking the strongest alone, a sample there flipped between the two edges with the
+image noise (2 px apart, half the frames each), and that one sample moved the tracked contour's mean
+0.06 to 0.1 px off the template's at the goal itself, a millimetre of distance at 0.8 m.
 """
 
 from __future__ import annotations

@@ -323,8 +323,9 @@ class RunawayWatch:
 
     :meth:`check` raises :class:`TaskError` once the error exceeds both ``factor`` times and ``px``
     more than its least since then. Converging runs only shrink it there (the sweep, large rolls,
-    crossings); the sweep's pair 9 with a sample budget, its plane estimate passing within 5 degrees
-    of the normal, grew it from 1.3 to 23 px at the arm's speed limit, for 40 s until the timeout.
+    crossings); the sweep's pair 9 on TinyRenderer's pixels, sampled finer far away, its plane
+    estimate passing within 5 degrees of the normal, grew it from 1.3 to 23 px at the arm's speed
+    limit, for 40 s until the timeout.
     """
 
     def __init__(self, still: float = 0.95, factor: float = 3.0, px: float = 3.0) -> None:

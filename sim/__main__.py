@@ -29,7 +29,7 @@ from sim.can.serve import add_arguments as add_drive_arguments
 from sim.scenarios import ARM_BACKENDS, BACKENDS, PositionScenario, TrackScenario, run_position, run_track
 from sim.sweep import SWEEP_SEED, run_sweep
 from sim.targets import TARGET_NAMES
-from sim.world import CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE
+from sim.world import CAMERA, CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE
 
 _DEFAULTS = PositionSettings()
 
@@ -68,7 +68,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 def _camera(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--camera", default="area", choices=CAMERAS,
+    parser.add_argument("--camera", default=CAMERA, choices=CAMERAS,
                         help="area (default): each pixel integrates the light over its area; rendered: "
                              "TinyRenderer's point samples, S x S a pixel")
     parser.add_argument("--supersample", type=int, default=SUPERSAMPLE, choices=range(1, MAX_SUPERSAMPLE + 1),

@@ -34,7 +34,7 @@ from sim.backend import SimRig
 from sim.can.rig import lockstep_can_arm
 from sim.spec import pose_errors
 from sim.vme.rig import VmeBoards, VmeSettings
-from sim.world import SUPERSAMPLE, World, WorldConfig
+from sim.world import CAMERA, SUPERSAMPLE, World, WorldConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -59,7 +59,7 @@ class Scenario:
     seed: int = 0
     can_drop_rate: float = 0.0  # fraction of CAN frames lost, with arm = "can"
     n_control: int = 20
-    camera: str = "area"  # WorldConfig.camera
+    camera: str = CAMERA  # WorldConfig.camera
     supersample: int = SUPERSAMPLE  # the rendered camera's samples per pixel side (WorldConfig.supersample)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     vme: VmeSettings = VmeSettings()

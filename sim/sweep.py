@@ -22,7 +22,7 @@ from daemon.controller import ControllerConfig
 from daemon.tasks import PositionSettings
 from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, run_position
-from sim.world import SUPERSAMPLE
+from sim.world import CAMERA, SUPERSAMPLE
 
 SWEEP_SEED = 2024
 N_PAIRS = 30
@@ -78,7 +78,7 @@ PROCESSES = 2
 
 
 def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = False,
-              camera: str = "area", supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED) -> int:
+              camera: str = CAMERA, supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED) -> int:
     """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs(seed=pairs_seed)[: 6 if quick else None]
     jobs = [(i, str(s), str(g), projective, camera, supersample) for i, (s, g) in enumerate(pairs)]

@@ -55,6 +55,7 @@ CLEAR_RGB = (255, 255, 255)  # TinyRenderer's background where nothing is drawn
 CLEAR_RGBA_WORD = np.frombuffer(bytes([*CLEAR_RGB, 255]), dtype=np.uint32)[0]  # the same, one pixel as a word
 WINDOW_MARGIN = 1  # px around the target's projected prism rendered with it
 CAMERAS = ("area", "rendered")  # WorldConfig.camera
+CAMERA = CAMERAS[0]  # the default of WorldConfig.camera
 SUPERSAMPLE = 2  # the default of WorldConfig.supersample
 MAX_SUPERSAMPLE = 8
 FACE_PROBE_HEIGHT = 0.05  # m above the top face, looking straight down, to measure its grey
@@ -130,7 +131,7 @@ class WorldConfig:
     light_gain: float = 1.0
     fTc: tuple[tuple[float, ...], ...] = field(default_factory=_default_fTc)
     arm_scale: float = 1.0
-    camera: str = "area"
+    camera: str = CAMERA
     supersample: int = SUPERSAMPLE
     dark_target: bool = True
 

@@ -1,1 +1,2 @@
-"""The contourservo service: vision, control, and (later) the asyncio loop and its interfaces."""
+"""The contourservo service: vision, control, the activities of the paper's sequence, the one control
+loop that steps them (:mod:`daemon.service`), its zenoh interface, and the ``contourd`` and ``contourctl`` entry points."""

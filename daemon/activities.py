@@ -1,14 +1,14 @@
 """The paper's steps as per-cycle state machines: teach, initialize, move, calibrate, position, track.
 
-An :class:`Activity` does not own a loop. Whoever owns the control cycle (the daemon's 10 Hz loop, or
-:func:`daemon.tasks.run` for scenarios) senses once per cycle (:func:`sense`: joints, and edges around
+An :class:`Activity` does not own a loop. The daemon's control loop (:class:`daemon.service.Service`,
+the only loop, which the scenarios run too) senses once per cycle (:func:`sense`: joints, and edges around
 the predicted contour or a full frame, as the activity asks), calls :meth:`Activity.step` with what
 it sensed, and sends the joint rates the step returns. So one cycle does one thing at one rate
 whatever the phase, and a command that arrives between cycles changes the activity, never the loop.
 
 Work too slow for a cycle (finding a silhouette, registering a template) goes to an
 :class:`~concurrent.futures.Executor`; the activity holds the arm still and polls the future each
-cycle. The daemon passes a thread pool; lockstep scenarios pass :class:`Inline`, which runs the work
+cycle. The daemon passes a thread pool; in lockstep virtual time it passes :class:`Inline`, which runs the work
 at once, so that virtual time does not depend on how fast the machine computes.
 """
 
@@ -322,10 +322,8 @@ class RunawayWatch:
     at a 135 degree roll lags by more than the contour's size mid-plan, and converges).
 
     :meth:`check` raises :class:`TaskError` once the error exceeds both ``factor`` times and ``px``
-    more than its least since then. Converging runs only shrink it there (the sweep, large rolls,
-    crossings); the sweep's pair 9 on TinyRenderer's pixels, sampled finer far away, its plane
-    estimate passing within 5 degrees of the normal, grew it from 1.3 to 23 px at the arm's speed
-    limit, for 40 s until the timeout.
+    more than its least since then. Converging runs only shrink it there; a loop whose plane
+    estimate has drifted near the normal grows it at the arm's speed limit until the timeout.
     """
 
     def __init__(self, still: float = 0.95, factor: float = 3.0, px: float = 3.0) -> None:
@@ -348,10 +346,11 @@ class PositionSettings:
     ``duration`` is the plan's T (s). The camera lags the plan by the servo's time constant and the
     arm's response, so the loop servos on the template for at least ``settle_time`` s more, then until
     the RMS control-point error, averaged over windows of ``settle_cycles`` cycles (the tracker jitters
-    by a few hundredths of a pixel), is under ``tolerance_px`` and has stopped falling, or ``timeout``
-    (s, from the start) passes. ``plan`` names the
-    law of :func:`daemon.control.planner.make_plan`: the decomposed law keeps large rolls from making
-    the camera retreat (the paper's law stays available as ``"paper"``).
+    by a few hundredths of a pixel), is under ``tolerance_px`` and has stopped falling; it gives up
+    ``settle_timeout`` s after the plan's end. ``plan`` names the law of
+    :func:`daemon.control.planner.make_plan`: the decomposed law keeps large rolls from making the
+    camera retreat (the paper's law stays available as ``"paper"``). The daemon's come from its
+    configuration (:func:`daemon.settings.position_settings`).
     """
 
     plan: str = "decomposed"
@@ -360,7 +359,7 @@ class PositionSettings:
     tolerance_px: float = 0.1
     settle_cycles: int = 20
     settle_time: float = 5.0
-    timeout: float = 60.0
+    settle_timeout: float = 40.0
 
 
 class _Servoing(Activity):
@@ -414,7 +413,7 @@ class Position(_Servoing):
             window = list(self._recent)[-self.settings.settle_cycles:]
             self.settled_px = sum(window) / len(window)
             return Step(qdot=out.qdot, out=out, done=True, reason="converged")
-        if t >= self.settings.timeout:
+        if t >= self.settings.duration + self.settings.settle_timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
                         reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s")
         return Step(qdot=out.qdot, out=out)

@@ -4,7 +4,8 @@ Per cycle: the tracker folds in the edges found around its predicted contour; th
 contour since the last cycle gives the measured invariants, which the plane estimator filters
 against the camera twist the arm actually made; the plan gives the desired contour and ``M_plan``;
 the servo law turns plan plus feedback into a camera twist; resolved-rate control turns that into
-joint velocities. The async tasks in :mod:`daemon.tasks` feed this from the drivers.
+joint velocities. The daemon's loop (:mod:`daemon.service`) feeds this from the drivers, through the
+activities of :mod:`daemon.activities`.
 """
 
 from __future__ import annotations

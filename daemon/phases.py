@@ -19,6 +19,7 @@ daemon turns it into an error reply. The table is the single source of which com
 
 from __future__ import annotations
 
+from daemon.errors import Refused
 from protocol.messages import Phase
 
 WORKING = frozenset({Phase.INITIALIZING, Phase.TEACHING, Phase.CALIBRATING, Phase.MOVING, Phase.TRACKING,
@@ -48,7 +49,7 @@ _ALWAYS = {Phase.LOST: frozenset(WORKING | {Phase.IDLE}), Phase.FAULT: frozenset
 """Transitions allowed from many phases: loss of the contour, a fault, the emergency stop."""
 
 
-class IllegalTransition(RuntimeError):
+class IllegalTransition(Refused):
     """A transition the table does not allow; the message says from where, to where, and why not."""
 
 

@@ -1,4 +1,9 @@
-"""The control service of one robot: its drivers, the 10 Hz loop, the phases, and the command verbs.
+"""The control service of one robot: its drivers, the loop, and the phases.
+
+The verbs' handlers are :mod:`daemon.commands` (a table checked against the request models), the
+chaining of the paper's steps and what each finished step leaves is :mod:`daemon.chain`. This is
+the only control loop: ``contourd`` runs it, and so do the scenarios, the demo and the tests,
+commanding it with the requests ``contourctl`` sends.
 
 One asyncio task owns the loop (:meth:`Service.run`). Each cycle, at its deadline on the clock:
 
@@ -33,47 +38,31 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from daemon import logs, phases
-from daemon.activities import (
-    Activity,
-    Calibrate,
-    ContourLost,
-    Initialize,
-    MoveJoints,
-    Position,
-    PositionSettings,
-    Sensed,
-    Step,
-    TaskError,
-    Teach,
-    Track,
-    sense,
-)
-from daemon.control.goals import affine_goal, template_for_view
+from daemon.activities import Activity, ContourLost, Position, Sensed, TaskError, sense
+from daemon.chain import Sequencer
+from daemon.commands import HANDLERS, READ_ONLY
+from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics
-from daemon.control.servo import ServoConfig
-from daemon.controller import ControllerConfig, CycleOutput, VisualController
+from daemon.controller import CycleOutput, VisualController
+from daemon.errors import Refused
 from daemon.safety import SafetyGuard
+from daemon.settings import controller_config
 from daemon.templates import TemplateStore
-from daemon.vision.tracker import TrackerConfig
 from drivers.base import Arm, FrameGrabber, JointState, LifecycleState, bring_up
 from drivers.clock import Clock
 from drivers.errors import DriverError
 from protocol import messages as m
 from protocol.config import RELOADABLE, DaemonConfig
-from protocol.contour import Contour
 from protocol.messages import Phase
 
 log = logging.getLogger("contourd")
-
-READ_ONLY = frozenset({"status", "templates", "config"})
-"""Verbs that change nothing: answered at once, even mid-cycle."""
 
 INBOX_LIMIT = 64
 """Commands that may wait for the next cycle; more are refused as busy (a flood cannot queue up)."""
@@ -94,41 +83,36 @@ class Outputs:
     tick: Callable[[], None] | None = None
 
 
-@dataclass
-class _Chain:
-    """The activities a command queued: started one after the other as each finishes."""
-
-    goal: str
-    todo: list[Callable[[], Activity]] = field(default_factory=list)
-
-
 class Service:
-    """The daemon's core, free of zenoh and signals (``daemon.contourd`` wires those)."""
+    """The daemon's core, free of zenoh and signals (``daemon.contourd`` wires those).
+
+    ``calibrated``, if given, is what a calibration's plane estimate becomes before the controller
+    uses it: the daemon passes none; scenarios spoil it to show the loop's tolerance of a poor
+    calibration (``python -m sim position --guess-error``).
+    """
 
     def __init__(self, config: DaemonConfig, clock: Clock, grabber: FrameGrabber, arm: Arm,
                  kinematics: ArmKinematics, hand_eye: FloatArray, store: TemplateStore, executor: Executor,
-                 outputs: Outputs | None = None) -> None:
+                 outputs: Outputs | None = None,
+                 calibrated: Callable[[PlaneEstimate], PlaneEstimate] | None = None) -> None:
         self.config = config
         self.clock, self.grabber, self.arm = clock, grabber, arm
         self.kinematics, self.hand_eye = kinematics, np.asarray(hand_eye, dtype=float)
         self.store, self.executor = store, executor
         self.outputs = outputs or Outputs()
+        self.calibrated = calibrated
         self.guard = SafetyGuard(config.limits, kinematics, self.hand_eye, arm.capabilities, config.period)
         self._limits_in_force: dict[str, str] = {}
         self.phase = Phase.IDLE
-        self.controller: VisualController | None = None
-        self.template_name: str | None = None
-        self.activity: Activity | None = None
-        self._chain: _Chain | None = None
-        self._task: str | None = None
+        self.sequencer = Sequencer(self)
         self._zero = np.zeros(arm.capabilities.joint_count)
         self._commanded = self._zero
-        self._joints: JointState | None = None
+        self.joints: JointState | None = None
+        """The joints the last cycle read."""
         self._last_out: CycleOutput | None = None
         self._sensed: Sensed | None = None
         self._reset_waiters: list[asyncio.Future[m.Reply]] = []
         self._inbox: deque[tuple[str, Any, asyncio.Future[m.Reply]]] = deque()
-        self._init_template: tuple[str | None, Contour] | None = None
         self._estop_fault: str | None = None
         self.cycle_index = 0
         self.refusals = 0
@@ -137,6 +121,20 @@ class Service:
         self._last_start: float | None = None
         self._last_timing: m.Timing | None = None
         self._stop = asyncio.Event()
+
+    @property
+    def activity(self) -> Activity | None:
+        """What the loop steps now, if anything."""
+        return self.sequencer.activity
+
+    @property
+    def controller(self) -> VisualController | None:
+        return self.sequencer.controller
+
+    @property
+    def template_name(self) -> str | None:
+        """The template the controller was made for (None: a contour locked on as it was)."""
+        return self.sequencer.template_name
 
     # -- the loop ------------------------------------------------------------------------------
 
@@ -153,8 +151,8 @@ class Service:
                 deadline = self._skip_missed(deadline, period)
                 await self._cycle(deadline, period)
         finally:
-            if await self._stop_arm():
-                self._emit("info", "shutting down: zero velocity sent to the arm")
+            if await self.stop_arm():
+                self.emit("info", "shutting down: zero velocity sent to the arm")
             for _, _, waiter in self._inbox:
                 if not waiter.done():
                     waiter.set_result(m.Reply(ok=False, error="the daemon is shutting down"))
@@ -188,7 +186,7 @@ class Service:
             await self._recover()
         failed = [d for d in (self.grabber, self.arm) if d.state is LifecycleState.ERROR]
         if failed and self.phase is Phase.ESTOP:
-            await self._stop_arm()  # latched, and a driver is down: nothing to read, only stop to send
+            await self.stop_arm()  # latched, and a driver is down: nothing to read, only stop to send
         elif failed and self.phase is not Phase.FAULT:
             await self._fault(f"{type(failed[0]).__name__} is in error: {failed[0].last_error}")
         elif self.phase is not Phase.FAULT:
@@ -229,10 +227,10 @@ class Service:
         try:
             sensed = await sense(self.grabber, self.arm, self.controller, wants_frame, tracks, t)
         except ContourLost as err:
-            await self._stop_arm()
+            await self.stop_arm()
             self._lost(str(err))
             return self._zero
-        self._joints, self._sensed = sensed.joints, sensed
+        self.joints, self._sensed = sensed.joints, sensed
         self._record_image(sensed)
         if sensed.image_time is not None and t - sensed.image_time > STALE_CYCLES * self.config.period:
             await self._fault(f"the camera is stale: its newest image is {t - sensed.image_time:.2f} s old")
@@ -242,13 +240,13 @@ class Service:
         try:
             step = activity.step(sensed)
         except TaskError as err:
-            await self._stop_arm()
-            self._end_chain(Phase.IDLE, f"{activity.phase.value} failed: {err}", kind="fault")
+            await self.stop_arm()
+            self.sequencer.end(Phase.IDLE, f"{activity.phase.value} failed: {err}", kind="fault")
             return self._zero
         if step.out is not None:
             self._last_out = step.out
         if step.done:
-            await self._finish(activity, step)
+            await self.sequencer.finish(activity, step)
         if step.qdot is None or self.phase not in phases.MOTION or self.activity is None:
             return self._zero
         return step.qdot
@@ -256,22 +254,22 @@ class Service:
     async def _command(self, qdot: FloatArray) -> FloatArray:
         """Send ``qdot`` through the safety gate; returns what was sent."""
         if self.phase is Phase.ESTOP:
-            await self._stop_arm()  # latched: the arm gets nothing but stop until reset
+            await self.stop_arm()  # latched: the arm gets nothing but stop until reset
             return self._zero
-        if self._joints is None:
+        if self.joints is None:
             qdot = self._zero
         else:
-            verdict = self.guard.check(self._joints.position, qdot)
+            verdict = self.guard.check(self.joints.position, qdot)
             qdot = verdict.qdot
             if verdict.hits.keys() != self._limits_in_force.keys():
                 for name in verdict.hits.keys() - self._limits_in_force.keys():
-                    self._emit("limit", f"safety limit {name}: {verdict.hits[name]}")
+                    self.emit("limit", f"safety limit {name}: {verdict.hits[name]}")
                 self._limits_in_force = verdict.hits
         self._commanded = qdot
         await self.arm.command_velocities(qdot)
         return qdot
 
-    async def _stop_arm(self) -> bool:
+    async def stop_arm(self) -> bool:
         """Zero velocity to the arm, whatever state it is in; False if it could not be sent (logged).
 
         Bounded by the arm's own timeout: a hung arm cannot hang the loop here either."""
@@ -291,13 +289,25 @@ class Service:
 
     # -- phases --------------------------------------------------------------------------------
 
-    def _transition(self, target: Phase, message: str, kind: str = "transition") -> None:
+    def transition(self, target: Phase, message: str, kind: str = "transition") -> None:
+        """Go to ``target`` (checked against the phase table) and say so in an event."""
         previous = self.phase
         phases.check(previous, target)
         self.phase = target
-        self._emit(kind, message, previous)
+        if previous is Phase.ESTOP:
+            self._estop_fault = None
+        self.emit(kind, message, previous)
 
-    def _emit(self, kind: str, message: str, previous: Phase | None = None) -> None:
+    def forget_last_output(self) -> None:
+        """A new activity starts: the state shows no plan or twist until it has decided one."""
+        self._last_out = None
+
+    def command_zero(self) -> None:
+        """The next cycle commands zero (what a stop between cycles asks for)."""
+        self._commanded = self._zero
+
+    def emit(self, kind: str, message: str, previous: Phase | None = None) -> None:
+        """An event to the outputs and the log."""
         event = m.Event(robot_id=self.config.robot_id, t=self.clock.now(), kind=kind, phase=self.phase,
                         previous=previous, message=message)
         level = logging.WARNING if kind in ("fault", "refused", "limit") else logging.INFO
@@ -307,98 +317,18 @@ class Service:
             self.outputs.event(event)
 
     def _lost(self, why: str) -> None:
-        if self.controller is not None:
-            self.controller.unlock()
-        self.activity, self._chain, self._task = None, None, None
-        self._transition(Phase.LOST, why + "; the arm is stopped")
+        self.sequencer.clear(unlock=True)
+        self.transition(Phase.LOST, why + "; the arm is stopped")
 
     async def _fault(self, why: str) -> None:
-        await self._stop_arm()
-        self.activity, self._chain, self._task = None, None, None
-        if self.controller is not None:
-            self.controller.unlock()
+        await self.stop_arm()
+        self.sequencer.clear(unlock=True)
         if self.phase is Phase.ESTOP:  # the emergency stop outranks a fault: it stays latched
             if why != self._estop_fault:  # said once, not every cycle the driver keeps failing
                 self._estop_fault = why
-                self._emit("fault", why + "; the emergency stop stays latched")
+                self.emit("fault", why + "; the emergency stop stays latched")
         elif self.phase is not Phase.FAULT:
-            self._transition(Phase.FAULT, why + "; the arm is stopped", kind="fault")
-
-    def _end_chain(self, phase: Phase, message: str, kind: str = "transition") -> None:
-        self.activity, self._chain, self._task = None, None, None
-        self._transition(phase, message, kind)
-
-    def _start(self, activity: Activity, message: str) -> None:
-        self._transition(activity.phase, message)
-        self.activity = activity
-        self._last_out = None
-
-    async def _finish(self, activity: Activity, step: Step) -> None:
-        """What follows a finished activity: its result applied, then the chain's next or idle."""
-        if isinstance(activity, Teach):
-            self._taught(step.result)
-        elif isinstance(activity, Initialize):
-            contour, joints = step.result
-            self._locked_on(contour, joints)
-        elif isinstance(activity, Position):
-            if not step.converged:
-                await self._stop_arm()
-                self._end_chain(Phase.IDLE, f"positioning did not converge: {step.reason}", kind="fault")
-                return
-            assert self.controller is not None
-            goal = self._chain.goal if self._chain else "the goal"
-            error = activity.settled_px if activity.settled_px is not None else float("nan")
-            self._transition(Phase.HOLDING, f"{goal} reached: shape error {error:.3f} px (mean of the last "
-                             f"{activity.settings.settle_cycles} cycles)")
-            self.activity = Track(self.clock.now(), self.controller, self.controller.goal, phase=Phase.HOLDING)
-            return
-        chain = self._chain
-        if chain is not None and chain.todo:
-            try:
-                nxt = chain.todo.pop(0)()
-            except (TaskError, ValueError) as err:
-                await self._stop_arm()
-                self._end_chain(Phase.IDLE, f"cannot go on towards {chain.goal}: {err}", kind="fault")
-                return
-            self._start(nxt, f"{step.reason}; now {nxt.phase.value}")
-            return
-        self._end_chain(Phase.IDLE, step.reason)
-
-    def _taught(self, contour: Contour) -> None:
-        assert self._task is not None
-        name = self._task
-        self.store.save(name, contour, self.config.robot_id)
-        plane = self.controller.estimator.estimate if self.controller and self.controller.estimator else None
-        self.controller = self._new_controller(contour)
-        self.template_name = name
-        assert self._joints is not None
-        self.controller.lock_on(contour, self._joints.position, self._joints.timestamp)
-        if plane is not None:
-            self.controller.set_plane(plane)  # the arm did not move: the plane did not either
-        self._emit("info", f"template {name!r} taught ({contour.n} control points) and saved")
-
-    def _locked_on(self, contour: Contour, joints: JointState) -> None:
-        """A new controller for the template initialized on (or the contour itself, if none was
-        given), keeping the plane estimate: finding a contour does not move the camera."""
-        name, template = self._init_template or (None, contour)
-        plane = self.controller.estimator.estimate if self.controller and self.controller.estimator else None
-        self.controller = self._new_controller(template)
-        self.template_name = name
-        if plane is not None:
-            self.controller.set_plane(plane)
-        self.controller.lock_on(contour, joints.position, joints.timestamp)
-
-    def _new_controller(self, template: Contour) -> VisualController:
-        return VisualController(template, self.kinematics, self.hand_eye, self._controller_config())
-
-    def _controller_config(self) -> ControllerConfig:
-        base = ControllerConfig(period=self.config.period)
-        tracker = TrackerConfig(n_samples=self.config.vision.samples, inertia=base.tracker.inertia,
-                                projective=self.config.vision.tracker == "projective")
-        servo = ServoConfig(max_linear_speed=self.config.limits.max_linear_speed,
-                            max_angular_speed=self.config.limits.max_angular_speed)
-        return ControllerConfig(period=self.config.period, tracker=tracker, servo=servo, rates=base.rates,
-                                estimator=base.estimator)
+            self.transition(Phase.FAULT, why + "; the arm is stopped", kind="fault")
 
     # -- commands ------------------------------------------------------------------------------
 
@@ -438,9 +368,9 @@ class Service:
 
     def _dispatch(self, verb: str, request: Any) -> m.Reply | asyncio.Future[m.Reply]:
         try:
-            return getattr(self, f"_cmd_{verb}")(request)
-        except (ValueError, KeyError, TaskError, phases.IllegalTransition) as err:
-            message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
+            return HANDLERS[verb](self, request)
+        except Refused as err:
+            message = str(err)
         except Exception as err:  # a bug must not take the loop down; say so and change nothing more
             log.exception("command %s failed", verb)
             message = f"internal error: {type(err).__name__}: {err}"
@@ -448,138 +378,18 @@ class Service:
 
     def _refuse(self, verb: str, message: str) -> m.Reply:
         self.refusals += 1
-        self._emit("refused", f"{verb} refused: {message}")
+        self.emit("refused", f"{verb} refused: {message}")
         return m.Reply(ok=False, error=message)
-
-    def _cmd_status(self, _: m.Empty) -> m.Reply:
-        return m.Reply(ok=True, data=self.status())
-
-    def _cmd_templates(self, _: m.Empty) -> m.Reply:
-        return m.Reply(ok=True, data={"templates": self.store.names()})
-
-    def _cmd_config(self, request: m.ConfigGet) -> m.Reply:
-        data: Any = self.config.model_dump(mode="json")
-        if request.key:
-            for part in request.key.split("."):
-                if not isinstance(data, dict) or part not in data:
-                    raise ValueError(f"config: no key {request.key!r}")
-                data = data[part]
-        return m.Reply(ok=True, data={"key": request.key, "value": data})
-
-    def _cmd_teach(self, request: m.Teach) -> m.Reply:
-        phases.check(self.phase, Phase.TEACHING)
-        self._task = request.name
-        self._chain = _Chain(goal=f"template {request.name!r}")
-        self._start(Teach(self.clock.now(), self.config.vision.control_points, self._controller_config().tracker,
-                          self.executor), f"teaching template {request.name!r}")
-        return m.Reply(ok=True, data={"phase": self.phase.value})
-
-    def _cmd_init(self, request: m.Init) -> m.Reply:
-        phases.check(self.phase, Phase.INITIALIZING)
-        template = self.store.load(request.template) if request.template else None
-        self._queue(f"contour {'of ' + repr(request.template) if request.template else 'in view'}",
-                    [self._init_step(request.template, template)])
-        return m.Reply(ok=True, data={"phase": self.phase.value})
-
-    def _cmd_calibrate(self, _: m.Empty) -> m.Reply:
-        phases.check(self.phase, Phase.CALIBRATING)
-        self._need_lock("calibrate")
-        self._queue("plane", [self._calibrate_step])
-        return m.Reply(ok=True, data={"phase": self.phase.value})
-
-    def _cmd_track(self, _: m.Empty) -> m.Reply:
-        phases.check(self.phase, Phase.TRACKING)
-        self._need_lock("track")
-        steps = [] if self._has_plane() else [self._calibrate_step]
-        self._queue("tracking", [*steps, lambda: Track(self.clock.now(), self._ctl())])
-        return m.Reply(ok=True, data={"phase": self.phase.value})
-
-    def _cmd_move(self, request: m.Move) -> m.Reply:
-        phases.check(self.phase, Phase.MOVING)
-        caps = self.arm.capabilities
-        poses = self.poses()
-        if request.to is not None:
-            if request.to not in poses:
-                raise ValueError(f"move: no configuration named {request.to!r} (known: {', '.join(poses) or 'none'})")
-            q = np.asarray(poses[request.to], dtype=float)
-            if q.shape != (caps.joint_count,):
-                raise ValueError(f"move: configuration {request.to!r} has {q.size} joints, the arm {caps.joint_count}")
-        else:
-            q = np.asarray(request.joints, dtype=float)
-            if q.shape != (caps.joint_count,) or not np.all(np.isfinite(q)):
-                raise ValueError(f"move: joints must be {caps.joint_count} finite numbers (rad), got {request.joints}")
-            outside = np.flatnonzero((q < caps.position_lower) | (q > caps.position_upper))
-            if len(outside):
-                raise ValueError(f"move: joints {outside.tolist()} beyond their limits")
-        if self.controller is not None:
-            self.controller.unlock()  # the view changes without vision
-            self.controller.estimator = None
-        speed = self.config.task.move_speed_fraction
-        self._queue(f"joints {request.to or 'given'}", [lambda: MoveJoints(self.clock.now(), self.arm, q,
-                                                                            speed_fraction=speed)])
-        return m.Reply(ok=True, data={"phase": self.phase.value, "target": q.tolist()})
 
     def poses(self) -> dict[str, tuple[float, ...]]:
         """Named joint configurations: the arm's own, and the configuration's (which win)."""
         return {**self.arm.capabilities.poses, **{k: tuple(v) for k, v in self.config.poses.items()}}
 
-    def _cmd_position(self, request: m.Position) -> m.Reply:
-        phases.check(self.phase, Phase.POSITIONING)
-        view = request.view()
-        task = self.config.task
-        duration = request.duration or task.duration
-        settings = PositionSettings(plan=task.plan, law=task.law, duration=duration, tolerance_px=task.tolerance_px,
-                                    timeout=duration + task.settle_timeout)
-        steps: list[Callable[[], Activity]] = []
-        if view is not None:
-            near, far = task.goal_distance
-            if not near <= view.d <= far:
-                raise ValueError(f"position: goal distance {view.d} m outside [{near}, {far}] m")
-            if view.slant > task.goal_max_slant_deg:
-                raise ValueError(f"position: goal slant {view.slant} deg beyond {task.goal_max_slant_deg} deg")
-            if self.config.vision.tracker != "affine":
-                raise ValueError("position: view goals need the affine tracker (the projective one steers "
-                                 "perspective to a taught template's); teach the goal instead")
-            self._need_lock("position to a view")
-            if not self._has_plane():
-                steps.append(self._calibrate_step)
-            steps.append(lambda: self._position_to_view(view, settings))
-            goal = str(view)
-        else:
-            template = self.store.load(request.goal)
-            if self.template_name != request.goal or not self._locked():
-                steps.append(self._init_step(request.goal, template))
-            if not self._has_plane():
-                steps.append(self._calibrate_step)
-            steps.append(lambda: Position(self.clock.now(), self._ctl(), settings))
-            goal = f"template {request.goal!r}"
-        self._queue(goal, steps)
-        return m.Reply(ok=True, data={"phase": self.phase.value, "goal": goal})
-
-    def _cmd_stop(self, _: m.Empty) -> m.Reply:
-        if self.phase not in phases.WORKING:
-            return m.Reply(ok=True, data={"phase": self.phase.value, "note": "nothing to stop"})
-        self._end_chain(Phase.IDLE, f"stopped ({self.phase.value} ended by command)")
-        self._commanded = self._zero  # the next cycle commands zero
-        return m.Reply(ok=True, data={"phase": self.phase.value})
-
-    def _cmd_estop(self, _: m.Empty) -> m.Reply:
-        """Latch the emergency stop: the next cycle, within one period, sends stop to the arm."""
-        self.activity, self._chain, self._task = None, None, None
-        if self.phase is not Phase.ESTOP:
-            self._transition(Phase.ESTOP, "emergency stop: latched until reset")
-        return m.Reply(ok=True, data={"phase": self.phase.value})
-
-    def _cmd_reset(self, _: m.Empty) -> m.Reply | asyncio.Future[m.Reply]:
-        if self.phase is Phase.FAULT:
-            waiter: asyncio.Future[m.Reply] = asyncio.get_running_loop().create_future()
-            self._reset_waiters.append(waiter)
-            return waiter
-        if self.phase not in (Phase.LOST, Phase.ESTOP):
-            return m.Reply(ok=True, data={"phase": self.phase.value, "note": "nothing to reset"})
-        self._estop_fault = None
-        self._transition(Phase.IDLE, f"reset from {self.phase.value}")
-        return m.Reply(ok=True, data={"phase": self.phase.value, "locked": self._locked()})
+    def await_recovery(self) -> asyncio.Future[m.Reply]:
+        """A reset from ``fault``: answered once the next cycle has reconfigured the drivers (or failed to)."""
+        waiter: asyncio.Future[m.Reply] = asyncio.get_running_loop().create_future()
+        self._reset_waiters.append(waiter)
+        return waiter
 
     async def _recover(self) -> None:
         """Reconfigure the drivers that failed and go back to idle; answer every waiting reset."""
@@ -590,65 +400,17 @@ class Service:
             await self.arm.stop()
         except TimeoutError:
             reply = m.Reply(ok=False, error="reset: a driver still does not answer within the cycle's I/O budget")
-            self._emit("refused", reply.error or "")
+            self.emit("refused", reply.error or "")
         except DriverError as err:
             reply = m.Reply(ok=False, error=f"reset: the drivers do not recover: {err}")
-            self._emit("refused", reply.error or "")
+            self.emit("refused", reply.error or "")
         else:
-            self._transition(Phase.IDLE, "reset from fault: drivers reconfigured")
+            self.transition(Phase.IDLE, "reset from fault: drivers reconfigured")
             reply = m.Reply(ok=True, data={"phase": self.phase.value})
         for waiter in self._reset_waiters:
             if not waiter.done():
                 waiter.set_result(reply)
         self._reset_waiters.clear()
-
-    # -- helpers of the commands ---------------------------------------------------------------
-
-    def _init_step(self, name: str | None, template: Contour | None) -> Callable[[], Activity]:
-        def make() -> Activity:
-            self._init_template = (name, template) if template is not None else None
-            n = template.n if template is not None else self.config.vision.control_points
-            projective = self._controller_config().tracker.projective
-            return Initialize(self.clock.now(), self.executor, template, n, projective)
-        return make
-
-    def _calibrate_step(self) -> Activity:
-        return Calibrate(self.clock.now(), self._ctl(), self.executor, self.config.task.d_guess,
-                         self.config.task.calibration_speed)
-
-    def _position_to_view(self, view: Any, settings: PositionSettings) -> Activity:
-        ctl = self._ctl()
-        assert ctl.estimator is not None
-        caps = self.grabber.capabilities
-        predicted = template_for_view(ctl.tracker.contour, ctl.estimator.estimate, view, ctl.config.servo.f_guess,
-                                      np.array([caps.width / 2.0, caps.height / 2.0]))
-        goal = affine_goal(ctl.tracker.contour, predicted)
-        inside = np.all((goal.control_points > 0) & (goal.control_points < [caps.width, caps.height]))
-        if not inside:
-            raise ValueError(f"the object would leave the image at {view}")
-        return Position(self.clock.now(), ctl, settings, goal=goal)
-
-    def _queue(self, goal: str, steps: list[Callable[[], Activity]]) -> None:
-        """Start the first step now (its transition is checked first) and keep the rest for later."""
-        first = steps[0]()
-        phases.check(self.phase, first.phase)
-        self._chain = _Chain(goal=goal, todo=steps[1:])
-        self._start(first, f"{first.phase.value} towards {goal}")
-
-    def _ctl(self) -> VisualController:
-        if self.controller is None or not self.controller.locked:
-            raise TaskError("no contour is tracked")
-        return self.controller
-
-    def _locked(self) -> bool:
-        return self.controller is not None and self.controller.locked
-
-    def _need_lock(self, verb: str) -> None:
-        if not self._locked():
-            raise ValueError(f"{verb}: no contour is tracked; init or teach first")
-
-    def _has_plane(self) -> bool:
-        return self.controller is not None and self.controller.estimator is not None
 
     # -- reload --------------------------------------------------------------------------------
 
@@ -664,12 +426,13 @@ class Service:
             logs.set_level(self.config.log_level)
         if "limits" in applied:
             self.guard.limits = self.config.limits
+        if "limits" in applied or "servo" in applied:
             if self.controller is not None:
-                self.controller.servo.config = self._controller_config().servo
+                self.controller.servo.config = controller_config(self.config).servo
         notes = [f"applied: {', '.join(applied) or 'nothing'}"]
         if ignored:
             notes.append(f"need a restart, unchanged: {', '.join(ignored)}")
-        self._emit("reload", "configuration reloaded; " + "; ".join(notes))
+        self.emit("reload", "configuration reloaded; " + "; ".join(notes))
         return notes
 
     # -- state ---------------------------------------------------------------------------------
@@ -682,7 +445,7 @@ class Service:
     def snapshot(self, qdot: FloatArray) -> m.State:
         timing = self._last_timing or m.Timing(index=0, t=self.clock.now(), period_s=0.0, compute_s=0.0,
                                                lateness_s=0.0, overruns=0)
-        joints = self._joints
+        joints = self.joints
         ctl = self.controller
         track = self._sensed.track if self._sensed is not None else None
         out = self._last_out if self.phase in phases.MOTION else None
@@ -690,7 +453,7 @@ class Service:
         return m.State(
             robot_id=self.config.robot_id,
             phase=self.phase,
-            task=self._chain.goal if self._chain else self._task,
+            task=self.sequencer.goal,
             timing=timing,
             control_points=[tuple(p) for p in track.contour.control_points.tolist()] if track else None,
             centroid=tuple(track.contour.centroid().tolist()) if track else None,
@@ -712,7 +475,7 @@ class Service:
 
     def status(self) -> dict[str, Any]:
         state = self.snapshot(self._commanded)
-        return {"state": state.model_dump(mode="json"), "template": self.template_name, "locked": self._locked(),
+        return {"state": state.model_dump(mode="json"), "template": self.template_name, "locked": self.sequencer.locked,
                 "templates": self.store.names(), "backends": {"frame_grabber": self.config.frame_grabber.backend,
                                                               "arm": self.config.arm.backend},
                 "poses": sorted(self.poses()), "overruns": self.overruns, "missed": self.missed,

@@ -60,6 +60,16 @@ class Vision(_Section):
     tracker: Literal["affine", "projective"] = "affine"
 
 
+class Servo(_Section):
+    """Feedback gains of the servo law (1/s): ``gain`` on the shape error against the plan,
+    ``centroid_gain`` on the centroid's offset (fixation), ``perspective_gain`` on a projective
+    tracker's perspective terms (they jitter more than the affine part: half the shape gain)."""
+
+    gain: Annotated[float, Field(ge=0.0, le=20.0)] = 1.0
+    centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
+    perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 0.5
+
+
 class Task(_Section):
     """How tasks run (reloadable). A positioning plans over ``duration`` s and may take
     ``settle_timeout`` s more to settle under ``tolerance_px``. ``goal_distance`` and
@@ -180,6 +190,7 @@ class DaemonConfig(BaseSettings):
     zenoh: Zenoh = Field(default_factory=Zenoh)
     vision: Vision = Field(default_factory=Vision)
     task: Task = Field(default_factory=Task)
+    servo: Servo = Field(default_factory=Servo)
     limits: Limits = Field(default_factory=Limits)
     model: Model = Field(default_factory=Model)
     poses: dict[str, list[float]] = Field(default_factory=dict, description="named joint configurations (rad) "
@@ -206,7 +217,7 @@ class DaemonConfig(BaseSettings):
         return 1.0 / self.rate_hz
 
 
-RELOADABLE = ("task", "limits", "log_level")
+RELOADABLE = ("task", "limits", "servo", "log_level")
 """Settings a SIGHUP applies to a running daemon; the rest need a restart."""
 
 

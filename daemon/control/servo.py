@@ -65,9 +65,8 @@ class ServoConfig:
     ``crossing_perspective_weight`` replaces it for a task whose goal lies across, or near, the
     object's normal, where (8) fails or points to the goal's mirror image. ``perspective_gain``
     (1/s) scales the feedback on the perspective terms: they come from the contour's second-order
-    displacements and jitter more than its affine part, and at the shape feedback's gain the camera
-    chased that jitter near far goals (sweep pair 24 timed out, never at rest); at half of it every
-    pair of the sweep and of a second set of 30 converged (README, "Sweep").
+    displacements and jitter more than its affine part: at the shape feedback's gain the camera
+    chases that jitter near far goals, so it runs at half of it by default.
     """
 
     servo_gain: float = 1.0

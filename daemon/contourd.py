@@ -19,7 +19,7 @@ import asyncio
 import logging
 import signal
 import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from concurrent.futures import Executor, ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
@@ -33,6 +33,7 @@ import zenoh
 from daemon import logs
 from daemon.activities import Inline
 from daemon.bus import Bus
+from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics
 from daemon.notify import Notifier
 from daemon.recording import Recorder
@@ -125,6 +126,17 @@ def arm_model(config: DaemonConfig, arm: Arm) -> tuple[ArmKinematics, np.ndarray
         raise ConfigError(f"model: cannot load the URDF {urdf}: {err}") from None
 
 
+def build_service(config: DaemonConfig, clock: Clock, grabber: FrameGrabber, arm: Arm, executor: Executor,
+                  outputs: Outputs | None = None,
+                  calibrated: Callable[[PlaneEstimate], PlaneEstimate] | None = None) -> Service:
+    """The service on started drivers: the one way to build it, for ``contourd`` and for everything
+    that runs the daemon in process (scenarios, the demo, the fault table, tests); ``calibrated``
+    is the scenarios' seam for a spoilt calibration (:class:`~daemon.service.Service`)."""
+    kinematics, hand_eye = arm_model(config, arm)
+    return Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(config.data_dir), executor,
+                   outputs, calibrated)
+
+
 @dataclass
 class Running:
     """A started daemon: drivers active, the service built, zenoh open (its loop not yet running)."""
@@ -150,11 +162,9 @@ async def started(config: DaemonConfig, notifier: Notifier | None = None) -> Asy
         grabber, arm = make_drivers(config, clock)
         drivers = [grabber, arm]
         await bring_up(grabber, arm)
-        kinematics, hand_eye = arm_model(config, arm)
         recorder = Recorder(config.record) if config.record is not None else None
         outputs = Outputs()
-        service = Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(config.data_dir),
-                          executor, outputs)
+        service = build_service(config, clock, grabber, arm, executor, outputs)
         bus = Bus(config.zenoh, config.robot_id, loop, service.submit)
         _wire(outputs, bus, recorder, notifier)
         yield Running(config, service, bus, notifier)

@@ -13,7 +13,9 @@ applies, in order:
 5. workspace: a command that would take the camera out of the box ``workspace_min``..``max`` (base
    frame, m) in the next cycle is stopped (motion back in is allowed);
 6. singularity: when the smallest singular value of the camera Jacobian is below ``singular_stop``
-   (where the damped inverse of (14) can no longer steer the camera), the command is stopped.
+   (where the damped inverse of (14) can no longer steer the camera), the command is stopped,
+   unless it raises that value by :data:`ESCAPE_FRACTION` of the stop within the cycle (motion
+   out of the singularity is allowed; a null motion of aligned joints is not).
 
 Each limit reports a short name and a message; the daemon publishes an event when the set of
 limits in force changes, so a hit is said once, not every cycle.
@@ -31,6 +33,10 @@ from drivers.base import ArmCapabilities
 from protocol.config import Limits
 
 FloatArray = NDArray[np.float64]
+
+ESCAPE_FRACTION = 0.1
+"""A command near a singularity passes if it lifts the smallest singular value by this fraction of
+``singular_stop`` in one cycle: a move out, not the numerical change of a motion along the singular axes."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,7 +89,9 @@ class SafetyGuard:
             cmd, twist = cmd * scale, twist * scale
             hits["camera_speed"] = f"camera at {v:.3f} m/s, {w:.3f} rad/s, scaled by {scale:.2f}"
         sigma_min = float(np.linalg.svd(J, compute_uv=False)[-1])
-        if sigma_min < L.singular_stop:
+        escaping = sigma_min < L.singular_stop and \
+            self._sigma_min(q + cmd * self.period) >= sigma_min + ESCAPE_FRACTION * L.singular_stop
+        if sigma_min < L.singular_stop and not escaping:
             return Verdict(zero, hits | {"singularity": f"smallest singular value {sigma_min:.4f} below "
                                                         f"{L.singular_stop}"})
         if L.workspace_min is not None and L.workspace_max is not None:
@@ -97,3 +105,6 @@ class SafetyGuard:
                 return Verdict(zero, hits | {"workspace": f"the camera would leave the workspace box at "
                                                           f"{np.round(ahead_p, 3).tolist()} m"})
         return Verdict(cmd, hits)
+
+    def _sigma_min(self, q: FloatArray) -> float:
+        return float(np.linalg.svd(self.kinematics.camera_jacobian(q, self.hand_eye), compute_uv=False)[-1])

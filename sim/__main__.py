@@ -1,16 +1,22 @@
 """``python -m sim``: scenarios in the simulated world, with JSON reports and plots.
 
-    python -m sim demo [--start SPEC] [--goal SPEC] [--speed S] [--json]
+    python -m sim demo [--start SPEC] [--goal SPEC] [--speed S] [--config FILE] [--json]
     python -m sim faults [--only WORDS] [--json]
-    python -m sim position --start d=0.7,slant=30,tilt=45,roll=10 --goal d=0.5,slant=15 [--json] [--plot DIR]
-    python -m sim track --view d=0.6,slant=25 --duration 20 [--json]
-    python -m sim sweep [--quick] [--json]
-    python -m sim bandwidth [--baud B] [--mode raw|onboard] [--control-points N] [--samples K] [--ber E] [--json] [--sweep]
+    python -m sim position --start d=0.7,slant=30,tilt=45,roll=10 --goal d=0.5,slant=15 [--config FILE] [--json]
+                           [--plot DIR]
+    python -m sim track --view d=0.6,slant=25 --duration 20 [--config FILE] [--json]
+    python -m sim sweep [--quick] [--config FILE] [--json]
+    python -m sim bandwidth [--baud B] [--mode raw|onboard] [--control-points N] [--samples K] [--ber E]
+                            [--config FILE] [--json] [--sweep]
     python -m sim boards --object book --view d=0.5,slant=15 [--view SPEC ...] [--baud B] [--ready-file F]
     python -m sim drives --object book --view d=0.5,slant=15 [--view SPEC ...] --socketcand 127.0.0.1:0
                          [--grabber-pty [--baud B]] --ready-file F
 
-The exit status is 0 only when the task converged (for a sweep: when every run did).
+Every scenario runs the daemon's own service, commanded as ``contourctl`` would, with the
+configuration ``contourd`` reads: ``--config FILE`` (TOML; its [vision], [task], [servo], [limits]
+and the rest applied as ``contourd`` applies them), else ``contourd``'s defaults; flags such as
+``--duration`` or ``--tracker`` override the file. The exit status is 0 only when the task
+converged (for a sweep: when every run did), 78 for a configuration that is refused.
 """
 
 from __future__ import annotations
@@ -19,19 +25,21 @@ import argparse
 import asyncio
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
-from daemon.controller import ControllerConfig
-from daemon.tasks import PositionSettings
+from typing import Any
+
+from daemon import logs
+from protocol.config import ConfigError, DaemonConfig, load
 from protocol.views import ViewSpec
 from sim.can.serve import add_arguments as add_drive_arguments
-from sim.scenarios import ARM_BACKENDS, BACKENDS, PositionScenario, TrackScenario, run_position, run_track
+from sim.scenarios import PositionScenario, TrackScenario, run_position, run_track
+from sim.service_rig import ARMS, FRAME_GRABBERS
 from sim.sweep import SWEEP_SEED, run_sweep
 from sim.targets import TARGET_NAMES
 from sim.world import CAMERA, CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE
 
-_DEFAULTS = PositionSettings()
+EX_CONFIG = 78
 
 
 def _spec(text: str) -> ViewSpec:
@@ -50,21 +58,32 @@ def _fraction(text: str) -> float:
 
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
-    parser.add_argument("--frame-grabber", default="pybullet", choices=BACKENDS,
+    parser.add_argument("--frame-grabber", default="pybullet", choices=FRAME_GRABBERS,
                         help="frame-grabber backend around the simulated world")
-    parser.add_argument("--arm", default="pybullet", choices=ARM_BACKENDS, help="arm backend around the simulated world")
+    parser.add_argument("--arm", default="pybullet", choices=ARMS, help="arm backend around the simulated world")
     parser.add_argument("--can-drop-rate", type=_fraction, default=0.0, metavar="R",
                         help="with --arm can: lose this fraction of the CAN frames")
     parser.add_argument("--guess-error", type=_fraction, default=0.0,
                         help="scale the calibrated p, q, d by random factors within 1 +- E")
     parser.add_argument("--hand-eye-error", type=float, default=0.0, metavar="DEG",
                         help="rotate the hand-eye transform the controller believes by DEG about a random axis")
-    parser.add_argument("--tracker", default="affine", choices=("affine", "projective"),
-                        help="shape space of the contour tracker; projective also steers by perspective")
+    _tracker(parser)
     parser.add_argument("--seed", type=int, default=0)
     _camera(parser)
+    _config(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG plots into DIR")
+
+
+def _tracker(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tracker", default=None, choices=("affine", "projective"),
+                        help="shape space of the contour tracker, [vision] tracker (default affine); projective "
+                             "also steers by perspective")
+
+
+def _config(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, metavar="FILE",
+                        help="the daemon's TOML configuration, as contourd --config reads it (default: its defaults)")
 
 
 def _camera(parser: argparse.ArgumentParser) -> None:
@@ -82,12 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
     pos = sub.add_parser("position", help="teach at the goal, start elsewhere, calibrate, plan and servo")
     pos.add_argument("--start", type=_spec, required=True, metavar="SPEC", help="d=0.7,slant=30,tilt=45,roll=10")
     pos.add_argument("--goal", type=_spec, required=True, metavar="SPEC")
-    pos.add_argument("--duration", type=float, default=_DEFAULTS.duration, metavar="T",
-                     help="planned duration of the motion (s)")
-    pos.add_argument("--plan", default=_DEFAULTS.plan, choices=("paper", "decomposed"))
-    pos.add_argument("--law", default=_DEFAULTS.law, choices=("quintic", "cubic"))
+    pos.add_argument("--duration", type=float, default=None, metavar="T",
+                     help="planned duration of the motion (s), [task] duration (default 20)")
+    pos.add_argument("--plan", default=None, choices=("paper", "decomposed"), help="[task] plan (default decomposed)")
+    pos.add_argument("--law", default=None, choices=("quintic", "cubic"), help="[task] law (default quintic)")
     pos.add_argument("--samples", type=int, default=None, metavar="K",
-                     help="contour samples per cycle (default: the tracker's); 40 fits 10 Hz at 38400 baud on vme")
+                     help="contour samples per cycle, [vision] samples (default 80); 40 fits 10 Hz at 38400 baud "
+                          "on vme")
     _common(pos)
 
     trk = sub.add_parser("track", help="hold a view while the object is moved on the table")
@@ -105,10 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
     dem.add_argument("--start", type=_spec, default=ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12"), metavar="SPEC")
     dem.add_argument("--goal", type=_spec, default=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"), metavar="SPEC")
     dem.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
-    dem.add_argument("--duration", type=float, default=_DEFAULTS.duration, metavar="T", help="the plan's T (s)")
+    dem.add_argument("--duration", type=float, default=None, metavar="T", help="the plan's T (s), [task] duration")
     dem.add_argument("--speed", type=float, default=0.0, metavar="S",
                      help="virtual seconds per wall second (1: real time; 0, the default: as fast as it goes)")
     dem.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _config(dem)
 
     drv = sub.add_parser("drives", help="the emulated CAN drives in wall time, served over socketcand")
     drv.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
@@ -118,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     swp = sub.add_parser("sweep", help="a fixed, seeded set of positioning runs and a summary table")
     swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
     swp.add_argument("--json", action="store_true")
-    swp.add_argument("--tracker", default="affine", choices=("affine", "projective"))
+    _tracker(swp)
+    _config(swp)
     swp.add_argument("--pairs-seed", type=int, default=SWEEP_SEED, metavar="S",
                      help=f"draw the pairs from seed S (default {SWEEP_SEED}, the set the README reports): "
                           "another set checks that a change is not tuned to this one")
@@ -135,11 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
     bw.add_argument("--latency", type=float, default=0.0, metavar="S", help="latency added to every byte (s)")
     bw.add_argument("--start", default="d=0.58,slant=30,tilt=40,roll=12", metavar="SPEC")
     bw.add_argument("--goal", default="d=0.5,slant=15,tilt=0,roll=0", metavar="SPEC")
-    bw.add_argument("--duration", type=float, default=20.0, metavar="T", help="planned duration (s)")
+    bw.add_argument("--duration", type=float, default=None, metavar="T", help="planned duration (s), [task] duration")
     bw.add_argument("--seed", type=int, default=0)
     bw.add_argument("--sweep", action="store_true", help="table over bauds and K, with a progress bar and a plot")
     bw.add_argument("--plot", type=Path, default=None, metavar="PNG", help="where the sweep's plot goes")
     bw.add_argument("--json", action="store_true")
+    _config(bw)
 
     boards = sub.add_parser("boards", help="both emulated boards behind pty pairs, on a world paced in real time")
     boards.add_argument("--object", default="book", choices=TARGET_NAMES)
@@ -162,10 +185,17 @@ def _given_views(args: argparse.Namespace) -> list[ViewSpec]:
     return args.views or [ViewSpec.parse("d=0.5,slant=15")]
 
 
-def _controller_config(tracker: str, samples: int | None = None) -> ControllerConfig:
-    default = ControllerConfig()
-    k = default.tracker.n_samples if samples is None else samples
-    return replace(default, tracker=replace(default.tracker, projective=tracker == "projective", n_samples=k))
+def daemon_config(args: argparse.Namespace) -> DaemonConfig:
+    """The daemon's configuration from ``--config`` with the scenario's flags over it (flags win,
+    as they do for ``contourd``); :class:`ConfigError` if it is refused."""
+    plan_duration = getattr(args, "duration", None) if args.command != "track" else None  # track's is the run's
+    task = {k: v for k, v in (("duration", plan_duration), ("plan", getattr(args, "plan", None)),
+                              ("law", getattr(args, "law", None))) if v is not None}
+    vision = {k: v for k, v in (("tracker", getattr(args, "tracker", None)),
+                                ("samples", getattr(args, "samples", None))) if v is not None}
+    config = load(args.config, **({"task": task} if task else {}), **({"vision": vision} if vision else {}))
+    logs.setup(config.log_level if args.config is not None else "error")
+    return config
 
 
 def _print(report: dict, as_json: bool) -> None:
@@ -190,51 +220,38 @@ def main(argv: list[str] | None = None) -> int:
         from sim.faults import main as faults
 
         return faults(args)
-    if args.command == "demo":
-        from sim.demo import main as demo
-
-        return demo(args)
     if args.command == "drives":
         from sim.can.serve import serve
 
         return asyncio.run(serve(args, [v.oTc() for v in _given_views(args)], args.object))
-    if args.command == "sweep":
-        return run_sweep(quick=args.quick, as_json=args.json, projective=args.tracker == "projective",
-                         camera=args.camera, supersample=args.supersample, pairs_seed=args.pairs_seed)
-    if args.command == "bandwidth":
-        return _bandwidth(args)
     if args.command == "boards":
         from sim.vme.pty import serve_boards
 
         return serve_boards(target=args.object, views=_given_views(args), baud=args.baud, bit_error_rate=args.ber,
                             ready_file=args.ready_file, seed=args.seed)
+    try:
+        config = daemon_config(args)
+    except ConfigError as err:
+        print(f"python -m sim {args.command}: configuration refused: {err}", file=sys.stderr)
+        return EX_CONFIG
+    if args.command == "demo":
+        from sim.demo import main as demo
+
+        return demo(args)  # the file, checked above, read again with the demo's world over it
+    if args.command == "sweep":
+        return run_sweep(config, quick=args.quick, as_json=args.json, camera=args.camera,
+                         supersample=args.supersample, pairs_seed=args.pairs_seed)
+    if args.command == "bandwidth":
+        return _bandwidth(args, config)
+    scene: dict[str, Any] = dict(
+        target=args.object, frame_grabber=args.frame_grabber, arm=args.arm, guess_error=args.guess_error,
+        hand_eye_error_deg=args.hand_eye_error, seed=args.seed, can_drop_rate=args.can_drop_rate,
+        camera=args.camera, supersample=args.supersample, config=config)
     if args.command == "position":
-        scenario = PositionScenario(
-            start=args.start,
-            goal=args.goal,
-            target=args.object,
-            frame_grabber=args.frame_grabber,
-            arm=args.arm,
-            settings=replace(PositionSettings(), plan=args.plan, law=args.law, duration=args.duration,
-                             timeout=args.duration + 40.0),
-            guess_error=args.guess_error,
-            hand_eye_error_deg=args.hand_eye_error,
-            seed=args.seed,
-            can_drop_rate=args.can_drop_rate,
-            camera=args.camera,
-            supersample=args.supersample,
-            controller=_controller_config(args.tracker, args.samples),
-        )
-        report = asyncio.run(run_position(scenario))
+        report = asyncio.run(run_position(PositionScenario(start=args.start, goal=args.goal, **scene)))
     else:
-        scenario = TrackScenario(
-            view=args.view, target=args.object, frame_grabber=args.frame_grabber, arm=args.arm,
-            duration=args.duration, shift_m=args.shift, turn_deg=args.turn,
-            guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error, seed=args.seed,
-            can_drop_rate=args.can_drop_rate, camera=args.camera, supersample=args.supersample,
-            controller=_controller_config(args.tracker),
-        )
-        report = asyncio.run(run_track(scenario))
+        report = asyncio.run(run_track(TrackScenario(view=args.view, duration=args.duration, shift_m=args.shift,
+                                                     turn_deg=args.turn, **scene)))
     if args.plot is not None:
         from sim.plots import write_plots
 
@@ -243,12 +260,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if report["converged"] else 1
 
 
-def _bandwidth(args: argparse.Namespace) -> int:
+def _bandwidth(args: argparse.Namespace, config: DaemonConfig) -> int:
     from sim.bandwidth import BandwidthRun, run, sweep
 
     base = BandwidthRun(mode=args.mode, baud=args.baud, control_points=args.control_points, samples=args.samples,
                         chunk_samples=args.chunk, bit_error_rate=args.ber, latency=args.latency, start=args.start,
-                        goal=args.goal, duration=args.duration, seed=args.seed)
+                        goal=args.goal, seed=args.seed, config=config)
     if args.sweep:
         rows = sweep(base, args.plot or Path("bandwidth_sweep.png"), args.json)
         if args.json:

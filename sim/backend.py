@@ -44,7 +44,7 @@ from drivers.base import (
     PixelFormat,
     bring_up,
 )
-from drivers.clock import Clock, VirtualClock
+from drivers.clock import Clock, PacedClock, VirtualClock
 from drivers.errors import DriverConfigError, DriverConnectionError
 from protocol.views import ViewSpec
 from sim.world import URDF, World, WorldConfig
@@ -285,6 +285,8 @@ class PyBulletArm(Arm):
 class SimRig(Closing):
     """A :class:`~sim.world.World`, a :class:`~drivers.clock.VirtualClock` that steps it one physics
     tick at a time, and both backends on top: the simulated hardware for tests and scenarios.
+    ``speed`` (virtual seconds per wall second) paces the clock to the wall (:class:`PacedClock`);
+    None leaves it free-running.
 
     ``start()`` configures and activates both drivers; ``aclose()`` (or ``async with``) deactivates,
     closes them and the world; ``close()`` does the same without awaiting.
@@ -297,10 +299,13 @@ class SimRig(Closing):
         frame_rate: float = 25.0,
         command_timeout: float | None = 0.5,
         timeout: float = 1.0,
+        speed: float | None = None,
     ) -> None:
         self.world = World(config)
         try:
-            self.clock = VirtualClock(start=self.world.time, tick=1.0 / config.physics_hz)
+            tick = 1.0 / config.physics_hz
+            self.clock = VirtualClock(start=self.world.time, tick=tick) if speed is None else \
+                PacedClock(start=self.world.time, tick=tick, speed=speed)
             self._unhook_world = self.clock.on_advance(self.world.step)
             self.grabber = PyBulletFrameGrabber(self.world, self.clock, frame_rate=frame_rate, timeout=timeout)
             self.arm = PyBulletArm(self.world, self.clock, command_timeout=command_timeout, timeout=timeout)

@@ -1,7 +1,7 @@
 """Bandwidth scenarios: the positioning task over the emulated VME lines, measured cycle by cycle.
 
-``onboard`` mode runs :func:`sim.scenarios.run_position` with both ``vme`` backends and, for every
-positioning cycle, takes from the line models (ground truth, not the host's counters) the bytes
+``onboard`` mode runs :func:`sim.scenarios.run_position` (the daemon's service, commanded as
+``contourctl`` would) with both ``vme`` backends and, for every positioning cycle, takes from the line models (ground truth, not the host's counters) the bytes
 each way on each line, the span of virtual time from the first bit of the cycle's first transfer to
 the last bit of its last (``link_s``), and the time those bytes need back to back at the baud
 (``link_lower_bound_s``, the bound their bits impose); from the clock the cycle time; and from the
@@ -20,17 +20,18 @@ import statistics
 import sys
 import time
 import urllib.parse
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from daemon.controller import ControllerConfig, CycleOutput
-from daemon.tasks import CycleHook, PositionSettings, Rig, TaskError
 from drivers.vme import VmeArm, VmeFrameGrabber
+from protocol import messages as m
 from protocol import vme
+from protocol.config import DaemonConfig
 from protocol.views import ViewSpec
 from sim.backend import SimRig
-from sim.scenarios import PositionScenario, run_position
+from sim.scenarios import PositionScenario, StateHook, default_config, run_position
+from sim.service_rig import ServiceRig
 from sim.vme.link import LINES, LinkConfig, VirtualLine
 from sim.vme.rig import VmeBoards, VmeSettings
 
@@ -39,7 +40,9 @@ DIRECTIONS = ("grabber_to_host", "host_to_grabber", "arm_to_host", "host_to_arm"
 
 @dataclass(frozen=True, slots=True)
 class BandwidthRun:
-    """One bandwidth run: the line, the contour's sizes, the task."""
+    """One bandwidth run: the line, the contour's sizes, the task; ``config`` is the daemon's, whose
+    [vision] control points and samples this run's own replace, and whose [task] duration a
+    ``duration`` given here does."""
 
     mode: str = "onboard"
     baud: int = 38400
@@ -50,8 +53,14 @@ class BandwidthRun:
     latency: float = 0.0
     start: str = "d=0.58,slant=30,tilt=40,roll=12"
     goal: str = "d=0.5,slant=15,tilt=0,roll=0"
-    duration: float = 20.0
+    duration: float | None = None
     seed: int = 0
+    config: DaemonConfig = field(default_factory=default_config)
+
+    def daemon_config(self) -> DaemonConfig:
+        vision = self.config.vision.model_copy(update={"control_points": self.control_points, "samples": self.samples})
+        task = self.config.task.model_copy(update={"duration": self.duration} if self.duration is not None else {})
+        return self.config.model_copy(update={"vision": vision, "task": task})
 
 
 def _line_of(driver: VmeFrameGrabber | VmeArm) -> VirtualLine:
@@ -61,18 +70,19 @@ def _line_of(driver: VmeFrameGrabber | VmeArm) -> VirtualLine:
 class _Meter:
     """The per-cycle measurements (see the module docstring), fed by the positioning cycle hook."""
 
-    def __init__(self, rig: Rig) -> None:
-        if not (isinstance(rig.grabber, VmeFrameGrabber) and isinstance(rig.arm, VmeArm)):
+    def __init__(self, rig: ServiceRig) -> None:
+        grabber, arm = rig.service.grabber, rig.service.arm
+        if not (isinstance(grabber, VmeFrameGrabber) and isinstance(arm, VmeArm)):
             raise TypeError("the bandwidth scenario needs both vme backends")
         self.clock = rig.clock
-        self.host_grabber, self.host_arm = rig.grabber.line, rig.arm.line
-        self.grabber_line, self.arm_line = _line_of(rig.grabber), _line_of(rig.arm)
+        self.host_grabber, self.host_arm = grabber.line, arm.line
+        self.grabber_line, self.arm_line = _line_of(grabber), _line_of(arm)
         self.directions = {
             "grabber_to_host": self.grabber_line.up, "host_to_grabber": self.grabber_line.down,
             "arm_to_host": self.arm_line.up, "host_to_arm": self.arm_line.down,
         }
         self.corrupt_accepted = 0
-        for driver, line in ((rig.grabber, self.grabber_line), (rig.arm, self.arm_line)):
+        for driver, line in ((grabber, self.grabber_line), (arm, self.arm_line)):
             driver.line.tap = lambda frame, sent=line.up.sent: self._audit(frame, sent)
         self.advance_wall = 0.0
         advance = self.clock.advance_to  # time spent in the clock's advances: physics and boards
@@ -97,7 +107,7 @@ class _Meter:
                 {k: d.bytes_sent for k, d in self.directions.items()},
                 {k: len(d.transfers) for k, d in self.directions.items()})
 
-    def hook(self, out: CycleOutput) -> None:
+    def hook(self, _: m.State) -> None:
         mark = self._snapshot()
         if self._mark is not None:
             t0, w0, a0, b0, n0 = self._mark
@@ -122,17 +132,14 @@ def _median(values: list[float]) -> float | None:
 async def run_onboard(run: BandwidthRun) -> dict[str, Any]:
     """Positioning over both emulated lines with on-board edge search, measured per cycle."""
     link = LinkConfig(baud=run.baud, bit_error_rate=run.bit_error_rate, latency=run.latency)
-    default = ControllerConfig()
     scenario = PositionScenario(
         start=ViewSpec.parse(run.start), goal=ViewSpec.parse(run.goal), frame_grabber="vme", arm="vme",
-        n_control=run.control_points, seed=run.seed,
-        settings=replace(PositionSettings(), duration=run.duration, timeout=run.duration + 40.0),
-        controller=replace(default, tracker=replace(default.tracker, n_samples=run.samples)),
+        seed=run.seed, config=run.daemon_config(),
         vme=VmeSettings(grabber_link=link, arm_link=link, chunk_samples=run.chunk_samples, seed=run.seed),
     )
     meters: list[_Meter] = []
 
-    def watch(rig: Rig) -> CycleHook:
+    def watch(rig: ServiceRig) -> StateHook:
         meters.append(_Meter(rig))
         return meters[0].hook
 
@@ -171,6 +178,9 @@ async def run_onboard(run: BandwidthRun) -> dict[str, Any]:
         "virtual_s": report["virtual_s"],
         "wall_s": report["wall_s"],
         "final_error": report["final_error"],
+        "phases": report["phases"],
+        "events": report["events"],
+        "overruns": report["overruns"],
     }
 
 
@@ -230,16 +240,13 @@ def sweep(base: BandwidthRun, plot: Path | None, as_json: bool) -> list[dict[str
     rows = []
     keys = ("cycle_s_median", "cycle_s_max", "link_s_per_cycle", "link_lower_bound_s", "final_error", "reason")
     for baud, k in tqdm(pairs, desc="bandwidth sweep", unit="run", file=sys.stderr):
-        try:
-            r = run(replace(base, baud=baud, samples=k))
-        except TaskError as err:  # the contour was lost before positioning began (calibration)
-            r = dict.fromkeys(keys) | {"converged": False, "reason": str(err)}
+        r = run(replace(base, baud=baud, samples=k))
         rows.append({"baud": baud, "samples": k, "converged": r["converged"]} | {key: r[key] for key in keys})
     if not as_json:
         print(f"{'baud':>8} {'K':>4} {'cycle med':>10} {'cycle max':>10} {'link':>8} {'bound':>8} "
               f"{'orient deg':>10} {'dist mm':>8} result")
         for r in rows:
-            if r["final_error"] is None:
+            if r["cycle_s_median"] is None:  # lost before positioning began (calibration)
                 print(f"{r['baud']:>8} {r['samples']:>4} {'':>60} {r['reason']}")
                 continue
             e = r["final_error"]
@@ -259,7 +266,7 @@ def _plot_sweep(rows: list[dict[str, Any]], path: Path) -> None:
 
     fig, (ax_t, ax_e) = plt.subplots(1, 2, figsize=(10, 4))
     for k in SWEEP_SAMPLES:
-        mine = [r for r in rows if r["samples"] == k and r["final_error"] is not None]
+        mine = [r for r in rows if r["samples"] == k and r["cycle_s_max"] is not None]
         bauds = [r["baud"] for r in mine]
         ax_t.plot(bauds, [1e3 * r["cycle_s_max"] for r in mine], "o-", label=f"K = {k}")
         ax_e.plot(bauds, [r["final_error"]["orientation_deg"] for r in mine], "o-", label=f"K = {k}")

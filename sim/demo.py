@@ -27,18 +27,20 @@ from sim.spec import pose_errors
 
 
 def demo_config(start: ViewSpec, goal: ViewSpec, target: str, speed: float, data_dir: Path,
-                duration: float) -> DaemonConfig:
+                duration: float | None = None, path: Path | None = None) -> DaemonConfig:
+    """``contourd --sim``'s configuration: the file at ``path`` (or the defaults) with the demo's world,
+    a scratch data directory and a free loopback port over it."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    return load(None, robot_id="demo", data_dir=data_dir, zenoh={"listen": [endpoint]},
+    return load(path, robot_id="demo", data_dir=data_dir, zenoh={"listen": [endpoint]},
                 sim={"object": target, "views": [str(goal), str(start)], "speed": speed},
-                task={"duration": duration}, log_level="warning")
+                **({"task": {"duration": duration}} if duration is not None else {}), log_level="warning")
 
 
 async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed: float = 0.0,
-                   duration: float = 20.0, say: Any = print) -> dict[str, Any]:
+                   duration: float | None = None, say: Any = print, path: Path | None = None) -> dict[str, Any]:
     """Teach at ``goal``, move to ``start``, position; the report with ground-truth errors."""
     with tempfile.TemporaryDirectory(prefix="contourservo-demo-") as tmp:
-        config = demo_config(start, goal, target, speed, Path(tmp), duration)
+        config = demo_config(start, goal, target, speed, Path(tmp), duration, path)
         async with started(config) as daemon:
             service = daemon.service
             loop_task = asyncio.create_task(service.run())
@@ -95,7 +97,7 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
 
 def main(args: Any) -> int:
     say = (lambda _: None) if args.json else print
-    report = asyncio.run(run_demo(args.start, args.goal, args.object, args.speed, args.duration, say))
+    report = asyncio.run(run_demo(args.start, args.goal, args.object, args.speed, args.duration, say, args.config))
     if args.json:
         print(json.dumps(report))
     else:

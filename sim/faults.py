@@ -32,8 +32,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import AsyncIterator, Callable
-from contextlib import AsyncExitStack, asynccontextmanager
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,23 +42,15 @@ import pybullet as p
 import zenoh
 from mcap.reader import make_reader
 
-from daemon.activities import Inline
-from daemon.bus import Bus
-from daemon.control.kinematics import ArmKinematics, default_urdf_path
-from daemon.recording import Recorder
-from daemon.service import Outputs, Service
-from daemon.templates import TemplateStore
-from drivers.base import bring_up
-from drivers.clock import PacedClock
+from daemon.control.kinematics import default_urdf_path
 from protocol.config import DaemonConfig, load
 from protocol.messages import Phase, command_key
 from protocol.views import ViewSpec
-from sim.backend import PyBulletArm, PyBulletFrameGrabber, SimRig
-from sim.can.rig import lockstep_can_arm
 from sim.loopback import NotifyListener, free_port
+from sim.service_rig import ServiceRig, service_rig
 from sim.vme.link import LinkConfig
-from sim.vme.rig import VmeBoards, VmeSettings
-from sim.world import World, WorldConfig
+from sim.vme.rig import VmeSettings
+from sim.world import WorldConfig
 
 GOAL = ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0")
 START = ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12")
@@ -80,101 +71,23 @@ class Row:
     note: str = ""
 
 
-@dataclass
-class Rig:
-    """A running service and what a fault scenario needs to reach around it."""
-
-    service: Service
-    world: World
-    store: TemplateStore
-    config: DaemonConfig
-    recording: Path
-    extra: Any = None
-    scratch: dict[str, Any] = field(default_factory=dict)
-    """What an injected fault keeps to undo itself."""
-
-    async def send(self, verb: str, body: dict[str, Any] | None = None) -> Any:
-        """The command as zenoh would deliver it: applied at the next cycle; its reply."""
-        reply = self.service.submit(verb, json.dumps(body or {}).encode())
-        return await asyncio.wait_for(reply, 60) if isinstance(reply, asyncio.Future) else reply
-
-    async def until(self, condition: Callable[[], bool], cycles: int) -> bool:
-        start = self.service.cycle_index
-        while not condition():
-            if self.service.cycle_index - start >= cycles:
-                return False
-            await asyncio.sleep(0.001 if isinstance(self.service.clock, PacedClock) and
-                                self.service.clock.speed > 0 else 0)
-        return True
-
-    def arm_speed(self) -> float:
-        return float(np.max(np.abs(self.world.joint_velocities())))
+def _config(kind: str, zenoh_port: int | None) -> DaemonConfig:
+    extra: dict[str, Any] = {"zenoh": {"listen": [f"tcp/127.0.0.1:{zenoh_port}"]}} if zenoh_port else {}
+    return load(None, log_level="error", task={"duration": 10.0}, vision={"samples": 40 if kind == "vme" else 80},
+                **extra)
 
 
-def _config(tmp: Path, **overrides: Any) -> DaemonConfig:
-    return load(None, data_dir=tmp, log_level="error", task={"duration": 10.0}, **overrides)
+def _rig(kind: str, tmp: Path, *, vme: VmeSettings | None = None, can_drop: float = 0.0, speed: float | None = None,
+         zenoh_port: int | None = None) -> Any:
+    """The service on a rig of ``kind`` ("pybullet", "vme", "can"), its loop running, a recording on,
+    the arm at the goal (``view0``), the start ``view1``."""
+    return service_rig(_config(kind, zenoh_port), [GOAL.oTc(), START.oTc()], at=0, world=WorldConfig(seed=1),
+                       frame_grabber="vme" if kind == "vme" else "pybullet", arm="pybullet" if kind == "pybullet" else
+                       kind, vme=vme, can_drop_rate=can_drop, speed=speed, record=tmp / "run.mcap",
+                       zenoh=zenoh_port is not None, data_dir=tmp)
 
 
-@asynccontextmanager
-async def _rig(kind: str, tmp: Path, *, vme: VmeSettings | None = None, can_drop: float = 0.0,
-               speed: float | None = None, zenoh_port: int | None = None) -> AsyncIterator[Rig]:
-    """The service on a rig of ``kind`` ("pybullet", "vme", "can"), its loop running, a recording on."""
-    extra_config: dict[str, Any] = {"zenoh": {"listen": [f"tcp/127.0.0.1:{zenoh_port}"]}} if zenoh_port else {}
-    recording = tmp / "run.mcap"
-    async with AsyncExitStack() as stack:
-        if speed is None:
-            sim = stack.enter_context(SimRig(WorldConfig(seed=1)))
-            world, clock = sim.world, sim.clock
-        else:
-            clock = PacedClock(tick=1 / 240, speed=speed)
-            world = stack.enter_context(World(WorldConfig(seed=1)))
-            stack.callback(clock.on_advance(world.step))
-            sim = None
-        world.place_object_for([GOAL.oTc(), START.oTc()])
-        world.reset_joints(world.placement_joints[0])
-        config = _config(tmp, vision={"samples": 40 if kind == "vme" else 80}, **extra_config,
-                         poses={f"view{i}": q.tolist() for i, q in enumerate(world.placement_joints)})
-        grabber, arm, extra = PyBulletFrameGrabber(world, clock), PyBulletArm(world, clock), None
-        stack.push_async_callback(grabber.aclose)
-        stack.push_async_callback(arm.aclose)
-        if kind == "vme":
-            assert sim is not None
-            extra = stack.enter_context(VmeBoards(sim, vme or VmeSettings()))
-            grabber, arm = extra.grabber, extra.arm
-            stack.push_async_callback(extra.aclose)
-        elif kind == "can":
-            assert sim is not None
-            arm, extra = await stack.enter_async_context(lockstep_can_arm(world, clock, drop_rate=can_drop, seed=1))
-        await bring_up(grabber, arm)
-        recorder = Recorder(recording)
-        stack.callback(recorder.close)
-        outputs = Outputs(state=lambda s: recorder.state(s.timing.t, s), event=lambda e: recorder.event(e.t, e))
-        service = Service(config, clock, grabber, arm, ArmKinematics(default_urdf_path()), world.fTc,
-                          TemplateStore(tmp), Inline(), outputs)
-        if zenoh_port is not None:
-            bus = Bus(config.zenoh, config.robot_id, asyncio.get_running_loop(), service.submit)
-            stack.callback(bus.close)
-            outputs.state, outputs.event = _both(outputs.state, bus.publish_state), _both(outputs.event,
-                                                                                        bus.publish_event)
-        task = asyncio.create_task(service.run())
-
-        async def stop_loop() -> None:
-            service.shutdown()
-            await asyncio.wait_for(task, 30)
-
-        stack.push_async_callback(stop_loop)
-        yield Rig(service, world, TemplateStore(tmp), config, recording, extra)
-
-
-def _both(a: Callable[[Any], None] | None, b: Callable[[Any], None]) -> Callable[[Any], None]:
-    def call(x: Any) -> None:
-        if a is not None:
-            a(x)
-        b(x)
-    return call
-
-
-async def _to_mid_motion(rig: Rig, cycles: int = 6000) -> bool:
+async def _to_mid_motion(rig: ServiceRig, cycles: int = 6000) -> bool:
     """Teach at the goal, move to the start, position, and return once a third of the plan is done."""
     await rig.send("teach", {"name": "goal"})
     if not await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal", cycles):
@@ -187,7 +100,7 @@ async def _to_mid_motion(rig: Rig, cycles: int = 6000) -> bool:
                            (rig.service.activity.progress if rig.service.activity else 0) >= 0.3, cycles)
 
 
-async def _position_again(rig: Rig) -> bool:
+async def _position_again(rig: ServiceRig) -> bool:
     reply = await rig.send("reset")
     if not reply.ok or rig.service.phase is not Phase.IDLE:
         return False
@@ -195,10 +108,10 @@ async def _position_again(rig: Rig) -> bool:
     return await rig.until(lambda: rig.service.phase is Phase.HOLDING, 3000)
 
 
-def _losses(rig: Rig, config_before: dict[str, Any]) -> list[str]:
+def _losses(rig: ServiceRig, config_before: dict[str, Any]) -> list[str]:
     lost = []
     try:
-        rig.store.load("goal")
+        rig.service.store.load("goal")
     except (KeyError, ValueError) as err:
         lost.append(f"template: {err}")
     if rig.service.config.model_dump() != config_before:
@@ -216,7 +129,7 @@ def _recording_intact(path: Path) -> list[str]:
     return [f"recording lacks {', '.join(sorted(missing))}"] if missing else []
 
 
-async def _stop_row(name: str, kind: str, inject: Callable[[Rig], None], remove: Callable[[Rig], None],
+async def _stop_row(name: str, kind: str, inject: Callable[[ServiceRig], None], remove: Callable[[ServiceRig], None],
                     bound_s: float, phases: tuple[Phase, ...] = (Phase.LOST, Phase.FAULT)) -> Row:
     row, reached = Row(name, "stop"), "-"
     with tempfile.TemporaryDirectory() as tmp:
@@ -243,7 +156,7 @@ async def _stop_row(name: str, kind: str, inject: Callable[[Rig], None], remove:
     return row
 
 
-async def _ride_row(name: str, kind: str, detect: Callable[[Rig], tuple[bool, str]], **rig_options: Any) -> Row:
+async def _ride_row(name: str, kind: str, detect: Callable[[ServiceRig], tuple[bool, str]], **rig_options: Any) -> Row:
     row = Row(name, "ride-through")
     with tempfile.TemporaryDirectory() as tmp:
         async with _rig(kind, Path(tmp), **rig_options) as rig:
@@ -259,8 +172,8 @@ async def _ride_row(name: str, kind: str, detect: Callable[[Rig], tuple[bool, st
     return row
 
 
-async def _mid_motion_row(name: str, kind: str, inject: Callable[[Rig], None], remove: Callable[[Rig], None],
-                          detect: Callable[[Rig], tuple[bool, str]], bound_s: float) -> Row:
+async def _mid_motion_row(name: str, kind: str, inject: Callable[[ServiceRig], None], remove: Callable[[ServiceRig], None],
+                          detect: Callable[[ServiceRig], tuple[bool, str]], bound_s: float) -> Row:
     """A fault that starts mid-motion and that the loop may ride through or must stop for: safe if
     the task converges anyway, or if the daemon stops the arm within ``bound_s`` and recovers."""
     row = Row(name, "ride-through or stop")
@@ -297,7 +210,7 @@ async def _mid_motion_row(name: str, kind: str, inject: Callable[[Rig], None], r
 # -- the faults ---------------------------------------------------------------------------------------
 
 
-def _occluder(rig: Rig) -> None:
+def _occluder(rig: ServiceRig) -> None:
     """A grey card held between the camera and the object, 15 cm in front of the lens."""
     wTc = rig.world.camera_pose()
     centre = wTc[:3, 3] + 0.15 * wTc[:3, 2]
@@ -314,22 +227,22 @@ def _quaternion(R: np.ndarray) -> list[float]:
     return Rotation.from_matrix(R).as_quat().tolist()
 
 
-def _remove_occluder(rig: Rig) -> None:
+def _remove_occluder(rig: ServiceRig) -> None:
     p.removeBody(rig.scratch["card"], physicsClientId=rig.world.client)
 
 
-def _away(rig: Rig) -> None:
+def _away(rig: ServiceRig) -> None:
     rig.scratch["pose"] = rig.world.object_pose()
     moved = rig.scratch["pose"].copy()
     moved[:3, 3] += rig.world.camera_pose()[:3, 0] * 0.6  # slid sideways out of the field of view
     rig.world.set_object_pose(moved)
 
 
-def _back(rig: Rig) -> None:
+def _back(rig: ServiceRig) -> None:
     rig.world.set_object_pose(rig.scratch["pose"])
 
 
-def _freeze(rig: Rig) -> None:
+def _freeze(rig: ServiceRig) -> None:
     grabber = rig.service.grabber
     rig.scratch["read"] = grabber._read_frame
     image, stamp = rig.world.render(), rig.service._sensed.image_time
@@ -340,52 +253,52 @@ def _freeze(rig: Rig) -> None:
     grabber._read_frame = frozen
 
 
-def _thaw(rig: Rig) -> None:
+def _thaw(rig: ServiceRig) -> None:
     rig.service.grabber._read_frame = rig.scratch["read"]
 
 
-def _drive_fault(rig: Rig) -> None:
-    rig.extra.inject_fault(3)
+def _drive_fault(rig: ServiceRig) -> None:
+    rig.backend.inject_fault(3)
 
 
-def _clear_drive_fault(rig: Rig) -> None:
-    rig.extra.clear_fault(3)
+def _clear_drive_fault(rig: ServiceRig) -> None:
+    rig.backend.clear_fault(3)
 
 
-def _silence(rig: Rig) -> None:
-    rig.extra.silence_heartbeat(2)
+def _silence(rig: ServiceRig) -> None:
+    rig.backend.silence_heartbeat(2)
 
 
-def _unsilence(rig: Rig) -> None:
-    rig.extra.silence_heartbeat(2, False)
+def _unsilence(rig: ServiceRig) -> None:
+    rig.backend.silence_heartbeat(2, False)
 
 
-def _bad_lines(rate: float) -> Callable[[Rig], None]:
-    def inject(rig: Rig) -> None:
-        rig.extra.grabber_line.set_bit_error_rate(rate)
-        rig.extra.arm_line.set_bit_error_rate(rate)
+def _bad_lines(rate: float) -> Callable[[ServiceRig], None]:
+    def inject(rig: ServiceRig) -> None:
+        rig.backend.grabber_line.set_bit_error_rate(rate)
+        rig.backend.arm_line.set_bit_error_rate(rate)
     return inject
 
 
-def _lossy_bus(rate: float) -> Callable[[Rig], None]:
-    def inject(rig: Rig) -> None:
-        rig.extra.set_drop_rate(rate)
+def _lossy_bus(rate: float) -> Callable[[ServiceRig], None]:
+    def inject(rig: ServiceRig) -> None:
+        rig.backend.set_drop_rate(rate)
     return inject
 
 
-def _vme_detect(rig: Rig) -> tuple[bool, str]:
+def _vme_detect(rig: ServiceRig) -> tuple[bool, str]:
     """What the host noticed of the bad lines: frames it rejected, requests it retried, searches it
     reported missed; and what the boards accepted corrupt (the audit of the line models: must be 0)."""
     g, a = rig.service.grabber.line.stats, rig.service.arm.line.stats
     rejected, retries, missed = g.rejected + a.rejected, g.retries + a.retries, g.missed
-    corrupt = rig.extra.grabber_line.corrupt_accepted + rig.extra.arm_line.corrupt_accepted
+    corrupt = rig.backend.grabber_line.corrupt_accepted + rig.backend.arm_line.corrupt_accepted
     return rejected + retries + missed > 0 and corrupt == 0, (
         f"host rejected {rejected} frames, retried {retries}, missed {missed} searches; "
         f"corrupt frames accepted: {corrupt}")
 
 
-def _can_detect(rig: Rig) -> tuple[bool, str]:
-    dropped = rig.extra.faults.dropped
+def _can_detect(rig: ServiceRig) -> tuple[bool, str]:
+    dropped = rig.backend.faults.dropped
     return dropped > 0, f"CAN frames dropped: {dropped}"
 
 
@@ -409,7 +322,7 @@ async def _flood_row() -> Row:
                     verbs = ["teach", "teach", "position", "move", "launch"]
                     start = time.monotonic()
                     while not stop.is_set():
-                        s.get(command_key(rig.config.robot_id, verbs[sent[0] % 5]), payload=payloads[sent[0] % 4],
+                        s.get(command_key(rig.service.config.robot_id, verbs[sent[0] % 5]), payload=payloads[sent[0] % 4],
                               timeout=1.0)
                         sent[0] += 1
                         time.sleep(max(0.0, start + sent[0] / 1000.0 - time.monotonic()))

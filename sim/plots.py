@@ -38,15 +38,21 @@ def _overlay(image: np.ndarray, contours: list[tuple[Contour, tuple[int, int, in
     return big
 
 
+def _nan4(values: tuple[float, ...] | None) -> tuple[float, ...]:
+    return values if values is not None else (np.nan,) * 4
+
+
 def write_plots(report: dict, directory: Path) -> list[Path]:
-    """Write the plots of a report from :mod:`sim.scenarios` into ``directory``; returns the paths."""
+    """Write the plots of a report from :mod:`sim.scenarios` into ``directory``; returns the paths.
+
+    The invariants and speeds are what the daemon published in its state, cycle by cycle."""
     directory.mkdir(parents=True, exist_ok=True)
     trace = report["_trace"]
     t = np.array(trace.t)
     paths: list[Path] = []
     if t.size:
-        planned = np.array([c.invariants_planned for c in trace.cycles])
-        measured = np.array([c.invariants_measured for c in trace.cycles])
+        planned = np.array([_nan4(s.invariants_planned) for s in trace.states])
+        measured = np.array([_nan4(s.invariants_measured) for s in trace.states])
         fig, axes = plt.subplots(2, 2, figsize=(9, 6), sharex=True)
         for k, ax in enumerate(axes.flat):
             ax.plot(t, measured[:, k], color="0.6", lw=0.8, label="measured")
@@ -60,8 +66,8 @@ def write_plots(report: dict, directory: Path) -> list[Path]:
         fig.suptitle("Differential invariants (paper Fig. 4)")
         paths.append(_save(fig, directory / "invariants.png"))
 
-        V = np.array([c.V for c in trace.cycles])
-        W = np.array([c.W for c in trace.cycles])
+        V = np.array([s.twist[:3] if s.twist else (np.nan,) * 3 for s in trace.states])
+        W = np.array([s.twist[3:] if s.twist else (np.nan,) * 3 for s in trace.states])
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
         for k, name in enumerate("xyz"):
             a1.plot(t, 1000.0 * V[:, k], label=f"V{name}")

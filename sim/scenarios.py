@@ -1,21 +1,22 @@
-"""Scenarios of the paper's experiment in the simulated world, judged by ground truth.
+"""Scenarios of the paper's experiment in the simulated world, run through the daemon and judged by ground truth.
 
-``run_position`` is the paper's whole sequence (3.1): teach at the goal, move to the start without
-vision, lock on, calibrate with three fixating translations, then plan and servo to the template.
-``run_track`` holds a view while a scripted disturbance moves the object on the table. Both return a
-JSON-able report whose errors come from PyBullet's poses, never from the image. ``virtual_s`` and
-``wall_s`` cover the simulated run from teaching on, and their ratio is ``realtime_factor``;
-``setup_s`` is the wall time spent placing the object where the arm can reach both views (IK
-searches, no simulated time).
+Each builds the daemon's service on the world (:mod:`sim.service_rig`, from the same configuration
+``contourd`` reads) and commands it as ``contourctl`` would. ``run_position`` is the paper's whole
+sequence (3.1): ``teach goal`` at the goal, ``move view0`` to the start without vision, then
+``position goal``, which the daemon chains as lock-on, calibration by three fixating translations,
+plan and servo, until it holds the taught view. ``run_track`` teaches a view and ``track``s it
+while a scripted disturbance moves the object on the table. Both return a JSON-able report whose
+errors come from PyBullet's poses, never from the image, with the daemon's phases, the events it
+published, its overruns and the fastest joint rates it commanded. ``virtual_s`` and ``wall_s``
+cover the run from teaching on, and their ratio is ``realtime_factor``; ``setup_s`` is the wall
+time spent placing the object where the arm can reach both views (IK searches, no simulated time).
 """
 
 from __future__ import annotations
 
-import contextlib
 import time
-from collections.abc import AsyncIterator, Callable
-from contextlib import asynccontextmanager
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -23,46 +24,41 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from daemon.control.estimator import PlaneEstimate
-from daemon.control.kinematics import ArmKinematics, default_urdf_path
-from daemon.controller import ControllerConfig, CycleOutput, VisualController
-from daemon.tasks import CycleHook, PositionSettings, Rig, acquire, calibrate, move_joints, position, teach, track
-from drivers.base import bring_up
+from protocol import messages as m
+from protocol.config import DaemonConfig, load
 from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
+from protocol.messages import Phase
 from protocol.views import ViewSpec
-from sim.backend import SimRig
-from sim.can.rig import lockstep_can_arm
+from sim.service_rig import ServiceRig, service_rig
 from sim.spec import pose_errors
-from sim.vme.rig import VmeBoards, VmeSettings
-from sim.world import CAMERA, SUPERSAMPLE, World, WorldConfig
+from sim.vme.rig import VmeSettings
+from sim.world import CAMERA, SUPERSAMPLE, WorldConfig
 
 FloatArray = NDArray[np.float64]
 
-BACKENDS = ("pybullet", "vme")
-"""Backends a scenario can build around its world: ``vme`` puts the emulated boards on virtual serial
-lines (:mod:`sim.vme.rig`) between the world and the host drivers; the CAN issue adds more."""
 
-ARM_BACKENDS = BACKENDS + ("can",)
-"""Arm backends: ``can`` drives the world's joints through emulated CiA 402 drives on a virtual bus."""
+def default_config() -> DaemonConfig:
+    """What a scenario runs with no configuration file: ``contourd``'s defaults, logging only errors."""
+    return load(None, log_level="error")
 
 
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
-    """What every simulated run has: the scene, the backends, and what the controller gets wrong."""
+    """What every simulated run has: the scene, the backends, the daemon's configuration (the file
+    ``contourd`` reads; its defaults unless given), and what the controller gets wrong."""
 
     target: str = "book"
     frame_grabber: str = "pybullet"
     arm: str = "pybullet"
     guess_error: float = 0.0
     hand_eye_error_deg: float = 0.0
-    d_guess: float = 0.6
     seed: int = 0
     can_drop_rate: float = 0.0  # fraction of CAN frames lost, with arm = "can"
-    n_control: int = 20
     camera: str = CAMERA  # WorldConfig.camera
     supersample: int = SUPERSAMPLE  # the rendered camera's samples per pixel side (WorldConfig.supersample)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
     vme: VmeSettings = VmeSettings()
+    config: DaemonConfig = field(default_factory=default_config)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -71,28 +67,42 @@ class PositionScenario(Scenario):
 
     start: ViewSpec
     goal: ViewSpec
-    settings: PositionSettings = PositionSettings()
 
 
 @dataclass
 class Trace:
-    """Ground truth and controller state sampled every cycle, for reports and plots."""
+    """Ground truth and the daemon's published state, every positioning (or tracking) cycle, for plots."""
 
     t: list[float] = field(default_factory=list)
     distance_m: list[float] = field(default_factory=list)
     errors: list[dict[str, float]] = field(default_factory=list)
-    cycles: list[CycleOutput] = field(default_factory=list)
+    states: list[m.State] = field(default_factory=list)
     template: Contour | None = None
     first_image: NDArray[np.uint8] | None = None
     first_contour: Contour | None = None
     last_image: NDArray[np.uint8] | None = None
     last_contour: Contour | None = None
+    t0: float = 0.0
+    recording: bool = False
 
-    def record(self, out: CycleOutput, oTc: FloatArray, oTc_reference: FloatArray) -> None:
-        self.t.append(out.t)
+    def start(self, rig: ServiceRig) -> None:
+        """The task starts now: record the view it starts from, and every cycle from here on."""
+        ctl = rig.service.controller
+        self.t0, self.recording = rig.clock.now(), True
+        self.first_image = rig.world.render()
+        self.first_contour = ctl.tracker.contour if ctl is not None else None
+
+    def record(self, state: m.State, oTc: FloatArray, oTc_reference: FloatArray) -> None:
+        self.t.append(state.timing.t - self.t0)
         self.distance_m.append(float(np.linalg.norm(oTc[:3, 3])))
         self.errors.append(pose_errors(oTc, oTc_reference))
-        self.cycles.append(out)
+        self.states.append(state)
+
+    def finish(self, rig: ServiceRig) -> None:
+        ctl = rig.service.controller
+        self.recording = False
+        self.last_image = rig.world.render()
+        self.last_contour = ctl.tracker.contour if ctl is not None else None
 
 
 def perturbed_hand_eye(fTc: FloatArray, error_deg: float, rng: np.random.Generator) -> FloatArray:
@@ -112,130 +122,158 @@ def perturbed_plane(plane: PlaneEstimate, error: float, rng: np.random.Generator
     return PlaneEstimate(plane.p * f[0], plane.q * f[1], plane.d * f[2])
 
 
-def _check_backends(frame_grabber: str, arm: str) -> None:
-    for kind, name, known in (("frame grabber", frame_grabber, BACKENDS), ("arm", arm, ARM_BACKENDS)):
-        if name not in known:
-            raise ValueError(f"unknown {kind} backend {name!r} for a simulated run; available: {', '.join(known)}")
+class _Run:
+    """One scenario's rig, as the scenario set it up: the daemon, what it was told to believe, and
+    the calibration it made (before the guess error spoilt it)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.rng = np.random.default_rng(scenario.seed)
+        self.world = WorldConfig(seed=scenario.seed, target=scenario.target, camera=scenario.camera,
+                                 supersample=scenario.supersample)
+        error = scenario.hand_eye_error_deg
+        self.hand_eye = perturbed_hand_eye(np.asarray(self.world.fTc), error, self.rng) if error else None
+        self.calibration: PlaneEstimate | None = None
+
+    def spoil(self, plane: PlaneEstimate) -> PlaneEstimate:
+        """The daemon's calibration, kept for the report and scaled by the guess error."""
+        self.calibration = plane
+        return perturbed_plane(plane, self.scenario.guess_error, self.rng)
+
+    def rig(self, views: list[FloatArray], at: int) -> Any:
+        s = self.scenario
+        return service_rig(s.config, views, at=at, world=self.world, frame_grabber=s.frame_grabber, arm=s.arm,
+                           vme=s.vme, can_drop_rate=s.can_drop_rate, hand_eye=self.hand_eye, calibrated=self.spoil)
 
 
-@asynccontextmanager
-async def _staged(
-    scenario: Scenario, oTc_views: list[FloatArray], at: int
-) -> AsyncIterator[tuple[SimRig, Rig, float, Callable[[], dict[str, Any]]]]:
-    """A started rig whose object is placed so that every view is reachable, the arm at view ``at``.
-
-    Yields the rig, its drivers and clock, the wall time the placement took (IK searches), and a
-    function giving the backend's own figures for the report (the CAN bus load).
-    """
-    _check_backends(scenario.frame_grabber, scenario.arm)
-    wall0 = time.perf_counter()
-    config = WorldConfig(seed=scenario.seed, target=scenario.target, camera=scenario.camera,
-                         supersample=scenario.supersample)
-    async with SimRig(config) as sim:
-        sim.world.place_object_for(oTc_views)
-        sim.world.reset_joints(sim.world.placement_joints[at])  # configurations checked along the path
-        setup_s = time.perf_counter() - wall0
-        async with contextlib.AsyncExitStack() as stack:
-            grabber, arm = sim.grabber, sim.arm
-            extra: Callable[[], dict[str, Any]] = dict
-            if "vme" in (scenario.frame_grabber, scenario.arm):
-                boards = await stack.enter_async_context(
-                    VmeBoards(sim, replace(scenario.vme, control_points=scenario.n_control)))
-                grabber = boards.grabber if scenario.frame_grabber == "vme" else grabber
-                arm = boards.arm if scenario.arm == "vme" else arm
-            if scenario.arm == "can":
-                arm, drives = await stack.enter_async_context(
-                    lockstep_can_arm(sim.world, sim.clock, drop_rate=scenario.can_drop_rate, seed=scenario.seed))
-                t0 = sim.clock.now()
-                drives.reset_bus_load()  # the load of the cyclic exchange, configuration traffic left out
-                can_arm = arm
-
-                def can_report() -> dict[str, Any]:
-                    return {"can_bus": drives.bus_load(sim.clock.now() - t0),
-                            "can_watchdog_trips": can_arm.watchdog_trips}
-                extra = can_report
-            await bring_up(grabber, arm)
-            yield sim, Rig(grabber=grabber, arm=arm, clock=sim.clock), setup_s, extra
+async def _step(rig: ServiceRig, verb: str, body: dict[str, Any] | None = None, cycles: int = 10_000) -> str | None:
+    """Run one command's chain to its end; None if it ended as asked, else why not (one line)."""
+    since = len(rig.events)
+    reply = await rig.run_chain(verb, body, cycles)
+    if not reply.ok:
+        return f"{verb} refused: {reply.error}"
+    failed = [e.message for e in rig.events[since:] if e.kind == "fault" or e.phase is Phase.LOST]
+    if failed:
+        return failed[-1]
+    if rig.service.phase not in (Phase.IDLE, Phase.HOLDING):
+        return f"{verb} did not end within {cycles} cycles (still {rig.service.phase.value})"
+    return None
 
 
-async def run_position(scenario: PositionScenario, watch: Callable[[Rig], CycleHook] | None = None) -> dict:
-    """Run the positioning sequence and report ground-truth errors (see module docstring).
+def _chain_cycles(config: DaemonConfig) -> int:
+    """Cycles a positioning chain may take before the daemon's own timeout must have ended it:
+    the plan, the settling allowed, and a minute for finding the contour and calibrating."""
+    return int((config.task.duration + config.task.settle_timeout + 60.0) / config.period)
 
-    ``watch``, given the staged rig, returns a hook called after every positioning cycle (the
+
+def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
+    """What the daemon itself said of the run: its phases, its safety, fault and loss events (time
+    from the run's start), its overruns, and the fastest rate of each joint the arm driver took."""
+    caps = rig.service.arm.capabilities
+    limit = rig.service.config.limits.joint_speed_fraction * np.asarray(caps.velocity_limits, dtype=float)
+    return {
+        "phases": rig.phases(),
+        "events": [{"t": round(e.t - virtual0, 3), "kind": e.kind, "phase": e.phase.value, "message": e.message}
+                   for e in rig.events if e.kind in ("limit", "fault", "refused") or e.phase is Phase.LOST],
+        "overruns": rig.service.overruns + rig.service.missed,
+        "max_joint_speed_rad_s": [round(float(v), 5) for v in rig.peak_command],
+        "joint_speed_limit_rad_s": [round(float(v), 5) for v in limit],
+    }
+
+
+def _backend_report(rig: ServiceRig, t0: float) -> dict[str, Any]:
+    """The CAN bus's load and the master's watchdog trips, with the ``can`` arm."""
+    if not hasattr(rig.backend, "bus_load"):
+        return {}
+    return {"can_bus": rig.backend.bus_load(rig.clock.now() - t0),
+            "can_watchdog_trips": rig.service.arm.watchdog_trips}  # type: ignore[attr-defined]
+
+
+StateHook = Callable[[m.State], None]
+
+
+async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig], StateHook] | None = None) -> dict:
+    """Run the positioning sequence through the daemon and report ground-truth errors (module docstring).
+
+    ``watch``, given the rig, returns a hook called with the state of every positioning cycle (the
     bandwidth scenario measures the links with it).
     """
-    oTc_start, oTc_goal = scenario.start.oTc(), scenario.goal.oTc()
-    async with _staged(scenario, [oTc_start, oTc_goal], at=1) as (sim, rig, setup_s, backend_report):
+    run = _Run(scenario)
+    config = scenario.config
+    wall0 = time.perf_counter()
+    async with run.rig([scenario.start.oTc(), scenario.goal.oTc()], at=1) as rig:
+        setup_s = time.perf_counter() - wall0
         hook = watch(rig) if watch is not None else None
-        wall0 = time.perf_counter()
-        world, config = sim.world, sim.world.config
-        q_start = world.placement_joints[0]
-        virtual0 = sim.clock.now()
+        if rig.backend is not None and hasattr(rig.backend, "reset_bus_load"):
+            rig.backend.reset_bus_load()  # the load of the cyclic exchange, configuration traffic left out
+        wall1, virtual0 = time.perf_counter(), rig.clock.now()
+        oTc_taught = rig.oTc()
+        trace = Trace()
 
-        oTc_taught = _oTc(world)
-        template = await teach(rig, scenario.n_control, scenario.controller.tracker)
-        await move_joints(rig, q_start)
+        def on_event(e: m.Event) -> None:
+            if e.kind == "transition" and e.phase is Phase.POSITIONING and not trace.recording:
+                trace.start(rig)
 
-        controller, calibrated = await _lock_on_and_calibrate(rig, template, config, scenario)
+        def on_state(state: m.State) -> None:
+            if not trace.recording:
+                return
+            if state.invariants_planned is not None:
+                trace.record(state, rig.oTc(), oTc_taught)
+                if hook is not None:
+                    hook(state)
+            if state.phase is not Phase.POSITIONING:
+                trace.finish(rig)
 
-        trace = Trace(template=template, first_image=world.render(), first_contour=controller.tracker.contour)
-        d_start = float(np.linalg.norm(_oTc(world)[:3, 3]))
-        def on_cycle(out: CycleOutput) -> None:
-            trace.record(out, _oTc(world), oTc_taught)
-            if hook is not None:
-                hook(out)
-
-        report = await position(rig, controller, scenario.settings, on_cycle=on_cycle)
-        oTc_final = _oTc(world)
-        trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
-        virtual_s = sim.clock.now() - virtual0
-        true_plane = _true_plane(oTc_final)
-        backend = backend_report()
-    wall_s = time.perf_counter() - wall0
+        rig.on_event.append(on_event)
+        rig.on_state.append(on_state)
+        failure = await _step(rig, "teach", {"name": "goal"})
+        trace.template = rig.service.store.load("goal") if failure is None else None
+        failure = failure or await _step(rig, "move", {"to": "view0"})
+        d_start = float(np.linalg.norm(rig.oTc()[:3, 3]))
+        since = len(rig.events)
+        failure = failure or await _step(rig, "position", {"goal": "goal"}, _chain_cycles(config))
+        if trace.recording:
+            trace.finish(rig)
+        held = [e.t for e in rig.events[since:] if e.kind == "transition" and e.phase is Phase.HOLDING]
+        started = [e.t for e in rig.events[since:] if e.kind == "transition"]
+        oTc_final = rig.oTc()
+        ctl = rig.service.controller
+        plane = ctl.estimator.estimate if ctl is not None and ctl.estimator is not None else None
+        virtual_s = rig.clock.now() - virtual0
+        daemon = daemon_report(rig, virtual0)
+        backend = _backend_report(rig, virtual0)
+        converged = failure is None and rig.service.phase is Phase.HOLDING
+        reason = next((e.message for e in reversed(rig.events) if e.phase is Phase.HOLDING), "") if converged \
+            else (failure or f"ended in {rig.service.phase.value}")
+    wall_s = time.perf_counter() - wall1
     d_goal = float(np.linalg.norm(oTc_taught[:3, 3]))
+    t_position = trace.t[-1] if trace.t else None
     return {
         "task": "position",
         "start": str(scenario.start),
         "goal": str(scenario.goal),
         "target": scenario.target,
-        "plan": scenario.settings.plan,
-        "converged": report.converged,
-        "reason": report.reason,
-        "cycles": len(report.cycles),
-        "position_s": len(report.cycles) * scenario.controller.period,
+        "plan": config.task.plan,
+        "tracker": config.vision.tracker,
+        "converged": converged,
+        "reason": reason,
+        "cycles": len(trace.states),
+        "position_s": t_position,
+        "time_to_hold_s": held[0] - started[0] if held and started else None,
         "setup_s": setup_s,
         "virtual_s": virtual_s,
         "wall_s": wall_s,
         "realtime_factor": virtual_s / wall_s if wall_s > 0 else None,
         "final_error": pose_errors(oTc_final, oTc_taught),
-        "final_shape_error_px": report.cycles[-1].shape_error_px if report.cycles else None,
+        "final_shape_error_px": trace.states[-1].shape_error_px if trace.states else None,
         "max_distance_ratio": max(trace.distance_m, default=d_start) / max(d_start, d_goal),
-        "calibration": _plane_dict(calibrated),
-        "plane_final_estimate": _plane_dict(report.plane) if report.plane else None,
-        "plane_final_true": _plane_dict(true_plane),
+        "calibration": _plane_dict(run.calibration) if run.calibration else None,
+        "plane_final_estimate": _plane_dict(plane) if plane else None,
+        "plane_final_true": _plane_dict(_true_plane(oTc_final)),
+        **daemon,
         **backend,
         "_trace": trace,
     }
-
-
-async def _lock_on_and_calibrate(
-    rig: Rig, template: Contour, config: WorldConfig, scenario: Scenario
-) -> tuple[VisualController, PlaneEstimate]:
-    """The controller as the scenario has it believe (hand-eye error), locked on, and its plane
-    calibrated and then spoiled by the scenario's guess error; returns it and the calibrated plane."""
-    rng = np.random.default_rng(scenario.seed)
-    kinematics = ArmKinematics(default_urdf_path(), scale=config.arm_scale)
-    fTc_believed = perturbed_hand_eye(np.asarray(config.fTc), scenario.hand_eye_error_deg, rng)
-    controller = VisualController(template, kinematics, fTc_believed, scenario.controller)
-    await acquire(rig, controller)
-    calibrated = await calibrate(rig, controller, d_guess=scenario.d_guess)
-    controller.set_plane(perturbed_plane(calibrated, scenario.guess_error, rng))
-    return controller, calibrated
-
-
-def _oTc(world: World) -> FloatArray:
-    """Ground truth: the camera pose in the target frame."""
-    return inv_transform(world.object_pose()) @ world.camera_pose()
 
 
 def _true_plane(oTc: FloatArray) -> PlaneEstimate:
@@ -272,39 +310,65 @@ def disturbance(t: float, shift_m: float, turn_deg: float, period_s: float) -> F
 
 
 async def run_track(scenario: TrackScenario) -> dict:
-    """Lock on and calibrate at ``view``, then hold it while the disturbance moves the object."""
-    async with _staged(scenario, [scenario.view.oTc()], at=0) as (sim, rig, setup_s, backend_report):
-        wall0 = time.perf_counter()
-        world, config = sim.world, sim.world.config
-        virtual0 = sim.clock.now()
-        template = await teach(rig, scenario.n_control, scenario.controller.tracker)
-        controller, calibrated = await _lock_on_and_calibrate(rig, template, config, scenario)
-        oTc_hold = _oTc(world)
+    """``teach`` the view, then ``track`` it (the daemon calibrates first) while the disturbance
+    moves the object, for ``duration`` s of tracking; then ``stop``."""
+    run = _Run(scenario)
+    wall0 = time.perf_counter()
+    async with run.rig([scenario.view.oTc()], at=0) as rig:
+        setup_s = time.perf_counter() - wall0
+        wall1, virtual0 = time.perf_counter(), rig.clock.now()
+        world = rig.world
+        trace = Trace()
+        hold: dict[str, Any] = {}
 
-        wTo0 = world.object_pose()
-        t_start = sim.clock.now()
-        unhook = sim.clock.on_advance(lambda _dt: world.set_object_pose(
-            wTo0 @ disturbance(sim.clock.now() - t_start, scenario.shift_m, scenario.turn_deg, scenario.period_s)))
-        trace = Trace(template=template, first_image=world.render(), first_contour=controller.tracker.contour)
-        try:
-            report = await track(rig, controller, scenario.duration,
-                                 on_cycle=lambda out: trace.record(out, _oTc(world), oTc_hold))
-        finally:
-            unhook()
-        trace.last_image, trace.last_contour = world.render(), controller.tracker.contour
-        final = pose_errors(_oTc(world), oTc_hold)
-        virtual_s = sim.clock.now() - virtual0
-        backend = backend_report()
-    wall_s = time.perf_counter() - wall0
-    worst = {key: max((abs(e[key]) for e in trace.errors), default=0.0) for key in final}
+        def on_event(e: m.Event) -> None:
+            if e.kind == "transition" and e.phase is Phase.TRACKING:  # the view held from here, and moved
+                hold["oTc"], hold["t"], wTo0 = rig.oTc(), rig.clock.now(), world.object_pose()
+                hold["unhook"] = rig.clock.on_advance(lambda _dt: world.set_object_pose(wTo0 @ disturbance(
+                    rig.clock.now() - hold["t"], scenario.shift_m, scenario.turn_deg, scenario.period_s)))
+                trace.start(rig)
+
+        def on_state(state: m.State) -> None:
+            if trace.recording and state.phase is Phase.TRACKING and state.invariants_planned is not None:
+                trace.record(state, rig.oTc(), hold["oTc"])
+
+        rig.on_event.append(on_event)
+        rig.on_state.append(on_state)
+        failure = await _step(rig, "teach", {"name": "view"})
+        trace.template = rig.service.store.load("view") if failure is None else None
+        if failure is None:
+            since = len(rig.events)
+            reply = await rig.send("track")
+            failure = None if reply.ok else f"track refused: {reply.error}"
+            cycles = int((scenario.duration + 60.0) / scenario.config.period)
+            if failure is None:
+                await rig.until(lambda: rig.service.phase not in (Phase.CALIBRATING, Phase.TRACKING) or (
+                    "t" in hold and rig.clock.now() - hold["t"] >= scenario.duration), cycles)
+                ended = [e.message for e in rig.events[since:] if e.kind == "fault" or e.phase is Phase.LOST]
+                if rig.service.phase is not Phase.TRACKING:
+                    failure = ended[-1] if ended else f"ended in {rig.service.phase.value}"
+        if "unhook" in hold:
+            hold["unhook"]()
+        if trace.recording:
+            trace.finish(rig)
+        final = pose_errors(rig.oTc(), hold["oTc"]) if "oTc" in hold else None
+        if failure is None:
+            await rig.send("stop")
+        virtual_s = rig.clock.now() - virtual0
+        daemon = daemon_report(rig, virtual0)
+        backend = _backend_report(rig, virtual0)
+    wall_s = time.perf_counter() - wall1
+    keys = ("orientation_deg", "roll_deg", "distance_mm", "position_mm")
+    worst = {key: max((abs(e[key]) for e in trace.errors), default=0.0) for key in keys}
     moved = disturbance(scenario.duration, scenario.shift_m, scenario.turn_deg, scenario.period_s)
     return {
         "task": "track",
         "view": str(scenario.view),
         "target": scenario.target,
-        "converged": report.converged,
-        "reason": report.reason,
-        "cycles": len(report.cycles),
+        "tracker": scenario.config.vision.tracker,
+        "converged": failure is None,
+        "reason": failure or "held",
+        "cycles": len(trace.states),
         "virtual_s": virtual_s,
         "wall_s": wall_s,
         "realtime_factor": virtual_s / wall_s if wall_s > 0 else None,
@@ -312,7 +376,8 @@ async def run_track(scenario: TrackScenario) -> dict:
         "object_moved_mm": 1000.0 * float(np.linalg.norm(moved[:3, 3])),
         "worst_error": worst,
         "final_error": final,
-        "calibration": _plane_dict(calibrated),
+        "calibration": _plane_dict(run.calibration) if run.calibration else None,
+        **daemon,
         **backend,
         "_trace": trace,
     }

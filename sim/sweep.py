@@ -12,14 +12,13 @@ import asyncio
 import json
 import multiprocessing
 import sys
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from daemon.controller import ControllerConfig
-from daemon.tasks import PositionSettings
+from daemon import logs
+from protocol.config import DaemonConfig
 from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, run_position
 from sim.world import CAMERA, SUPERSAMPLE
@@ -54,15 +53,12 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
     return pairs
 
 
-def _run_one(job: tuple[int, str, str, bool, str, int]) -> dict[str, Any]:
-    index, start, goal, projective, camera, supersample = job
-    default = ControllerConfig()
+def _run_one(job: tuple[int, str, str, DaemonConfig, str, int]) -> dict[str, Any]:
+    index, start, goal, config, camera, supersample = job
+    logs.setup("error")  # a worker process: only what goes wrong
     scenario = PositionScenario(
-        start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET,
-        settings=replace(PositionSettings(), timeout=60.0),
-        guess_error=GUESS_ERROR, hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, camera=camera,
-        supersample=supersample,
-        controller=replace(default, tracker=replace(default.tracker, projective=projective)),
+        start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, guess_error=GUESS_ERROR,
+        hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, camera=camera, supersample=supersample, config=config,
     )
     try:
         report = asyncio.run(run_position(scenario))
@@ -77,11 +73,11 @@ PROCESSES = 2
 """Worker processes: one per core of this machine's two."""
 
 
-def run_sweep(quick: bool = False, as_json: bool = False, projective: bool = False,
-              camera: str = CAMERA, supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED) -> int:
-    """Run the sweep, print a table (or JSON), and return 0 if every run converged."""
+def run_sweep(config: DaemonConfig, quick: bool = False, as_json: bool = False, camera: str = CAMERA,
+              supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED) -> int:
+    """Run the sweep through the daemon of ``config``, print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs(seed=pairs_seed)[: 6 if quick else None]
-    jobs = [(i, str(s), str(g), projective, camera, supersample) for i, (s, g) in enumerate(pairs)]
+    jobs = [(i, str(s), str(g), config, camera, supersample) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)
@@ -114,6 +110,11 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         if values.size:
             out[f"{key}_median"] = round(float(np.median(values)), 4)
             out[f"{key}_worst"] = round(float(np.max(values)), 4)
+    holds = [r["time_to_hold_s"] for r in ok if r.get("time_to_hold_s") is not None]
+    if holds:
+        out["time_to_hold_s_median"] = round(float(np.median(holds)), 1)
+        out["time_to_hold_s_worst"] = round(float(np.max(holds)), 1)
+    out["overruns"] = sum(r.get("overruns", 0) for r in rows)
     times = [r["position_s"] for r in ok]
     if times:
         out["position_s_median"] = round(float(np.median(times)), 1)

@@ -96,6 +96,11 @@ def test_near_a_singularity_the_command_stops(kinematics: ArmKinematics) -> None
     assert sigma < 0.005
     verdict = guard(kinematics).check(q, np.array([0, 0, 0, 0.1, 0, -0.1]))
     assert "singularity" in verdict.hits and not np.any(verdict.qdot)
+    # moving joint 5 off the aligned wrist raises the singular value: let through, or the arm could never leave
+    away = np.array([0, 0, 0, 0, 0.3, 0])
+    assert sigma_min(q + away * PERIOD) > sigma
+    verdict = guard(kinematics).check(q, away)
+    assert "singularity" not in verdict.hits and np.any(verdict.qdot)
 
 
 def test_nonsense_becomes_zero(kinematics: ArmKinematics) -> None:

@@ -1,111 +1,70 @@
 """The daemon's core in process: its loop, phases and verbs on the real PyBullet world, without zenoh.
 
-The service runs on the world's clock free-running (``speed = 0``), so a positioning task takes a
-few wall seconds; every judgement of a pose uses the world's ground truth, never the image.
+The service (:mod:`sim.service_rig`) runs on the world's clock free-running, so a positioning task
+takes a few wall seconds; every judgement of a pose uses the world's ground truth, never the image.
 """
 
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
-from collections.abc import AsyncIterator, Callable
-from contextlib import asynccontextmanager
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from daemon.activities import Inline
-from daemon.contourd import arm_model, make_clock, make_drivers
-from daemon.service import Outputs, Service
 from daemon.templates import TemplateStore
-from drivers.base import bring_up
 from drivers.errors import DriverConnectionError
 from protocol.config import load
-from protocol.frames import inv_transform
-from protocol.messages import Event, Phase, State
+from protocol.messages import Phase
 from protocol.views import ViewSpec
+from sim.service_rig import ServiceRig, service_rig
 from sim.spec import pose_errors
 
 GOAL = "d=0.5,slant=15,tilt=0,roll=0"
 START = "d=0.58,slant=30,tilt=40,roll=12"
 
 
-class Rig:
-    def __init__(self, service: Service) -> None:
-        self.service = service
-        self.states: list[State] = []
-        self.events: list[Event] = []
-
-    async def send(self, verb: str, body: dict | bytes | None = None) -> dict:
-        """As zenoh delivers it (:meth:`Service.submit`): applied at the next cycle; the reply."""
-        payload = body if isinstance(body, bytes) else json.dumps(body or {}).encode()
-        reply = self.service.submit(verb, payload)
-        if isinstance(reply, asyncio.Future):
-            reply = await asyncio.wait_for(reply, 30)
-        return reply.model_dump()
-
-    async def until(self, condition: Callable[[], bool], cycles: int = 2000) -> None:
-        start = self.service.cycle_index
-        while not condition():
-            assert self.service.cycle_index - start < cycles, f"not within {cycles} cycles; phase {self.service.phase}"
-            await asyncio.sleep(0)
-
-    async def teach_and_track(self) -> None:
-        """Teach the view as "goal" and hold it (calibrating first)."""
-        await self.send("teach", {"name": "goal"})
-        await self.until(lambda: self.service.phase is Phase.IDLE and self.service.template_name == "goal")
-        assert (await self.send("track"))["ok"]
-        await self.until(lambda: self.service.phase is Phase.TRACKING)
-
-    async def cycles(self, n: int) -> None:
-        await self.until(lambda: False, n) if False else None
-        start = self.service.cycle_index
-        while self.service.cycle_index - start < n:
-            await asyncio.sleep(0)
-
-    def view_error(self, spec: str) -> dict[str, float]:
-        world = self.service.grabber.world  # type: ignore[attr-defined]
-        oTc = inv_transform(world.object_pose()) @ world.camera_pose()
-        return pose_errors(oTc, ViewSpec.parse(spec).oTc())
+def running(tmp_path: Path, views: list[str] | None = None, **overrides: object) -> Any:
+    """The daemon's service on the world of ``contourd --sim`` (the arm at the first view), its loop running."""
+    specs = [ViewSpec.parse(v).oTc() for v in views or [GOAL, START]]
+    return service_rig(load(None, **overrides), specs, at=0, data_dir=tmp_path)
 
 
-@asynccontextmanager
-async def running(tmp_path: Path, views: list[str] | None = None, **overrides: object) -> AsyncIterator[Rig]:
-    config = load(None, data_dir=tmp_path, sim={"views": views or [GOAL, START], "speed": 0}, **overrides)
-    clock = make_clock(config)
-    grabber, arm = make_drivers(config, clock)
-    try:
-        await bring_up(grabber, arm)
-        kinematics, hand_eye = arm_model(config, arm)
-        outputs = Outputs()
-        service = Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(tmp_path), Inline(), outputs)
-        rig = Rig(service)
-        outputs.state, outputs.event = rig.states.append, rig.events.append
-        task = asyncio.create_task(service.run())
-        try:
-            yield rig
-        finally:
-            service.shutdown()
-            await asyncio.wait_for(task, 5.0)
-    finally:
-        await arm.aclose()
-        await grabber.aclose()
+async def wait(rig: ServiceRig, condition: Callable[[], bool], cycles: int = 2000) -> None:
+    assert await rig.until(condition, cycles), f"not within {cycles} cycles; phase {rig.service.phase}"
+
+
+async def cycles(rig: ServiceRig, n: int) -> None:
+    await rig.until(lambda: False, n)
+
+
+async def teach_and_track(rig: ServiceRig) -> None:
+    """Teach the view as "goal" and hold it (calibrating first)."""
+    await rig.send("teach", {"name": "goal"})
+    await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
+    assert (await rig.send("track")).ok
+    await wait(rig, lambda: rig.service.phase is Phase.TRACKING)
+
+
+def view_error(rig: ServiceRig, spec: str) -> dict[str, float]:
+    return pose_errors(rig.oTc(), ViewSpec.parse(spec).oTc())
 
 
 def test_teach_move_position_reaches_the_taught_view(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            assert (await rig.send("teach", {"name": "goal"}))["ok"]
-            await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert (await rig.send("move", {"to": "view1"}))["ok"]
-            await rig.until(lambda: rig.service.phase is Phase.IDLE)
-            assert rig.view_error(GOAL)["orientation_deg"] > 10.0
+            assert (await rig.send("teach", {"name": "goal"})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
+            assert (await rig.send("move", {"to": "view1"})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE)
+            assert view_error(rig, GOAL)["orientation_deg"] > 10.0
             reply = await rig.send("position", {"goal": "goal", "duration": 10})
-            assert reply["ok"], reply
-            await rig.until(lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
-            await rig.cycles(20)
-            error = rig.view_error(GOAL)
+            assert reply.ok, reply
+            await wait(rig, lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
+            await cycles(rig, 20)
+            error = view_error(rig, GOAL)
             print("daemon positioning error", error)
             assert error["orientation_deg"] < 1.0 and error["distance_mm"] < 1.0
             phases = [e.phase for e in rig.events if e.kind == "transition"]
@@ -128,11 +87,11 @@ def test_a_view_spec_goal_is_reached_through_the_plane_estimate(tmp_path: Path) 
 
     async def scenario() -> None:
         async with running(tmp_path, views=[START, goal]) as rig:
-            assert (await rig.send("init"))["ok"]
-            await rig.until(lambda: rig.service.phase is Phase.IDLE and rig.service.controller is not None)
-            assert (await rig.send("position", {"goal": goal, "duration": 10}))["ok"]
-            await rig.until(lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
-            error = rig.view_error(goal)
+            assert (await rig.send("init")).ok
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.controller is not None)
+            assert (await rig.send("position", {"goal": goal, "duration": 10})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
+            error = view_error(rig, goal)
             print("view-spec goal error", error)
             assert error["orientation_deg"] < 5.0 and error["distance_mm"] < 0.04 * 500
 
@@ -142,20 +101,20 @@ def test_a_view_spec_goal_is_reached_through_the_plane_estimate(tmp_path: Path) 
 def test_losing_the_contour_stops_the_arm_in_the_same_cycle(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            await rig.teach_and_track()
-            await rig.cycles(5)
+            await teach_and_track(rig)
+            await cycles(rig, 5)
             world = rig.service.grabber.world  # type: ignore[attr-defined]
             wTo = world.object_pose()
             wTo[:3, 3] += [0.0, 0.0, -5.0]  # the object drops out of view
             world.set_object_pose(wTo)
-            await rig.until(lambda: rig.service.phase is Phase.LOST, cycles=20)
+            await wait(rig, lambda: rig.service.phase is Phase.LOST, cycles=20)
             lost_at = next(s.timing.index for s in rig.states if s.phase is Phase.LOST)
             assert rig.states[lost_at].commanded_velocities == [0.0] * 6
-            await rig.cycles(3)
+            await cycles(rig, 3)
             assert all(v == 0.0 for s in rig.states[lost_at:] for v in s.commanded_velocities)
             refused = await rig.send("track")
-            assert not refused["ok"] and "reset first" in refused["error"]
-            assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE
+            assert not refused.ok and "reset first" in refused.error
+            assert (await rig.send("reset")).ok and rig.service.phase is Phase.IDLE
             assert not rig.service.controller.locked  # a fresh init is needed
 
     asyncio.run(scenario())
@@ -171,13 +130,13 @@ def test_a_driver_fault_stops_the_arm_and_reset_recovers(tmp_path: Path) -> None
                 raise DriverConnectionError("link cut")
 
             arm._read_state = broken  # the device stops answering
-            await rig.until(lambda: rig.service.phase is Phase.FAULT, cycles=5)
+            await wait(rig, lambda: rig.service.phase is Phase.FAULT, cycles=5)
             fault = next(e for e in rig.events if e.kind == "fault")
             assert "link cut" in fault.message and "arm is stopped" in fault.message
-            assert not (await rig.send("teach", {"name": "x"}))["ok"]
+            assert not (await rig.send("teach", {"name": "x"})).ok
             arm._read_state = real  # the fault is gone
             answer = await rig.send("reset")
-            assert answer["ok"] and rig.service.phase is Phase.IDLE
+            assert answer.ok and rig.service.phase is Phase.IDLE
 
     asyncio.run(scenario())
 
@@ -185,16 +144,16 @@ def test_a_driver_fault_stops_the_arm_and_reset_recovers(tmp_path: Path) -> None
 def test_estop_latches_until_reset(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            assert (await rig.send("move", {"to": "view1"}))["ok"]
-            await rig.cycles(5)
-            assert (await rig.send("estop"))["ok"] and rig.service.phase is Phase.ESTOP
-            await rig.cycles(10)
+            assert (await rig.send("move", {"to": "view1"})).ok
+            await cycles(rig, 5)
+            assert (await rig.send("estop")).ok and rig.service.phase is Phase.ESTOP
+            await cycles(rig, 10)
             velocity = np.abs(rig.service.arm.world.joint_velocities()).max()  # type: ignore[attr-defined]
             assert velocity < 1e-3
             for verb, body in (("move", {"to": "view0"}), ("teach", {"name": "a"}), ("position", {"goal": GOAL})):
                 reply = await rig.send(verb, body)
-                assert not reply["ok"] and "latched" in reply["error"], reply
-            assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE
+                assert not reply.ok and "latched" in reply.error, reply
+            assert (await rig.send("reset")).ok and rig.service.phase is Phase.IDLE
 
     asyncio.run(scenario())
 
@@ -221,13 +180,13 @@ BAD_REQUESTS = [
 def test_bad_requests_get_an_error_and_change_nothing(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            await rig.cycles(2)
+            await cycles(rig, 2)
             for verb, payload, says in BAD_REQUESTS:
                 reply = await rig.send(verb, payload)
-                assert not reply["ok"] and says in reply["error"], (verb, payload, reply["error"])
+                assert not reply.ok and says in reply.error, (verb, payload, reply.error)
                 assert rig.service.phase is Phase.IDLE and rig.service.activity is None
                 assert rig.events[-1].kind == "refused" and says in rig.events[-1].message
-            await rig.cycles(2)
+            await cycles(rig, 2)
             assert rig.service.phase is Phase.IDLE
 
     asyncio.run(scenario())
@@ -236,7 +195,7 @@ def test_bad_requests_get_an_error_and_change_nothing(tmp_path: Path) -> None:
 def test_a_frozen_camera_is_a_fault_within_two_cycles(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            await rig.teach_and_track()
+            await teach_and_track(rig)
             grabber = rig.service.grabber
             frozen_at = rig.service._sensed.image_time  # the last good exposure
             ticks = iter(range(1, 10**6))
@@ -246,7 +205,7 @@ def test_a_frozen_camera_is_a_fault_within_two_cycles(tmp_path: Path) -> None:
 
             grabber._read_frame = frozen
             first = rig.service.cycle_index
-            await rig.until(lambda: rig.service.phase is Phase.FAULT, cycles=5)
+            await wait(rig, lambda: rig.service.phase is Phase.FAULT, cycles=5)
             assert rig.service.cycle_index - first <= 2
             fault = next(e for e in rig.events if e.kind == "fault")
             assert "camera is stale" in fault.message
@@ -259,15 +218,15 @@ def test_a_safety_limit_hit_is_an_event_and_the_command_is_held(tmp_path: Path) 
     """A workspace box just above the camera: the move up to the start view is stopped at its edge."""
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            await rig.cycles(2)
+            await cycles(rig, 2)
             world = rig.service.grabber.world
             z = world.camera_pose()[2, 3]
             box = {"workspace_min": (-2.0, -2.0, -2.0), "workspace_max": (2.0, 2.0, z + 0.01)}
             rig.service.guard.limits = rig.service.config.limits.model_copy(update=box)
-            assert (await rig.send("move", {"to": "view1"}))["ok"]
-            await rig.until(lambda: any("workspace" in e.message for e in rig.events if e.kind == "limit"),
+            assert (await rig.send("move", {"to": "view1"})).ok
+            await wait(rig, lambda: any("workspace" in e.message for e in rig.events if e.kind == "limit"),
                             cycles=300)
-            await rig.cycles(10)
+            await cycles(rig, 10)
             assert world.camera_pose()[2, 3] < z + 0.01 + 0.005  # held at the box, give or take a cycle
             workspace = [e for e in rig.events if e.kind == "limit" and "workspace" in e.message]
             assert len(workspace) == 1  # said when it starts, not every cycle it holds
@@ -280,7 +239,7 @@ def test_a_driver_that_stops_answering_is_a_fault_within_the_cycle_budget(tmp_pa
     time, runs out long before the driver's own 1 s timeout would."""
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            await rig.cycles(3)
+            await cycles(rig, 3)
             arm = rig.service.arm
             real = arm._read_state
 
@@ -296,9 +255,9 @@ def test_a_driver_that_stops_answering_is_a_fault_within_the_cycle_budget(tmp_pa
             fault = next(e for e in rig.events if e.kind == "fault")
             assert "did not answer within the cycle's I/O budget (0.25 s)" in fault.message
             still = await rig.send("reset")
-            assert not still["ok"] and "still does not answer" in still["error"]
+            assert not still.ok and "still does not answer" in still.error
             arm._read_state = real  # the link is back
-            assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE
+            assert (await rig.send("reset")).ok and rig.service.phase is Phase.IDLE
 
     asyncio.run(scenario())
 
@@ -306,15 +265,15 @@ def test_a_driver_that_stops_answering_is_a_fault_within_the_cycle_budget(tmp_pa
 def test_a_driver_fault_during_an_emergency_stop_keeps_it_latched(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            assert (await rig.send("estop"))["ok"]
+            assert (await rig.send("estop")).ok
             arm = rig.service.arm
 
             async def broken() -> None:
                 raise DriverConnectionError("link cut")
 
             arm._read_state = broken
-            await rig.until(lambda: any(e.kind == "fault" for e in rig.events), cycles=5)
-            await rig.cycles(3)
+            await wait(rig, lambda: any(e.kind == "fault" for e in rig.events), cycles=5)
+            await cycles(rig, 3)
             assert rig.service.phase is Phase.ESTOP
             faults = [e for e in rig.events if e.kind == "fault"]
             assert len(faults) == 1 and "stays latched" in faults[0].message
@@ -325,7 +284,7 @@ def test_a_driver_fault_during_an_emergency_stop_keeps_it_latched(tmp_path: Path
 def test_resetting_an_estop_while_a_driver_is_down_faults_at_once(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            assert (await rig.send("estop"))["ok"]
+            assert (await rig.send("estop")).ok
             arm = rig.service.arm
             real = arm._read_state
 
@@ -333,11 +292,11 @@ def test_resetting_an_estop_while_a_driver_is_down_faults_at_once(tmp_path: Path
                 raise DriverConnectionError("link cut")
 
             arm._read_state = broken
-            await rig.until(lambda: any(e.kind == "fault" for e in rig.events), cycles=5)
+            await wait(rig, lambda: any(e.kind == "fault" for e in rig.events), cycles=5)
             arm._read_state = real
-            assert (await rig.send("reset"))["ok"]
-            await rig.until(lambda: rig.service.phase is Phase.FAULT, cycles=3)  # the arm is still in error
-            assert (await rig.send("reset"))["ok"] and rig.service.phase is Phase.IDLE  # reconfigured
+            assert (await rig.send("reset")).ok
+            await wait(rig, lambda: rig.service.phase is Phase.FAULT, cycles=3)  # the arm is still in error
+            assert (await rig.send("reset")).ok and rig.service.phase is Phase.IDLE  # reconfigured
 
     asyncio.run(scenario())
 

@@ -122,7 +122,7 @@ def _fields(annotation: object) -> list[str]:
 
 
 _SECTIONS = {name: _fields(DaemonConfig.model_fields[name].annotation)
-             for name in ("zenoh", "vision", "task", "limits", "model", "sim", "frame_grabber", "arm")}
+             for name in ("zenoh", "vision", "task", "servo", "limits", "model", "sim", "frame_grabber", "arm")}
 scalars = st.one_of(st.booleans(), st.integers(-10**6, 10**6), st.floats(), st.text(max_size=20))
 toml_values = st.one_of(scalars, st.lists(scalars, max_size=4))
 config_input = st.one_of(
@@ -173,22 +173,17 @@ async def can(arm, attacker, clock, frames: list[tuple[int, bytes]]) -> None:
 @contextlib.contextmanager
 def live_service(data_dir: Path) -> Iterator[Any]:
     """A service on the simulated world whose loop is not running: its command handler alone."""
-    from daemon.activities import Inline
-    from daemon.contourd import arm_model, make_clock, make_drivers
-    from daemon.service import Service
-    from daemon.templates import TemplateStore
+    from protocol.views import ViewSpec
+    from sim.service_rig import service_rig
 
-    config = load(None, data_dir=data_dir, sim={"speed": 0})
     loop = asyncio.new_event_loop()
-    clock = make_clock(config)
-    grabber, arm = make_drivers(config, clock)
+    views = [ViewSpec.parse(v).oTc() for v in ("d=0.5,slant=15,tilt=0,roll=0", "d=0.58,slant=30,tilt=40,roll=12")]
+    context = service_rig(load(None), views, data_dir=data_dir, run=False)
+    rig = loop.run_until_complete(context.__aenter__())
     try:
-        loop.run_until_complete(bring_up(grabber, arm))
-        kinematics, hand_eye = arm_model(config, arm)
-        yield Service(config, clock, grabber, arm, kinematics, hand_eye, TemplateStore(data_dir), Inline())
+        yield rig.service
     finally:
-        for driver in (arm, grabber):
-            loop.run_until_complete(driver.aclose())
+        loop.run_until_complete(context.__aexit__(None, None, None))
         loop.close()
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import asyncio
 
-from daemon.tasks import PositionSettings
+from protocol.config import load
 from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, run_position
 
@@ -14,7 +14,7 @@ def test_positioning_through_the_can_bus_converges_with_lost_frames() -> None:
     scenario = PositionScenario(
         start=ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12"),
         goal=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"),
-        settings=PositionSettings(duration=8.0, timeout=40.0),
+        config=load(None, log_level="error", task={"duration": 8.0, "settle_timeout": 32.0}),
         arm="can",
         can_drop_rate=0.05,
         guess_error=0.4,

@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import asyncio
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
-from daemon.controller import ControllerConfig
-from daemon.tasks import PositionSettings
+from protocol.config import load
 from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, TrackScenario, disturbance, run_position, run_track
 from sim.spec import pose_errors
@@ -19,7 +16,7 @@ def test_positioning_converges_to_the_taught_view() -> None:
     scenario = PositionScenario(
         start=ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12"),
         goal=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"),
-        settings=PositionSettings(duration=8.0, timeout=40.0),
+        config=load(None, log_level="error", task={"duration": 8.0, "settle_timeout": 32.0}),
         guess_error=0.4,
         hand_eye_error_deg=5.0,
         seed=3,
@@ -39,19 +36,25 @@ def test_positioning_converges_to_the_taught_view() -> None:
 def test_the_papers_plan_backs_away_and_approaches_again() -> None:
     """The paper's case of a camera that must first back away and then approach: its plan for a roll
     by 90 degrees shrinks the contour midway by cos(45 deg). PyBullet's poses show the camera going
-    out and back, the commanded Vz changing sign once, and the goal reached."""
+    out and back, the commanded Vz changing sign once, and the goal reached.
+
+    On the way the xArm's wrist passes near alignment (the camera Jacobian's smallest singular value
+    between 0.001 and 0.005): at the daemon's default ``singular_stop`` of 0.005 its safety gate
+    holds the arm there and the task times out, so this run configures 0.001, as a user would for
+    such a plan (README, "The paper's plan")."""
     scenario = PositionScenario(
         start=ViewSpec.parse("d=0.6,slant=30,tilt=0,roll=90"),
         goal=ViewSpec.parse("d=0.6,slant=30,tilt=0,roll=0"),
         target="ell",
-        settings=PositionSettings(plan="paper", timeout=40.0),
+        config=load(None, log_level="error", task={"plan": "paper", "settle_timeout": 20.0},
+                    limits={"singular_stop": 0.001}),
         guess_error=0.4,
         hand_eye_error_deg=5.0,
     )
     report = asyncio.run(run_position(scenario))
     trace = report["_trace"]
     distance = np.array(trace.distance_m)
-    vz = np.array([c.V[2] for c in trace.cycles])
+    vz = np.array([s.twist[2] for s in trace.states])
     moving = np.sign(vz[np.abs(vz) > 0.005])  # away (-) and towards (+) faster than 5 mm/s
     print("largest distance", distance.max(), "Vz from", vz.min(), "to", vz.max(), "final", report["final_error"])
     assert report["converged"], report["reason"]
@@ -86,16 +89,14 @@ def test_projective_tracker_reaches_a_goal_across_the_normal(seed: int) -> None:
     0 to 2, which failed before the crossing weight fell along the plan and the lock-on carried the
     view's perspective, run by default, 3 to 5 with ``-m slow``.
     """
-    default = ControllerConfig()
     scenario = PositionScenario(
         start=ViewSpec.parse("d=0.6,slant=25,tilt=0"),
         goal=ViewSpec.parse("d=0.6,slant=35,tilt=180"),
         target="ell",
-        settings=PositionSettings(timeout=40.0),
+        config=load(None, log_level="error", vision={"tracker": "projective"}, task={"settle_timeout": 20.0}),
         guess_error=0.4,
         hand_eye_error_deg=5.0,
         seed=seed,
-        controller=replace(default, tracker=replace(default.tracker, projective=True)),
     )
     report = asyncio.run(run_position(scenario))
     err = report["final_error"]

@@ -166,12 +166,15 @@ def _chain_cycles(config: DaemonConfig) -> int:
     return int((config.task.duration + config.task.settle_timeout + 60.0) / config.period)
 
 
-def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
-    """What the daemon itself said of the run: its phases, its safety, fault and loss events (time
-    from the run's start), its overruns, and the fastest rate of each joint the arm driver took."""
+async def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
+    """What the daemon itself said of the run: the settings it ran with (its ``config`` verb's
+    answer), its phases, its safety, fault and loss events (time from the run's start), its
+    overruns, and the fastest rate of each joint the arm driver took."""
+    settings = (await rig.send("config")).data["value"]
     caps = rig.service.arm.capabilities
     limit = rig.service.config.limits.joint_speed_fraction * np.asarray(caps.velocity_limits, dtype=float)
     return {
+        "config": {key: settings[key] for key in ("rate_hz", "vision", "task", "servo", "limits")},
         "phases": rig.phases(),
         "events": [{"t": round(e.t - virtual0, 3), "kind": e.kind, "phase": e.phase.value, "message": e.message}
                    for e in rig.events if e.kind in ("limit", "fault", "refused") or e.phase is Phase.LOST],
@@ -240,7 +243,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         ctl = rig.service.controller
         plane = ctl.estimator.estimate if ctl is not None and ctl.estimator is not None else None
         virtual_s = rig.clock.now() - virtual0
-        daemon = daemon_report(rig, virtual0)
+        daemon = await daemon_report(rig, virtual0)
         backend = _backend_report(rig, virtual0)
         converged = failure is None and rig.service.phase is Phase.HOLDING
         reason = next((e.message for e in reversed(rig.events) if e.phase is Phase.HOLDING), "") if converged \
@@ -355,7 +358,7 @@ async def run_track(scenario: TrackScenario) -> dict:
         if failure is None:
             await rig.send("stop")
         virtual_s = rig.clock.now() - virtual0
-        daemon = daemon_report(rig, virtual0)
+        daemon = await daemon_report(rig, virtual0)
         backend = _backend_report(rig, virtual0)
     wall_s = time.perf_counter() - wall1
     keys = ("orientation_deg", "roll_deg", "distance_mm", "position_mm")

@@ -34,6 +34,10 @@ from protocol.config import Limits
 
 FloatArray = NDArray[np.float64]
 
+SPEED_TOLERANCE = 1e-6
+"""A camera speed over its limit by less than this fraction is the servo's own clamp to the limit,
+mapped through the Jacobian and back: rounding, not a hit."""
+
 ESCAPE_FRACTION = 0.1
 """A command near a singularity passes if it lifts the smallest singular value by this fraction of
 ``singular_stop`` in one cycle: a move out, not the numerical change of a motion along the singular axes."""
@@ -85,7 +89,7 @@ class SafetyGuard:
         twist = J @ cmd
         v, w = float(np.linalg.norm(twist[:3])), float(np.linalg.norm(twist[3:]))
         scale = min(1.0, L.max_linear_speed / v if v > 0 else 1.0, L.max_angular_speed / w if w > 0 else 1.0)
-        if scale < 1.0:
+        if scale < 1.0 - SPEED_TOLERANCE:
             cmd, twist = cmd * scale, twist * scale
             hits["camera_speed"] = f"camera at {v:.3f} m/s, {w:.3f} rad/s, scaled by {scale:.2f}"
         sigma_min = float(np.linalg.svd(J, compute_uv=False)[-1])

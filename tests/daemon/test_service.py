@@ -215,7 +215,8 @@ def test_a_frozen_camera_is_a_fault_within_two_cycles(tmp_path: Path) -> None:
 
 
 def test_a_safety_limit_hit_is_an_event_and_the_command_is_held(tmp_path: Path) -> None:
-    """A workspace box just above the camera: the move up to the start view is stopped at its edge."""
+    """A workspace box just above the camera: the move up to the start view is stopped at its edge,
+    and ends once the gate has held it still for a second."""
     async def scenario() -> None:
         async with running(tmp_path) as rig:
             await cycles(rig, 2)
@@ -230,6 +231,11 @@ def test_a_safety_limit_hit_is_an_event_and_the_command_is_held(tmp_path: Path) 
             assert world.camera_pose()[2, 3] < z + 0.01 + 0.005  # held at the box, give or take a cycle
             workspace = [e for e in rig.events if e.kind == "limit" and "workspace" in e.message]
             assert len(workspace) == 1  # said when it starts, not every cycle it holds
+            # held still for a second, the move cannot go on: it ends, saying why
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE, cycles=30)
+            ended = [e for e in rig.events if e.kind == "fault"]
+            assert len(ended) == 1 and "safety gate has held the arm still" in ended[0].message
+            assert "workspace" in ended[0].message and ended[0].previous is Phase.MOVING
 
     asyncio.run(scenario())
 

@@ -26,7 +26,9 @@ when done.
 Timing is measured against the wall (the clock's :meth:`~drivers.clock.Clock.wall_time`): lateness
 of each cycle's start after its deadline, compute time from its start to the arm command, and
 overruns (a cycle that ends after the next deadline). A cycle more than a period late skips the
-deadlines it missed, counting them, instead of running a burst of late cycles.
+deadlines it missed, counting them, instead of running a burst of late cycles: on the wall clock,
+and on a free-running virtual clock too, where a long read (raw frames over a slow link) moves
+time on by itself.
 """
 
 from __future__ import annotations
@@ -169,10 +171,11 @@ class Service:
         self._stop.set()
 
     def _skip_missed(self, deadline: float, period: float) -> float:
+        """The deadline to run at: a cycle more than a period late (against the wall, or on a
+        free-running virtual clock against the clock itself, which a long read such as a raw frame
+        moves on) skips the deadlines it missed rather than running a burst of cycles back to back."""
         due = self.clock.wall_time(deadline)
-        if due is None:
-            return deadline
-        late = time.monotonic() - due
+        late = time.monotonic() - due if due is not None else self.clock.now() - deadline
         if late > period:
             skipped = int(late // period)
             self.missed += skipped

@@ -181,6 +181,7 @@ async def run_onboard(run: BandwidthRun) -> dict[str, Any]:
         "phases": report["phases"],
         "events": report["events"],
         "overruns": report["overruns"],
+        "missed_deadlines": report["missed_deadlines"],
     }
 
 

@@ -169,7 +169,8 @@ def _chain_cycles(config: DaemonConfig) -> int:
 async def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
     """What the daemon itself said of the run: the settings it ran with (its ``config`` verb's
     answer), its phases, its safety, fault and loss events (time from the run's start), its
-    overruns, and the fastest rate of each joint the arm driver took."""
+    overruns and the deadlines it skipped (a full frame over a slow link takes many periods), and
+    the fastest rate of each joint the arm driver took."""
     settings = (await rig.send("config")).data["value"]
     caps = rig.service.arm.capabilities
     limit = rig.service.config.limits.joint_speed_fraction * np.asarray(caps.velocity_limits, dtype=float)
@@ -178,7 +179,8 @@ async def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
         "phases": rig.phases(),
         "events": [{"t": round(e.t - virtual0, 3), "kind": e.kind, "phase": e.phase.value, "message": e.message}
                    for e in rig.events if e.kind in ("limit", "fault", "refused") or e.phase is Phase.LOST],
-        "overruns": rig.service.overruns + rig.service.missed,
+        "overruns": rig.service.overruns,
+        "missed_deadlines": rig.service.missed,
         "max_joint_speed_rad_s": [round(float(v), 5) for v in rig.peak_command],
         "joint_speed_limit_rad_s": [round(float(v), 5) for v in limit],
     }

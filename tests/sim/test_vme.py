@@ -32,6 +32,7 @@ def test_onboard_positioning_holds_10_hz_at_38400_baud_with_the_bits_as_the_only
     print({k: r[k] for k in ("cycle_s_max", "link_s_per_cycle", "link_lower_bound_s", "final_error")})
     assert r["converged"], r["reason"]
     assert r["cycle_s_max"] <= 0.1 + 1e-9 and r["cycles_over_100ms"] == 0
+    assert r["cycle_s_median"] == pytest.approx(0.1)  # 10 Hz: no burst of cycles after the raw frames of teaching
     assert r["bytes_per_cycle"] == r["bytes_per_cycle_expected"]
     expected = sum(vme.cycle_bytes(20, 40, 20, 6).values()) * 10 / 38400  # 8N1: 10 bits a byte
     assert r["link_lower_bound_s"] == pytest.approx(expected, rel=1e-9)

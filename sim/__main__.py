@@ -204,8 +204,13 @@ def _print(report: dict, as_json: bool) -> None:
         json.dump(public, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return
+    public.pop("config", None)  # the daemon's settings: in --json only
     for key, value in public.items():
-        if isinstance(value, dict):
+        if key == "events":
+            print(f"{key:>22}: {len(value) or 'none'}")
+            for e in value:
+                print(f"{'':>24}{e['t']:7.1f} s  {e['kind']:<6} {e['phase']:<12} {e['message']}")
+        elif isinstance(value, dict):
             inner = ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in value.items())
             print(f"{key:>22}: {inner}")
         elif isinstance(value, float):

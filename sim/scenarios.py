@@ -30,6 +30,7 @@ from protocol.contour import Contour
 from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
 from protocol.messages import Phase
 from protocol.views import ViewSpec
+from sim.can.rig import DriveRig
 from sim.service_rig import ServiceRig, service_rig
 from sim.spec import pose_errors
 from sim.vme.rig import VmeSettings
@@ -188,7 +189,7 @@ async def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
 
 def _backend_report(rig: ServiceRig, t0: float) -> dict[str, Any]:
     """The CAN bus's load and the master's watchdog trips, with the ``can`` arm."""
-    if not hasattr(rig.backend, "bus_load"):
+    if not isinstance(rig.backend, DriveRig):
         return {}
     return {"can_bus": rig.backend.bus_load(rig.clock.now() - t0),
             "can_watchdog_trips": rig.service.arm.watchdog_trips}  # type: ignore[attr-defined]
@@ -209,7 +210,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
     async with run.rig([scenario.start.oTc(), scenario.goal.oTc()], at=1) as rig:
         setup_s = time.perf_counter() - wall0
         hook = watch(rig) if watch is not None else None
-        if rig.backend is not None and hasattr(rig.backend, "reset_bus_load"):
+        if isinstance(rig.backend, DriveRig):
             rig.backend.reset_bus_load()  # the load of the cyclic exchange, configuration traffic left out
         wall1, virtual0 = time.perf_counter(), rig.clock.now()
         oTc_taught = rig.oTc()

@@ -73,7 +73,7 @@ class ServiceRig:
     """What an injected fault keeps to undo itself."""
     on_state: list[Callable[[m.State], None]] = field(default_factory=list)
     on_event: list[Callable[[m.Event], None]] = field(default_factory=list)
-    """Called in the cycle that published, with the world as it is then."""
+    """Called in the cycle that published, with the world as it is then (appending one adds a listener)."""
 
     @property
     def clock(self) -> Any:
@@ -154,16 +154,20 @@ async def service_rig(config: DaemonConfig, views: Sequence[FloatArray], *, at: 
         if data_dir is None:
             data_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="contourservo-")))
         config = _for_world(config, sim.world, arm_driver, data_dir, hand_eye)
-        rig = ServiceRig(service=None, world=sim.world, backend=backend, recording=record)  # type: ignore[arg-type]
-        outputs = Outputs(state=lambda s: _each(s, rig.states.append, rig.on_state),
-                          event=lambda e: _each(e, rig.events.append, rig.on_event))
+        states: list[m.State] = []
+        events: list[m.Event] = []
+        on_state: list[Callable[[m.State], None]] = [states.append]
+        on_event: list[Callable[[m.Event], None]] = [events.append]
+        outputs = Outputs(state=lambda s: _each(s, on_state), event=lambda e: _each(e, on_event))
         if record is not None:
             recorder = Recorder(record)
             stack.callback(recorder.close)
-            rig.on_state.append(lambda s: recorder.state(s.timing.t, s))
-            rig.on_event.append(lambda e: recorder.event(e.t, e))
-        rig.peak_command = _tap_commands(arm_driver)
-        rig.service = build_service(config, sim.clock, grabber, arm_driver, Inline(), outputs, calibrated)
+            on_state.append(lambda s: recorder.state(s.timing.t, s))
+            on_event.append(lambda e: recorder.event(e.t, e))
+        peak = _tap_commands(arm_driver)
+        service = build_service(config, sim.clock, grabber, arm_driver, Inline(), outputs, calibrated)
+        rig = ServiceRig(service=service, world=sim.world, backend=backend, recording=record, states=states,
+                         events=events, peak_command=peak, on_state=on_state, on_event=on_event)
         if zenoh:
             bus = Bus(config.zenoh, config.robot_id, asyncio.get_running_loop(), rig.service.submit)
             stack.callback(bus.close)
@@ -179,8 +183,7 @@ async def service_rig(config: DaemonConfig, views: Sequence[FloatArray], *, at: 
         yield rig
 
 
-def _each(item: Any, keep: Callable[[Any], None], callbacks: list[Callable[[Any], None]]) -> None:
-    keep(item)
+def _each(item: Any, callbacks: list[Callable[[Any], None]]) -> None:
     for callback in callbacks:
         callback(item)
 

@@ -25,8 +25,8 @@ import argparse
 import asyncio
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
-
 from typing import Any
 
 from daemon import logs
@@ -34,11 +34,13 @@ from protocol.config import ConfigError, DaemonConfig, load
 from protocol.views import ViewSpec
 from sim.can.serve import add_arguments as add_drive_arguments
 from sim.scenarios import PositionScenario, TrackScenario, run_position, run_track
+from sim.scene import PHOTOS, SCENES, SceneError
 from sim.service_rig import ARMS, FRAME_GRABBERS
 from sim.sweep import SWEEP_SEED, run_sweep
 from sim.targets import TARGET_NAMES
 from sim.world import CAMERA, CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE
 
+EX_USAGE = 2
 EX_CONFIG = 78
 
 
@@ -70,6 +72,13 @@ def _common(parser: argparse.ArgumentParser) -> None:
     _tracker(parser)
     parser.add_argument("--seed", type=int, default=0)
     _camera(parser)
+    _scene(parser)
+    parser.add_argument("--table-texture", metavar="FILE", help=f"print the table with an image file or a "
+                        f"photograph by name ({', '.join(sorted(PHOTOS))})")
+    parser.add_argument("--cover-texture", metavar="FILE", help="print the target's top face likewise")
+    parser.add_argument("--clutter", type=int, metavar="N", help="N distractors on the table around the target")
+    parser.add_argument("--distortion", type=_pair, metavar="K1,K2",
+                        help="radial lens distortion the controller is not told of, e.g. -0.12,0")
     _config(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG plots into DIR")
@@ -79,6 +88,36 @@ def _tracker(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracker", default=None, choices=("affine", "projective"),
                         help="shape space of the contour tracker, [vision] tracker (default affine); projective "
                              "also steers by perspective")
+
+
+def _scene(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scene", default="plain", choices=tuple(SCENES),
+                        help="plain: a uniform target on a uniform table; printed: photographs on cover and "
+                             "table; cluttered: printed plus 6 distractors; camera: printed through a camera "
+                             "that blurs, is noisy, distorts, vignettes and drifts")
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        k1, k2 = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be two numbers K1,K2, got {text!r}") from None
+    return k1, k2
+
+
+def scene_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The scenario's scene from ``--scene`` with the texture, clutter and distortion flags over it."""
+    preset = SCENES[args.scene]
+    given = {"table_texture": getattr(args, "table_texture", None), "cover_texture": getattr(args, "cover_texture", None),
+             "clutter": getattr(args, "clutter", None), "distortion": getattr(args, "distortion", None)}
+    scene = replace(preset.scene, seed=args.seed if hasattr(args, "seed") else 0,
+                    **{k: v for k, v in given.items() if v is not None})
+    options: dict[str, Any] = {"scene": scene}
+    if preset.blur_sigma is not None:
+        options["blur_sigma"] = preset.blur_sigma
+    if preset.noise_sigma is not None:
+        options["noise_sigma"] = preset.noise_sigma
+    return options
 
 
 def _config(parser: argparse.ArgumentParser) -> None:
@@ -140,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--quick", action="store_true", help="only the first 6 pairs")
     swp.add_argument("--json", action="store_true")
     _tracker(swp)
+    _scene(swp)
     _config(swp)
     swp.add_argument("--pairs-seed", type=int, default=SWEEP_SEED, metavar="S",
                      help=f"draw the pairs from seed S (default {SWEEP_SEED}, the set the README reports): "
@@ -245,13 +285,18 @@ def main(argv: list[str] | None = None) -> int:
         return demo(args)  # the file, checked above, read again with the demo's world over it
     if args.command == "sweep":
         return run_sweep(config, quick=args.quick, as_json=args.json, camera=args.camera,
-                         supersample=args.supersample, pairs_seed=args.pairs_seed)
+                         supersample=args.supersample, pairs_seed=args.pairs_seed, scene=args.scene)
     if args.command == "bandwidth":
         return _bandwidth(args, config)
+    try:
+        world = scene_options(args)
+    except SceneError as err:
+        print(f"python -m sim {args.command}: {err}", file=sys.stderr)
+        return EX_USAGE
     scene: dict[str, Any] = dict(
         target=args.object, frame_grabber=args.frame_grabber, arm=args.arm, guess_error=args.guess_error,
         hand_eye_error_deg=args.hand_eye_error, seed=args.seed, can_drop_rate=args.can_drop_rate,
-        camera=args.camera, supersample=args.supersample, config=config)
+        camera=args.camera, supersample=args.supersample, config=config, **world)
     if args.command == "position":
         report = asyncio.run(run_position(PositionScenario(start=args.start, goal=args.goal, **scene)))
     else:

@@ -34,6 +34,7 @@ from sim.can.rig import DriveRig
 from sim.service_rig import ServiceRig, service_rig
 from sim.spec import pose_errors
 from sim.vme.rig import VmeSettings
+from sim.scene import SceneConfig
 from sim.world import CAMERA, SUPERSAMPLE, WorldConfig
 
 FloatArray = NDArray[np.float64]
@@ -58,6 +59,9 @@ class Scenario:
     can_drop_rate: float = 0.0  # fraction of CAN frames lost, with arm = "can"
     camera: str = CAMERA  # WorldConfig.camera
     supersample: int = SUPERSAMPLE  # the rendered camera's samples per pixel side (WorldConfig.supersample)
+    scene: SceneConfig = SceneConfig()  # WorldConfig.scene: printed planes, distractors, the camera's faults
+    blur_sigma: float = WorldConfig.blur_sigma
+    noise_sigma: float = WorldConfig.noise_sigma
     vme: VmeSettings = VmeSettings()
     config: DaemonConfig = field(default_factory=default_config)
 
@@ -131,7 +135,8 @@ class _Run:
         self.scenario = scenario
         self.rng = np.random.default_rng(scenario.seed)
         self.world = WorldConfig(seed=scenario.seed, target=scenario.target, camera=scenario.camera,
-                                 supersample=scenario.supersample)
+                                 supersample=scenario.supersample, scene=scenario.scene,
+                                 blur_sigma=scenario.blur_sigma, noise_sigma=scenario.noise_sigma)
         error = scenario.hand_eye_error_deg
         self.hand_eye = perturbed_hand_eye(np.asarray(self.world.fTc), error, self.rng) if error else None
         self.calibration: PlaneEstimate | None = None

@@ -12,6 +12,7 @@ import asyncio
 import json
 import multiprocessing
 import sys
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from daemon import logs
 from protocol.config import DaemonConfig
 from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, run_position
+from sim.scene import SCENES
 from sim.world import CAMERA, SUPERSAMPLE
 
 SWEEP_SEED = 2024
@@ -53,12 +55,15 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
     return pairs
 
 
-def _run_one(job: tuple[int, str, str, DaemonConfig, str, int]) -> dict[str, Any]:
-    index, start, goal, config, camera, supersample = job
+def _run_one(job: tuple[int, str, str, DaemonConfig, str, int, str]) -> dict[str, Any]:
+    index, start, goal, config, camera, supersample, scene = job
     logs.setup("error")  # a worker process: only what goes wrong
+    preset = SCENES[scene]
+    world = {k: v for k, v in (("blur_sigma", preset.blur_sigma), ("noise_sigma", preset.noise_sigma)) if v is not None}
     scenario = PositionScenario(
         start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, guess_error=GUESS_ERROR,
         hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, camera=camera, supersample=supersample, config=config,
+        scene=replace(preset.scene, seed=index), **world,
     )
     try:
         report = asyncio.run(run_position(scenario))
@@ -74,10 +79,11 @@ PROCESSES = 2
 
 
 def run_sweep(config: DaemonConfig, quick: bool = False, as_json: bool = False, camera: str = CAMERA,
-              supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED) -> int:
-    """Run the sweep through the daemon of ``config``, print a table (or JSON), and return 0 if every run converged."""
+              supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED, scene: str = "plain") -> int:
+    """Run the sweep through the daemon of ``config`` in the scene preset ``scene`` (:data:`sim.scene.SCENES`),
+    print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs(seed=pairs_seed)[: 6 if quick else None]
-    jobs = [(i, str(s), str(g), config, camera, supersample) for i, (s, g) in enumerate(pairs)]
+    jobs = [(i, str(s), str(g), config, camera, supersample, scene) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)

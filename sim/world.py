@@ -39,6 +39,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from protocol.frames import Intrinsics, inv_transform, project, rot_x, rot_z, transform
 from sim.coverage import polygon_coverage
+from sim.scene import Lens, Plane, SceneConfig, cover_plane, distractors, draw_plane, light_factor, load_texture, vignette
 from sim.targets import TARGET_NAMES, create_target_body, make_target, triangulate
 
 FloatArray = NDArray[np.float64]
@@ -117,7 +118,9 @@ class WorldConfig:
     step at 2 x 2, and ended up to 4 degrees off at one sample a pixel. ``supersample`` is the
     rendered camera's samples per pixel side, also used by the area camera's full-frame renders
     (another body in the scene, the target at the near plane). ``dark_target`` puts a dark target on
-    a light table, else a light one on a dark table.
+    a light table, else a light one on a dark table. ``scene`` prints the table and the target, lays
+    distractors about and gives the camera its faults (:mod:`sim.scene`); the default is the plain
+    scene, drawn as above.
     """
 
     seed: int = 0
@@ -134,6 +137,7 @@ class WorldConfig:
     camera: str = CAMERA
     supersample: int = SUPERSAMPLE
     dark_target: bool = True
+    scene: SceneConfig = SceneConfig()
 
     def __post_init__(self) -> None:
         T = np.asarray(self.fTc, dtype=float)
@@ -276,6 +280,13 @@ class World:
         self._rng = np.random.default_rng(config.seed)
         self._carry = 0.0  # substeps owed to the physics by earlier step() calls
         self._face_grey: float | None = None  # measured when first needed after the target moved
+        scene = config.scene
+        for texture in (scene.table_texture, scene.cover_texture):
+            if texture is not None:
+                load_texture(texture)  # a file that cannot be read is an error now, not in some later frame
+        self._lens = Lens.build(*scene.distortion, self.intrinsics) if any(scene.distortion) else None
+        self._vignette = vignette(self.intrinsics, scene.vignetting) if scene.vignetting else None
+        self._planes: list[Plane] | None = None  # the scene's table and distractors, laid once the target is placed
         self._closed = False
         self.client: int = p.connect(p.DIRECT)
         try:
@@ -482,7 +493,9 @@ class World:
         wTc = self.camera_pose()
         cTo = inv_transform(wTc) @ self.object_pose()
         window = self._target_window(cTo)
-        if window is None or rasterize_table:
+        if cfg.scene.textured and not rasterize_table:
+            grey = self._scene_grey(wTc)
+        elif window is None or rasterize_table:
             grey = self._render_grey(wTc, 0, 0, cfg.image_width, cfg.image_height, rasterize_table)
         else:
             grey = np.full((cfg.image_height, cfg.image_width), self._table_grey, dtype=np.float32)
@@ -492,12 +505,40 @@ class World:
                     grey[y0:y1, x0:x1] = self._area_grey(cTo, x0, y0, x1 - x0, y1 - y0)
                 else:
                     grey[y0:y1, x0:x1] = self._render_grey(wTc, x0, y0, x1 - x0, y1 - y0, False)
-        grey *= self.light_gain
+        grey *= self.light_gain * light_factor(cfg.scene, self.time)
+        if self._vignette is not None:
+            grey *= self._vignette
         if cfg.blur_sigma > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), cfg.blur_sigma, borderType=cv2.BORDER_REPLICATE)
+        if self._lens is not None:
+            grey = self._lens.apply(grey)
         if cfg.noise_sigma > 0:
             grey += cfg.noise_sigma * self._rng.standard_normal(grey.shape, dtype=np.float32)
         return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+
+    def _scene_grey(self, wTc: FloatArray) -> NDArray[np.float32]:
+        """The printed, cluttered scene (before gain and noise): the table, its distractors, then the
+        target's top face, each plane through its homography (:func:`sim.scene.draw_plane`)."""
+        scene, intr = self.config.scene, self.intrinsics
+        if self._planes is None:
+            wTt = transform(np.eye(3), [0.0, 0.0, self.table_height()])
+            if scene.table_texture is not None:
+                texture = load_texture(scene.table_texture)
+                table = Plane(wTt, None, texture, scene.table_texture_m / max(texture.shape))
+            else:
+                table = Plane(wTt, None, grey=self._table_grey)
+            radius = float(np.max(np.linalg.norm(self.target.outline_2d, axis=1)))
+            self._planes = [table, *distractors(scene, self.table_height(), self.object_pose(), radius)]
+        cTw = inv_transform(wTc)
+        canvas = np.empty((intr.height, intr.width), dtype=np.float32)
+        for plane in self._planes:
+            draw_plane(canvas, plane, cTw, intr)
+        wTo, outline = self.object_pose(), self.target.outline_2d
+        if scene.cover_texture is not None:
+            draw_plane(canvas, cover_plane(load_texture(scene.cover_texture), outline, wTo), cTw, intr)
+        else:
+            draw_plane(canvas, Plane(wTo, outline, grey=self._face()), cTw, intr)
+        return canvas
 
     def _target_window(self, cTo: FloatArray) -> tuple[int, int, int, int] | None:
         """``(x0, y0, x1, y1)``: the pixels (clipped to the image, maybe empty) that the target's prism
@@ -739,6 +780,7 @@ class World:
     def _place(self, wTo: FloatArray) -> None:
         self.set_object_pose(wTo)
         self.set_table_height(wTo[2, 3] - LIFT, wTo[:2, 3])
+        self._planes = None  # the distractors lie around where the target is put down, not where it is moved to
 
     def _placement_score(self, wTo: FloatArray, path: Sequence[FloatArray]) -> tuple[float, list[FloatArray]]:
         """Best score over IK branches of the first pose, and that branch's joint path."""

@@ -9,9 +9,10 @@ Verbs: ``robots`` (every daemon alive, by its liveliness token), ``status``, ``w
 idle; for position, holding the goal) with progress on stderr, or failed.
 
 Exit status: 0 done; 1 refused (the daemon's error reply, or a ``--wait`` that ended in failure);
-3 unreachable (no daemon answered in time: zenoh gives no error for a key nobody serves); 2 bad
-usage. Errors are one line on stderr; ``--json`` prints the daemon's reply (or the final state) on
-stdout as JSON.
+2 bad usage, found before anything is sent; 3 unreachable (no daemon answered in time: zenoh gives
+no error for a key nobody serves); 130 interrupted (Ctrl-C during ``--wait``, which stops the task
+it started). Errors are one line on stderr; ``--json`` prints the daemon's reply on stdout as JSON,
+refusals included (or, after ``--wait``, the reply with the state or event it ended on).
 """
 
 from __future__ import annotations
@@ -28,10 +29,13 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+from pydantic import TypeAdapter, ValidationError
 
+from daemon.cli import OneLineParser, zenoh_reason
 from protocol import messages as m
+from protocol.config import ENDPOINT
 
-OK, REFUSED, USAGE, UNREACHABLE = 0, 1, 2, 3
+OK, REFUSED, USAGE, UNREACHABLE, INTERRUPTED = 0, 1, 2, 3, 130
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
@@ -40,7 +44,11 @@ class Unreachable(RuntimeError):
 
 
 class Refused(RuntimeError):
-    """The daemon answered with an error."""
+    """The daemon answered with an error; ``reply`` is its answer."""
+
+    def __init__(self, reply: m.Reply) -> None:
+        super().__init__(reply.error or "refused")
+        self.reply = reply
 
 
 @contextmanager
@@ -62,12 +70,41 @@ def session(connect: list[str] | None, config_file: Path | None = None) -> Itera
     try:
         s = zenoh.open(config)
     except zenoh.ZError as err:
-        raise Unreachable(f"cannot open a zenoh session to {', '.join(connect or ['the configured endpoints'])}: "
-                          f"{err}") from None
+        where = ", ".join(connect or ["the configured endpoints"])
+        raise Unreachable(f"cannot reach {where}: {zenoh_reason(err)}; is contourd running there, and is "
+                          "--connect its --listen endpoint?") from None
     try:
         yield s
     finally:
         s.close()
+
+
+def endpoint(text: str) -> str:
+    """A zenoh endpoint ``PROTOCOL/ADDRESS``, as ``--connect`` takes it (argparse type)."""
+    if not ENDPOINT.fullmatch(text):
+        raise argparse.ArgumentTypeError(f"{text!r} is no zenoh endpoint: write it as tcp/HOST:PORT, "
+                                         "e.g. tcp/127.0.0.1:7447")
+    return text
+
+
+def robot_id(text: str) -> str:
+    """One robot's id (argparse type): never a wildcard, which would reach every daemon in a fleet."""
+    try:
+        TypeAdapter(m.RobotId).validate_python(text)
+    except ValidationError:
+        raise argparse.ArgumentTypeError(f"{text!r} is no robot id: letters, digits, '-' and '_' only, 1 to 64 "
+                                         "(no wildcards: one command reaches one robot; 'robots' lists them)") from None
+    return text
+
+
+def seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not 0.0 < value < 1e6:
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
 
 
 def request(s: zenoh.Session, robot: str, verb: str, body: dict[str, Any] | bytes | None = None,
@@ -83,7 +120,7 @@ def request(s: zenoh.Session, robot: str, verb: str, body: dict[str, Any] | byte
         except ValueError:  # not the daemon's answer: zenoh's own (a query that timed out)
             raise Unreachable(f"robot {robot!r} did not answer {verb!r}: zenoh says "
                               f"{raw.decode(errors='replace')!r}") from None
-        raise Refused(answer.error or "refused")
+        raise Refused(answer)
     raise Unreachable(f"no reply from robot {robot!r} to {verb!r} within {timeout:g} s (is contourd running, "
                       "and is this the right --connect and --robot?)")
 
@@ -97,46 +134,58 @@ def robots(s: zenoh.Session, timeout: float = 2.0) -> list[str]:
     return sorted(found)
 
 
+VERBS = {
+    "robots": "list the daemons alive",
+    "status": "phase, contour quality, plane estimate and timing",
+    "watch": "follow the state live",
+    "init": "find the contour in the current view",
+    "teach": "teach the current view as a template NAME (saved on the daemon)",
+    "calibrate": "the three fixating translations: estimate the plane p, q, d",
+    "track": "hold the current view of the object",
+    "move": "a joint-space move without vision",
+    "position": "plan and servo to a template or a view",
+    "stop": "end the running task; the arm holds still",
+    "estop": "emergency stop: latched until reset",
+    "reset": "leave lost, fault or estop (fault: once the drivers answer again)",
+    "templates": "list the taught templates",
+    "config": "read the daemon's configuration",
+}
+"""Every verb with the line ``--help`` gives it."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="contourctl", description="Command a contourd daemon over zenoh.")
+    parser = OneLineParser(prog="contourctl", description="Command a contourd daemon over zenoh.",
+                                     epilog="exit status: 0 done, 1 refused, 2 bad usage, 3 unreachable, "
+                                            "130 interrupted")
     parser.add_argument("--version", action="version", version=f"contourctl {version('contourservo')}")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", type=endpoint,
                         help=f"zenoh endpoint of the daemon or a router (default {DEFAULT_CONNECT})")
     parser.add_argument("--zenoh-config", type=Path, metavar="FILE",
                         help="a zenoh JSON5 client configuration (credentials, TLS), used as it is")
-    parser.add_argument("--robot", default="robot", metavar="ID", help="the robot id (default: robot)")
+    parser.add_argument("--robot", default="robot", metavar="ID", type=robot_id, help="the robot id (default: robot)")
     parser.add_argument("--json", action="store_true", help="print the reply as JSON on stdout")
-    parser.add_argument("--timeout", type=float, default=5.0, metavar="S", help="how long to wait for a reply")
+    parser.add_argument("--timeout", type=seconds, default=5.0, metavar="S", help="how long to wait for a reply")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
-    sub.add_parser("robots", help="list the daemons alive")
-    sub.add_parser("status", help="phase, contour, plane estimate, timing")
-    watch = sub.add_parser("watch", help="a live view of the state")
-    watch.add_argument("--count", type=int, help="stop after this many states")
-    init = sub.add_parser("init", help="find the contour in the current view")
-    init.add_argument("--template", metavar="NAME", help="lock on to this template's shape")
-    teach = sub.add_parser("teach", help="teach the current view as a template")
-    teach.add_argument("name")
-    calibrate = sub.add_parser("calibrate", help="the three fixating translations: estimate p, q, d")
-    for verb in (init, teach, calibrate):
-        verb.add_argument("--wait", action="store_true", help="return when it is done (back in idle)")
-    sub.add_parser("track", help="hold the current view of the object")
-    move = sub.add_parser("move", help="joint-space move without vision")
-    move.add_argument("to", nargs="?", metavar="NAME", help="a named configuration of the arm")
-    move.add_argument("--joints", metavar="Q,...", help="joint positions (rad), comma-separated")
-    move.add_argument("--wait", action="store_true", help="return when the move is done")
-    position = sub.add_parser("position", help="plan and servo to a template or a view")
-    position.add_argument("goal", metavar="NAME|SPEC", help="a template's name or a view like d=0.5,slant=15")
-    position.add_argument("--duration", type=float, metavar="T", help="the plan's duration (s)")
-    position.add_argument("--wait", action="store_true", help="block until holding (0) or a failure (1)")
-    for verb in ("stop", "estop", "reset", "templates"):
-        sub.add_parser(verb)
-    config = sub.add_parser("config", help="the daemon's configuration")
-    config.add_argument("action", choices=("get",))
-    config.add_argument("key", nargs="?", help="a dotted key, e.g. task.duration")
+    verbs = {verb: sub.add_parser(verb, help=text, description=text[0].upper() + text[1:] + ".")
+             for verb, text in VERBS.items()}
+    verbs["watch"].add_argument("--count", type=int, help="stop after this many states")
+    verbs["init"].add_argument("--template", metavar="NAME", help="lock on to this template's shape")
+    verbs["teach"].add_argument("name", metavar="NAME", help="the template's name")
+    for verb in ("init", "teach", "calibrate"):
+        verbs[verb].add_argument("--wait", action="store_true", help="return when it is done (back in idle)")
+    verbs["move"].add_argument("to", nargs="?", metavar="NAME", help="a named configuration of the arm")
+    verbs["move"].add_argument("--joints", metavar="Q,...", help="joint positions (rad), comma-separated")
+    verbs["move"].add_argument("--wait", action="store_true", help="return when the move is done")
+    verbs["position"].add_argument("goal", metavar="NAME|SPEC", help="a template's name or a view like d=0.5,slant=15")
+    verbs["position"].add_argument("--duration", type=seconds, metavar="T", help="the plan's duration (s)")
+    verbs["position"].add_argument("--wait", action="store_true", help="block until holding (0) or a failure (1)")
+    verbs["config"].add_argument("action", choices=("get",))
+    verbs["config"].add_argument("key", nargs="?", help="a dotted key, e.g. task.duration")
     return parser
 
 
-def _body(args: argparse.Namespace) -> dict[str, Any]:
+def _body(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """The verb's request; a usage error (exit 2) before anything is sent if it cannot be one."""
     if args.verb == "init":
         return {"template": args.template} if args.template else {}
     if args.verb == "teach":
@@ -144,13 +193,15 @@ def _body(args: argparse.Namespace) -> dict[str, Any]:
     if args.verb == "position":
         return {"goal": args.goal} | ({"duration": args.duration} if args.duration else {})
     if args.verb == "move":
-        if (args.to is None) == (args.joints is None):
-            raise SystemExit("contourctl move: give a configuration NAME or --joints, not both")
+        if args.to is None and args.joints is None:
+            parser.error("move: give a configuration NAME or --joints Q,... ('status' lists the configurations)")
+        if args.to is not None and args.joints is not None:
+            parser.error("move: give a configuration NAME or --joints Q,..., not both")
         if args.joints is not None:
             try:
                 return {"joints": [float(v) for v in args.joints.split(",")]}
             except ValueError:
-                raise SystemExit(f"contourctl move: --joints must be numbers, got {args.joints!r}") from None
+                parser.error(f"move: --joints must be numbers (rad), comma-separated, got {args.joints!r}")
         return {"to": args.to}
     if args.verb == "config":
         return {"key": args.key} if args.key else {}
@@ -162,17 +213,24 @@ def _print(args: argparse.Namespace, data: Any, text: str) -> None:
 
 
 def _summary(state: dict[str, Any]) -> str:
+    """One line of a state: phase, task and progress, the contour's quality and shape error, the
+    plane estimate, the cycle's timing."""
     t = state["timing"]
-    parts = [f"phase {state['phase']}", f"cycle {t['index']}", f"overruns {t['overruns']}"]
+    parts = [f"phase {state['phase']}"]
     if state.get("task"):
         parts.append(f"task {state['task']}")
     if state.get("progress") is not None:
         parts.append(f"progress {100 * state['progress']:.0f}%")
+    if state.get("quality") is not None:
+        parts.append(f"contour quality {state['quality']:.2f}")
+    elif state["phase"] not in ("teaching", "initializing"):
+        parts.append("no contour tracked")
     if state.get("shape_error_px") is not None:
         parts.append(f"shape error {state['shape_error_px']:.3f} px")
     if state.get("plane"):
         p = state["plane"]
-        parts.append(f"plane p={p['p']:.3f} q={p['q']:.3f} d={p['d']:.3f} m")
+        parts.append(f"plane p {p['p']:+.3f} q {p['q']:+.3f} d {p['d']:.3f} m")
+    parts.append(f"cycle {t['index']} ({1e3 * t['compute_s']:.1f} ms compute, {t['overruns']} overruns)")
     return ", ".join(parts)
 
 
@@ -191,9 +249,11 @@ def _follow(s: zenoh.Session, robot: str, size: int) -> tuple[queue.Queue[bytes]
 
 
 def _watch(s: zenoh.Session, args: argparse.Namespace) -> int:
-    """Print every state (JSON lines) or a one-screen view, until Ctrl-C or ``--count``."""
+    """Print every state (JSON lines with ``--json``), until Ctrl-C or ``--count``: on a terminal one
+    screen redrawn in place, into a pipe one line a state and one an event."""
     inbox, subscribers = _follow(s, args.robot, 100)
-    seen, last_event = 0, ""
+    screen = sys.stdout.isatty() and not args.json
+    seen, last_event = 0, "-"
     try:
         while args.count is None or seen < args.count:
             try:
@@ -203,22 +263,27 @@ def _watch(s: zenoh.Session, args: argparse.Namespace) -> int:
                 return UNREACHABLE
             data = json.loads(raw)
             if "kind" in data:
-                last_event = f"{data['kind']}: {data['message']}"
+                last_event = f"{data['kind']}: {data['message']} (t {data['t']:.1f} s)"
+                if not screen:
+                    print(json.dumps(data) if args.json else f"event {last_event}", flush=True)
                 continue
             seen += 1
             if args.json:
                 print(json.dumps(data), flush=True)
-                continue
-            inv = data.get("invariants_measured")
-            lines = [f"robot {data['robot_id']}  {_summary(data)}",
-                     f"timing  period {1e3 * data['timing']['period_s']:.1f} ms  compute "
-                     f"{1e3 * data['timing']['compute_s']:.1f} ms  late {1e3 * data['timing']['lateness_s']:.1f} ms",
-                     "invariants measured " + ("-" if not inv else " ".join(f"{v:+.4f}" for v in inv)),
-                     "joints " + " ".join(f"{v:+.3f}" for v in data["joint_positions"]),
-                     "rates  " + " ".join(f"{v:+.3f}" for v in data["commanded_velocities"]),
-                     f"last event: {last_event or '-'}"]
-            sys.stdout.write("\x1b[H\x1b[2J" + "\n".join(lines) + "\n")
-            sys.stdout.flush()
+            elif not screen:
+                print(f"state {_summary(data)}", flush=True)
+            else:
+                inv = data.get("invariants_measured")
+                lines = [f"robot {data['robot_id']}  {_summary(data)}",
+                         f"timing  period {1e3 * data['timing']['period_s']:.1f} ms  compute "
+                         f"{1e3 * data['timing']['compute_s']:.1f} ms  late {1e3 * data['timing']['lateness_s']:.1f} ms",
+                         "invariants measured (div curl def1 def2, 1/s) "
+                         + ("-" if not inv else " ".join(f"{v:+.4f}" for v in inv)),
+                         "joints (rad) " + " ".join(f"{v:+.3f}" for v in data["joint_positions"]),
+                         "rates (rad/s) " + " ".join(f"{v:+.3f}" for v in data["commanded_velocities"]),
+                         f"last event: {last_event}"]
+                sys.stdout.write("\x1b[H\x1b[2J" + "\n".join(lines) + "\n")
+                sys.stdout.flush()
     except KeyboardInterrupt:
         pass
     finally:
@@ -230,48 +295,73 @@ def _watch(s: zenoh.Session, args: argparse.Namespace) -> int:
 def _wait(s: zenoh.Session, args: argparse.Namespace, send: Any, success: tuple[str, ...],
           deadline_s: float = 3600.0) -> int:
     """Send the command, then follow state and events until the phase is one of ``success`` (0) or
-    the task ends otherwise (1), printing progress on stderr once a second."""
+    the task ends otherwise (1), printing progress on stderr once a second. Ctrl-C once the command
+    was accepted stops the task (130): the arm must not go on with nobody watching."""
     inbox, subscribers = _follow(s, args.robot, 1000)
     try:
         reply = send()
-        started, last_print = time.monotonic(), 0.0
-        working = {p.value for p in m.Phase} - {"idle", "lost", "fault", "estop"}
-        armed = False  # a sample from before the command may still arrive: judge only after a working phase
-        while time.monotonic() - started < deadline_s:
-            try:
-                data = json.loads(inbox.get(timeout=args.timeout))
-            except queue.Empty:
-                print(f"contourctl: robot {args.robot!r} went silent", file=sys.stderr)
-                return UNREACHABLE
-            phase, is_event = data["phase"], "kind" in data
-            if is_event and data["kind"] not in ("transition", "fault"):
-                continue
-            if is_event:
-                print(f"[{phase}] {data['message']}", file=sys.stderr)
-                if data["kind"] == "fault":
-                    _print(args, {"reply": reply.model_dump(), "event": data}, f"failed: {data['message']}")
-                    return REFUSED
-            if phase in working and phase not in success:
-                armed = True
-            elif armed and phase in success:
-                _print(args, {"reply": reply.model_dump(), ("event" if is_event else "state"): data},
-                       data["message"] if is_event else _summary(data))
-                return OK
-            elif armed and phase not in working:
-                _print(args, {"reply": reply.model_dump(), "state": data}, f"ended in {phase}")
-                return REFUSED
-            if not is_event and time.monotonic() - last_print > 1.0:
-                last_print = time.monotonic()
-                print(_summary(data), file=sys.stderr)
-        print("contourctl: gave up waiting", file=sys.stderr)
-        return REFUSED
+        try:
+            return _follow_task(args, inbox, reply, success, deadline_s)
+        except KeyboardInterrupt:
+            return _interrupted(s, args)
     finally:
         for subscriber in subscribers:
             subscriber.undeclare()
 
 
+def _interrupted(s: zenoh.Session, args: argparse.Namespace) -> int:
+    """Ctrl-C while waiting on a task this contourctl started: stop it, so the arm does not go on alone."""
+    try:
+        stopped = request(s, args.robot, "stop", None, args.timeout)
+    except (Refused, Unreachable, KeyboardInterrupt) as err:
+        print(f"contourctl: interrupted, and the stop did not get through ({err or 'interrupted again'}); the "
+              f"{args.verb} may still run: 'contourctl stop' or 'contourctl estop'", file=sys.stderr)
+        return INTERRUPTED
+    print(f"contourctl: interrupted: {args.verb} stopped, the arm holds still (phase {stopped.data.get('phase')})",
+          file=sys.stderr)
+    return INTERRUPTED
+
+
+def _follow_task(args: argparse.Namespace, inbox: queue.Queue[bytes], reply: m.Reply, success: tuple[str, ...],
+                 deadline_s: float) -> int:
+    """Follow state and events after the command, until the task ends (see :func:`_wait`)."""
+    started, last_print = time.monotonic(), 0.0
+    working = {p.value for p in m.Phase} - {"idle", "lost", "fault", "estop"}
+    armed = False  # a sample from before the command may still arrive: judge only after a working phase
+    while time.monotonic() - started < deadline_s:
+        try:
+            data = json.loads(inbox.get(timeout=args.timeout))
+        except queue.Empty:
+            print(f"contourctl: robot {args.robot!r} went silent", file=sys.stderr)
+            return UNREACHABLE
+        phase, is_event = data["phase"], "kind" in data
+        if is_event and data["kind"] not in ("transition", "fault"):
+            continue
+        if is_event:
+            print(f"[{phase}] {data['message']}", file=sys.stderr)
+            if data["kind"] == "fault":
+                _print(args, {"reply": reply.model_dump(), "event": data}, f"failed: {data['message']}")
+                return REFUSED
+        if phase in working and phase not in success:
+            armed = True
+        elif armed and phase in success:
+            _print(args, {"reply": reply.model_dump(), ("event" if is_event else "state"): data},
+                   data["message"] if is_event else _summary(data))
+            return OK
+        elif armed and phase not in working:
+            _print(args, {"reply": reply.model_dump(), "state": data}, f"ended in {phase}")
+            return REFUSED
+        if not is_event and time.monotonic() - last_print > 1.0:
+            last_print = time.monotonic()
+            print(_summary(data), file=sys.stderr)
+    print("contourctl: gave up waiting", file=sys.stderr)
+    return REFUSED
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    body = _body(args, parser)
     zenoh.init_log_from_env_or("error")
     try:
         with session(args.connect, args.zenoh_config) as s:
@@ -281,7 +371,6 @@ def main(argv: list[str] | None = None) -> int:
                 return OK if found else UNREACHABLE
             if args.verb == "watch":
                 return _watch(s, args)
-            body = _body(args)
             if getattr(args, "wait", False):
                 success = ("holding",) if args.verb == "position" else ("idle",)
                 return _wait(s, args, lambda: request(s, args.robot, args.verb, body, args.timeout), success)
@@ -297,11 +386,17 @@ def main(argv: list[str] | None = None) -> int:
             _print(args, reply.model_dump(), text)
             return OK
     except Refused as err:
+        if args.json:
+            print(json.dumps(err.reply.model_dump()))
         print(f"contourctl: {args.verb} refused: {err}", file=sys.stderr)
         return REFUSED
     except Unreachable as err:
         print(f"contourctl: {err}", file=sys.stderr)
         return UNREACHABLE
+    except KeyboardInterrupt:
+        print(f"contourctl: interrupted before {args.verb!r} was answered; 'contourctl status' tells whether it "
+              "was applied", file=sys.stderr)
+        return INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ import numpy as np
 import zenoh
 
 from daemon import logs
+from daemon.cli import OneLineParser, zenoh_reason
 from daemon.activities import Inline
 from daemon.bus import Bus
 from daemon.control.estimator import PlaneEstimate
@@ -50,7 +51,7 @@ log = logging.getLogger("contourd")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="contourd", description="The contourservo control daemon.")
+    parser = OneLineParser(prog="contourd", description="The contourservo control daemon.")
     parser.add_argument("--version", action="version", version=f"contourd {version('contourservo')}")
     parser.add_argument("--list-backends", action="store_true", help="print the registered backends and their roles")
     parser.add_argument("--config", type=Path, metavar="FILE", help="TOML configuration")
@@ -200,7 +201,13 @@ async def serve(config: DaemonConfig, args: argparse.Namespace) -> int:
     except (ConfigError, DriverConfigError, BackendNotFoundError, BackendImportError) as err:
         print(f"contourd: configuration refused: {err}", file=sys.stderr)
         return EX_CONFIG
-    except (DriverError, zenoh.ZError, OSError) as err:
+    except zenoh.ZError as err:
+        reason = zenoh_reason(err)
+        hint = ("another process (another contourd?) listens there: give this one its own --listen, or stop "
+                "the other" if "Address already in use" in reason else "check --listen, --connect and --zenoh-config")
+        log.error("cannot open zenoh: %s; %s", reason, hint, extra={"fields": {"event": "fault"}})
+        return 1
+    except (DriverError, OSError) as err:
         log.error("cannot start: %s", err, extra={"fields": {"event": "fault"}})
         return 1
     finally:

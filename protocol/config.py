@@ -12,6 +12,7 @@ need a restart) and says so.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from contextvars import ContextVar
 from pathlib import Path
@@ -20,7 +21,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
-from protocol.messages import RobotId, describe
+from protocol.messages import RobotId, describe_fields
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -40,6 +41,10 @@ class Backend(_Section):
     options: dict[str, Any] = Field(default_factory=dict)
 
 
+ENDPOINT = re.compile(r"(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe)/\S+")
+"""A zenoh endpoint: ``PROTOCOL/ADDRESS``, such as ``tcp/127.0.0.1:7447``."""
+
+
 class Zenoh(_Section):
     """The zenoh session. ``config_file`` (JSON5) is passed through unchanged and applied first; the
     fields here then set mode, endpoints and scouting unless the file sets them itself."""
@@ -49,6 +54,15 @@ class Zenoh(_Section):
     connect: list[str] = Field(default_factory=list)
     multicast_scouting: bool = False
     config_file: Path | None = None
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        bad = [e for e in v if not ENDPOINT.fullmatch(e)]
+        if bad:
+            raise ValueError(f"{', '.join(map(repr, bad))} is no zenoh endpoint: write PROTOCOL/ADDRESS, such as "
+                             "tcp/127.0.0.1:7447")
+        return v
 
 
 class Vision(_Section):
@@ -236,6 +250,6 @@ def load(path: Path | None, **overrides: Any) -> DaemonConfig:
         return DaemonConfig(**{k: v for k, v in overrides.items() if v is not None})
     except ValidationError as err:
         where = f"{path}: " if path is not None else ""
-        raise ConfigError(where + describe(err).replace("; ", f"\n{where}")) from None
+        raise ConfigError("\n".join(where + line for line in describe_fields(err, DaemonConfig))) from None
     finally:
         _FILE_DATA.reset(token)

@@ -16,6 +16,8 @@ Keys (``<id>`` is the robot id):
 
 from __future__ import annotations
 
+import difflib
+import typing
 from enum import Enum
 from typing import Annotated, Any, Literal
 
@@ -191,7 +193,7 @@ def parse_request(verb: str, payload: bytes) -> _Message:
     try:
         request = model.model_validate_json(payload)
     except ValidationError as err:
-        raise ValueError(f"{verb}: {describe(err)}") from None
+        raise ValueError(f"{verb}: {describe(err, model)}") from None
     if isinstance(request, Position):
         try:
             request.view()
@@ -202,12 +204,32 @@ def parse_request(verb: str, payload: bytes) -> _Message:
     return request
 
 
-def describe(err: ValidationError) -> str:
-    """A pydantic error as one line per field: ``where: why (got value)``."""
-    parts = []
+def describe(err: ValidationError, model: type[BaseModel] | None = None) -> str:
+    """A pydantic error as one clause per field, ``where: why (got value)``, joined by ``; ``."""
+    return "; ".join(describe_fields(err, model))
+
+
+def describe_fields(err: ValidationError, model: type[BaseModel] | None = None) -> list[str]:
+    """One line per bad field: ``where: why (got value)``; an unknown field of ``model`` (or of a
+    model inside it) ends in the nearest field it has, if one is near."""
+    lines = []
     for e in err.errors(include_url=False):
         where = ".".join(str(x) for x in e["loc"]) or "payload"
         got = e.get("input")
         shown = repr(got) if not isinstance(got, dict) or len(repr(got)) < 80 else "{...}"
-        parts.append(f"{where}: {e['msg']} (got {shown})")
-    return "; ".join(parts)
+        hint = _nearest(model, e["loc"]) if model is not None and e["type"] == "extra_forbidden" else None
+        lines.append(f"{where}: {e['msg']} (got {shown})" + (f", did you mean {hint!r}?" if hint else ""))
+    return lines
+
+
+def _nearest(model: type[BaseModel], loc: tuple[Any, ...]) -> str | None:
+    """The field of the model at ``loc[:-1]`` whose name is nearest ``loc[-1]``."""
+    for key in loc[:-1]:
+        field = model.model_fields.get(str(key))
+        inner = [a for a in (field.annotation, *typing.get_args(field.annotation)) if isinstance(a, type)
+                 and issubclass(a, BaseModel)] if field is not None else []
+        if not inner:
+            return None
+        model = inner[0]
+    close = difflib.get_close_matches(str(loc[-1]), list(model.model_fields), n=1, cutoff=0.6)
+    return close[0] if close else None

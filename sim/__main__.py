@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from daemon import logs
+from daemon.cli import EX_USAGE, OneLineParser
 from protocol.config import ConfigError, DaemonConfig, load
 from protocol.views import ViewSpec
 from sim.can.serve import add_arguments as add_drive_arguments
@@ -38,9 +39,9 @@ from sim.scene import PHOTOS, SCENES, SceneError
 from sim.service_rig import ARMS, FRAME_GRABBERS
 from sim.sweep import SWEEP_SEED, run_sweep
 from sim.targets import TARGET_NAMES
-from sim.world import CAMERA, CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE
+from sim.world import CAMERA, CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE, UnreachableError
 
-EX_USAGE = 2
+EX_REFUSED = 1
 EX_CONFIG = 78
 
 
@@ -134,7 +135,7 @@ def _camera(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sim", description=__doc__.split("\n\n")[0])
+    parser = OneLineParser(prog="python -m sim", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     pos = sub.add_parser("position", help="teach at the goal, start elsewhere, calibrate, plan and servo")
@@ -297,11 +298,24 @@ def main(argv: list[str] | None = None) -> int:
         target=args.object, frame_grabber=args.frame_grabber, arm=args.arm, guess_error=args.guess_error,
         hand_eye_error_deg=args.hand_eye_error, seed=args.seed, can_drop_rate=args.can_drop_rate,
         camera=args.camera, supersample=args.supersample, config=config, **world)
-    if args.command == "position":
-        report = asyncio.run(run_position(PositionScenario(start=args.start, goal=args.goal, **scene)))
-    else:
-        report = asyncio.run(run_track(TrackScenario(view=args.view, duration=args.duration, shift_m=args.shift,
-                                                     turn_deg=args.turn, **scene)))
+    if args.plot is not None:
+        try:
+            args.plot.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            print(f"python -m sim {args.command}: cannot write plots into {args.plot}: {err.strerror or err}; "
+                  "give --plot a directory that can be made", file=sys.stderr)
+            return EX_USAGE
+    try:
+        if args.command == "position":
+            report = asyncio.run(run_position(PositionScenario(start=args.start, goal=args.goal, **scene)))
+        else:
+            report = asyncio.run(run_track(TrackScenario(view=args.view, duration=args.duration, shift_m=args.shift,
+                                                         turn_deg=args.turn, **scene)))
+    except UnreachableError as err:
+        views = f"--start {args.start} --goal {args.goal}" if args.command == "position" else f"--view {args.view}"
+        print(f"python -m sim {args.command}: the arm cannot reach {views}: {err}; views 0.4 to 1.0 m away at "
+              "slants up to 50 degrees are within its reach", file=sys.stderr)
+        return EX_REFUSED
     if args.plot is not None:
         from sim.plots import write_plots
 

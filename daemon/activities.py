@@ -392,8 +392,11 @@ class Position(_Servoing):
         controller.begin_plan(h)
         self.h_initial = np.zeros(2) if h is None else h
         controller.goal = controller.template if goal is None else goal
-        self.plan = make_plan(settings.plan, affine_in_the_large(self.initial, controller.goal), settings.duration,
-                              settings.law)
+        try:
+            self.plan = make_plan(settings.plan, affine_in_the_large(self.initial, controller.goal), settings.duration,
+                                  settings.law)
+        except ValueError as err:  # no smooth path from this contour to the goal (a mirror image, a half turn)
+            raise TaskError(f"cannot plan from the contour tracked to the goal: {err}") from err
         self._recent: deque[float] = deque(maxlen=2 * settings.settle_cycles)
         self.runaway = RunawayWatch()
         self.progress = 0.0

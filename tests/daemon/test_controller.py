@@ -7,11 +7,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from daemon.activities import Position, PositionSettings, TaskError
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.control.planner import make_plan
 from daemon.controller import ControllerConfig, VisualController
-from protocol.contour import fit_control_points
+from protocol.contour import Contour, fit_control_points
 from tests.synthetic import arrow_polygon
 
 T = 20.0
@@ -63,3 +64,13 @@ def test_a_plan_on_the_same_side_keeps_the_usual_weight() -> None:
     assert not controller.begin_plan(h)
     plan = make_plan("decomposed", np.eye(2), T)
     assert all(controller.plan_step(plan, controller.template, h, t).perspective_weight is None for t in (0.0, 10.0, T))
+
+
+def test_a_goal_no_smooth_plan_reaches_is_a_task_error_not_a_bug() -> None:
+    """A mirrored goal (det A_T < 0: a contour locked on the wrong way round) cannot be planned to:
+    the positioning ends with the reason, as any step that cannot go on does, rather than raising
+    the planner's ValueError into the daemon's cycle as an internal error."""
+    controller = controller_at_slant_25()
+    mirrored = Contour(controller.template.control_points * [-1.0, 1.0] + [512.0, 0.0])
+    with pytest.raises(TaskError, match="cannot plan from the contour tracked to the goal: .*det A_T"):
+        Position(0.0, controller, PositionSettings(), goal=mirrored)

@@ -65,3 +65,24 @@ def test_the_example_configuration_in_deploy_is_valid() -> None:
     config = load(Path(__file__).parents[2] / "deploy" / "contourd.toml")
     assert (config.frame_grabber.backend, config.arm.backend) == ("vme", "can")
     assert config.zenoh.listen == ["tcp/127.0.0.1:7447"]
+
+
+def test_the_example_configuration_is_written_from_the_schema_and_loads_back_to_its_defaults() -> None:
+    from protocol.config_example import SITE, SKIPPED, example_toml
+
+    path = Path(__file__).parents[2] / "deploy" / "contourd.toml"
+    text = path.read_text()
+    assert text == example_toml(), "deploy/contourd.toml is stale: python -m protocol.config_example > it"
+    expected = DaemonConfig.model_construct().model_dump(mode="json")
+    for key, value in SITE.items():
+        expected[key] = {**expected[key], **value} if isinstance(value, dict) else value
+    loaded = load(path).model_dump(mode="json")
+    assert {k: v for k, v in loaded.items() if k not in SKIPPED} == {k: v for k, v in expected.items()
+                                                                      if k not in SKIPPED}
+    for name, field in DaemonConfig.model_fields.items():  # every key is in the file, set or commented out
+        if name in SKIPPED:
+            continue
+        inner = getattr(DaemonConfig.model_construct(), name)
+        keys = type(inner).model_fields if hasattr(type(inner), "model_fields") else {name: field}
+        for key in keys:
+            assert f"{key} = " in text or f"[{key}]" in text or f"[{name}.{key}]" in text, (name, key)

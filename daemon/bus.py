@@ -7,7 +7,9 @@ its own thread. A query must be answered exactly once and then dropped (``Query.
 finalizes it for the asker; every path below does both.
 
 Publishers use ``CongestionControl.DROP``: a slow or stalled subscriber loses samples instead of
-stalling the control cycle. State samples are ``express`` (sent at once, not batched).
+stalling the control cycle. State and event samples are ``express`` (sent at once, not batched):
+a batched event was overtaken by the express state of the same cycle, and a client saw
+``holding`` before the event that says why.
 """
 
 from __future__ import annotations
@@ -59,8 +61,8 @@ class Bus:
         try:
             self._state = self.session.declare_publisher(
                 m.state_key(robot_id), congestion_control=zenoh.CongestionControl.DROP, express=True)
-            self._event = self.session.declare_publisher(
-                m.event_key(robot_id), congestion_control=zenoh.CongestionControl.DROP)
+            self._event = self.session.declare_publisher(  # express too: else a cycle's state overtakes its event
+                m.event_key(robot_id), congestion_control=zenoh.CongestionControl.DROP, express=True)
             self._queryable = self.session.declare_queryable(m.command_key(robot_id, "*"), self._on_query)
             self._token = self.session.liveliness().declare_token(m.liveliness_key(robot_id))
         except BaseException:

@@ -163,7 +163,8 @@ async def started(config: DaemonConfig, notifier: Notifier | None = None) -> Asy
         grabber, arm = make_drivers(config, clock)
         drivers = [grabber, arm]
         await bring_up(grabber, arm)
-        recorder = Recorder(config.record) if config.record is not None else None
+        recorder = None if config.record is None else Recorder(
+            config.record, image_interval=1.0 / config.record_image_hz if config.record_image_hz > 0 else None)
         outputs = Outputs()
         service = build_service(config, clock, grabber, arm, executor, outputs)
         bus = Bus(config.zenoh, config.robot_id, loop, service.submit)

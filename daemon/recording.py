@@ -5,11 +5,14 @@ Topics (JSON messages, each channel with its JSON schema):
 - ``/contour/state``: :class:`protocol.messages.State`, every cycle;
 - ``/contour/event``: :class:`protocol.messages.Event`;
 - ``/contour/camera``: ``foxglove.CompressedImage`` (PNG) with the tracked contour drawn in green,
-  whenever the cycle had a frame (a host-side edge search, teaching, initializing).
+  from the cycles that had a frame (a host-side edge search, teaching, initializing), at most one
+  every ``image_interval`` s of the daemon's clock (images are most of a recording's size).
 
 The control loop only enqueues (never waits: a full queue drops the message and counts it in
 :attr:`Recorder.dropped`); a writer thread encodes images and writes, so a slow disk never
-delays a cycle. Log times are the daemon's clock in nanoseconds.
+delays a cycle. Log and publish times are the wall clock (Unix time, ns) when the cycle handed the
+message over, so Foxglove shows the day it was recorded; the daemon's own clock, simulated or
+monotonic, stays in the messages (``timing.t``, ``t``).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import json
 import logging
 import queue
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +52,11 @@ _STOP = object()
 class Recorder:
     """An MCAP file being written by a background thread (``close()`` finishes it)."""
 
-    def __init__(self, path: Path, queue_size: int = 512) -> None:
+    def __init__(self, path: Path, image_interval: float | None = 0.5, queue_size: int = 512) -> None:
+        """``image_interval`` (s): the least time between two recorded images; None records none."""
         self.path = Path(path)
+        self.image_interval = image_interval
+        self._last_image: float | None = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file)
@@ -73,11 +80,14 @@ class Recorder:
         self._put(("/contour/event", t, event.model_dump_json().encode()))
 
     def image(self, t: float, image: NDArray[np.uint8], contour: NDArray[np.float64] | None) -> None:
+        if self.image_interval is None or (self._last_image is not None and t - self._last_image < self.image_interval):
+            return
+        self._last_image = t
         self._put(("/contour/camera", t, (image, contour)))
 
-    def _put(self, item: Any) -> None:
+    def _put(self, item: tuple[str, float, Any]) -> None:
         try:
-            self._queue.put_nowait(item)
+            self._queue.put_nowait((*item, time.time_ns()))
         except queue.Full:
             self.dropped += 1
 
@@ -86,12 +96,11 @@ class Recorder:
             item = self._queue.get()
             if item is _STOP:
                 return
-            topic, t, data = item
+            topic, t, data, wall_ns = item
             try:
                 if topic == "/contour/camera":
-                    data = _image_message(t, *data)
-                ns = int(round(t * 1e9))
-                self._writer.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns)
+                    data = _image_message(wall_ns, *data)
+                self._writer.add_message(self._channels[topic], log_time=wall_ns, data=data, publish_time=wall_ns)
                 self.written += 1
             except Exception:  # a recording problem must never take the daemon down
                 log.exception("recording: cannot write a %s message", topic)
@@ -107,7 +116,7 @@ class Recorder:
         log.info("recorded %d messages to %s (%d dropped)", self.written, self.path, self.dropped)
 
 
-def _image_message(t: float, image: NDArray[np.uint8], contour: NDArray[np.float64] | None) -> bytes:
+def _image_message(wall_ns: int, image: NDArray[np.uint8], contour: NDArray[np.float64] | None) -> bytes:
     canvas = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     if contour is not None:
         pts = np.round(contour * 16).astype(np.int32).reshape(-1, 1, 2)
@@ -115,6 +124,6 @@ def _image_message(t: float, image: NDArray[np.uint8], contour: NDArray[np.float
     ok, png = cv2.imencode(".png", canvas)
     if not ok:
         raise ValueError("PNG encoding failed")
-    sec = int(t)
-    return json.dumps({"timestamp": {"sec": sec, "nsec": int(round((t - sec) * 1e9))}, "frame_id": "camera",
+    sec, nsec = divmod(wall_ns, 1_000_000_000)
+    return json.dumps({"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": "camera",
                        "data": base64.b64encode(png.tobytes()).decode(), "format": "png"}).encode()

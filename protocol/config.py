@@ -199,6 +199,8 @@ class DaemonConfig(BaseSettings):
     rate_hz: Annotated[float, Field(gt=0.5, le=100.0)] = 10.0
     log_level: Literal["debug", "info", "warning", "error"] = "info"
     record: Path | None = Field(None, description="an MCAP file to record state, events and images into")
+    record_image_hz: Annotated[float, Field(ge=0.0, le=100.0, description="camera images recorded per second "
+                                            "(0: none); images are most of a recording")] = 2.0
     frame_grabber: Backend = Field(default_factory=Backend)
     arm: Backend = Field(default_factory=Backend)
     zenoh: Zenoh = Field(default_factory=Zenoh)

@@ -31,7 +31,7 @@ from daemon.control.planner import affine_in_the_large, make_plan
 from daemon.control.servo import centroid_rates
 from daemon.controller import CycleOutput, VisualController, shape_error_px
 from daemon.vision.affine import fit_affine, invariants_of
-from daemon.vision.silhouette import fit_template, init_contour, register_template
+from daemon.vision.silhouette import check_outline, fit_template, init_contour, register_template
 from daemon.vision.tracker import ProjectiveShapeSpace, ShapeSpace, TrackerConfig, TrackResult
 from drivers.base import Arm, Frame, FrameGrabber, JointState
 from protocol.contour import Contour
@@ -163,11 +163,14 @@ class Teach(Activity):
 
 
 def template_from_image(image: NDArray[np.float64], n_control: int, tracker: TrackerConfig) -> Contour:
-    """The silhouette in ``image`` moved to the tracker's own fixed point (see :class:`Teach`)."""
+    """The silhouette in ``image`` moved to the tracker's own fixed point (see :class:`Teach`),
+    checked before it is taught (:func:`~daemon.vision.silhouette.check_outline`)."""
     space_kind = ProjectiveShapeSpace if tracker.projective else ShapeSpace
     space = space_kind(init_contour(image, n_control), tracker.n_samples)
     X, _ = fit_template(space, np.zeros(space.dim), image, edge=tracker.edge)
-    return space.contour(X)
+    contour = space.contour(X)
+    check_outline(contour, image, tracker.n_samples)
+    return contour
 
 
 class Initialize(Activity):

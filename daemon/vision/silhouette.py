@@ -32,6 +32,14 @@ REGISTER_EDGES = EdgeSearch(search_range=8)
 AREA_RATIO = 2.0
 """A template fit whose area is more than this factor from its silhouette's is not on the object."""
 
+BORDER_MARGIN = 2.0
+"""Pixels an outline must keep from the image's border: one that reaches it is cut by the frame."""
+
+EDGE_SUPPORT = 0.8
+"""Share of an outline's samples that must sit on an edge (within :data:`ON_EDGE_PX`) to be taught."""
+
+ON_EDGE_PX = 1.0
+
 
 def find_silhouette(
     image: NDArray,
@@ -71,6 +79,48 @@ def find_silhouette(
     point = (float(c[0]), float(c[1]))
     best = max(outlines, key=lambda o: cv2.pointPolygonTest(o, point, True))
     return best[:, 0, :].astype(float)
+
+
+def check_outline(contour: Contour, image: NDArray, n_samples: int, edge: EdgeSearch = REFINE_EDGES) -> None:
+    """Raise ``ValueError`` saying why, unless ``contour`` can be taught as a template: wholly inside
+    the image, a simple closed curve (it does not cross itself), and on the image's edges along most
+    of its length (:data:`EDGE_SUPPORT`). A template that fails any of these is not the object's
+    outline, and every goal reached with it later would be wrong."""
+    img = np.asarray(image)
+    h, w = img.shape
+    s = contour.sample(n_samples)
+    p = s.points
+    if np.any(p < BORDER_MARGIN) or np.any(p[:, 0] > w - 1 - BORDER_MARGIN) or np.any(p[:, 1] > h - 1 - BORDER_MARGIN):
+        raise ValueError("the outline found reaches the image's border: the object is not wholly in view "
+                         "(move the camera back, or teach it where it is wholly in the image)")
+    if _crosses_itself(p):
+        raise ValueError("the outline found crosses itself: it is no object's silhouette")
+    e = search_edges(img, p, s.normals, edge)
+    on_edge = float(np.mean(e.found & (np.abs(np.nan_to_num(e.offsets, nan=np.inf)) <= ON_EDGE_PX)))
+    if on_edge < EDGE_SUPPORT:
+        raise ValueError(f"only {100 * on_edge:.0f} % of the outline found lies on an edge (at least "
+                         f"{100 * EDGE_SUPPORT:.0f} % needed): it is not the object's outline; give the object "
+                         "a background it stands out from")
+
+
+def _crosses_itself(points: FloatArray) -> bool:
+    """Whether the closed polyline through ``points`` (M, 2) has two non-adjacent sides that cross."""
+    a = points
+    b = np.roll(points, -1, axis=0)
+    m = len(a)
+
+    def side(p: FloatArray, q: FloatArray, r: FloatArray) -> FloatArray:
+        return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
+
+    for i in range(m):
+        j = np.arange(i + 2, m if i > 0 else m - 1)  # not the side itself, nor its neighbours
+        if j.size == 0:
+            continue
+        d1 = side(a[i], b[i], a[j]) * side(a[i], b[i], b[j])
+        d2 = side(a[j], b[j], a[i]) * side(a[j], b[j], b[i])
+        if np.any((d1 < 0) & (d2 < 0)):
+            return True
+    return False
 
 
 def lock_on(

@@ -176,3 +176,25 @@ def test_a_fit_collapsed_onto_one_edge_is_not_taken_for_the_object(monkeypatch: 
     assert abs(signed_area(placed.points(160))) == pytest.approx(silhouette, rel=0.02)
     monkeypatch.setattr(silhouette_module, "AREA_RATIO", np.inf)
     assert abs(signed_area(register_template(template, recorded["image"]).points(160))) < 0.01 * silhouette
+
+
+def test_an_outline_is_checked_before_it_is_taught() -> None:
+    """A good silhouette passes; one cut by the frame, one that crosses itself, and one drawn where
+    the image has no edges are refused, each saying why (daemon.vision.silhouette.check_outline)."""
+    rng = np.random.default_rng(3)
+    shape = arrow_polygon()
+    image = view(shape, *VIEW_1, rng)
+    good = init_contour(image, 20)
+    silhouette_module.check_outline(good, image, 80)
+
+    cut = render([(apply_affine(shape, np.eye(2) * 1.2, np.array([20.0, 128.0])), DARK)], rng=rng)
+    with pytest.raises(ValueError, match="reaches the image's border"):
+        silhouette_module.check_outline(fit_control_points(apply_affine(shape, np.eye(2) * 1.2,
+                                                                        np.array([20.0, 128.0])), 20), cut, 80)
+    t = np.linspace(0.0, 2.0 * np.pi, 400, endpoint=False)
+    bow = fit_control_points(np.column_stack([130 + 40 * np.cos(t), 130 + 30 * np.sin(2 * t)]), 16)  # a figure eight
+    with pytest.raises(ValueError, match="crosses itself"):
+        silhouette_module.check_outline(bow, image, 80)
+    shifted = Contour(good.control_points + [30.0, -25.0])  # the same shape where the object is not
+    with pytest.raises(ValueError, match="of the outline found lies on an edge"):
+        silhouette_module.check_outline(shifted, image, 80)

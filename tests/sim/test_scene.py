@@ -141,3 +141,21 @@ def camera_view() -> np.ndarray:
     from protocol.views import ViewSpec
 
     return ViewSpec.parse("d=0.5,slant=25,tilt=30").oTc()
+
+
+def test_a_printed_scene_refuses_the_wrong_template_before_the_arm_moves() -> None:
+    """The silhouette found on a photograph over gravel is not the object's: teaching says so, and
+    the run ends there (phases idle, teaching, idle), never a traceback nor a move."""
+    import asyncio
+
+    from protocol.views import ViewSpec
+    from sim.scenarios import PositionScenario, run_position
+    from sim.scene import SCENES
+
+    scenario = PositionScenario(start=ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12"),
+                                goal=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"), target="ell",
+                                scene=SCENES["printed"].scene)
+    report = asyncio.run(run_position(scenario))
+    assert not report["converged"] and report["reason"].startswith("teaching failed: no silhouette to teach: ")
+    assert report["phases"] == ["idle", "teaching", "idle"]
+    assert max(report["max_joint_speed_rad_s"]) == 0.0

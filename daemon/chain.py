@@ -34,6 +34,7 @@ from daemon.control.goals import affine_goal, template_for_view
 from daemon.controller import VisualController
 from daemon.errors import Refused
 from daemon.settings import controller_config
+from daemon.vision.silhouette import half_turn_symmetric
 from drivers.base import JointState
 from protocol.contour import Contour
 from protocol.messages import Phase
@@ -43,6 +44,10 @@ if TYPE_CHECKING:
     from daemon.service import Service
 
 StepFactory = Callable[[], Activity]
+
+HALF_TURN_NOTE = ("its outline looks the same turned by half a turn, so this view cannot be told from its half "
+                  "turn about the camera's axis")
+"""Said of a centrally symmetric template when it is taught and whenever a goal is reached with it."""
 
 
 @dataclass
@@ -68,6 +73,8 @@ class Sequencer:
         self.template_name: str | None = None
         self._teaching: str | None = None
         self._init_template: tuple[str | None, Contour] | None = None
+        self.symmetric = False
+        """Whether the controller's template looks the same turned by half a turn (:data:`HALF_TURN_NOTE`)."""
 
     @property
     def goal(self) -> str | None:
@@ -130,7 +137,8 @@ class Sequencer:
             assert self.controller is not None
             error = activity.settled_px if activity.settled_px is not None else float("nan")
             self.service.transition(Phase.HOLDING, f"{self.goal or 'the goal'} reached: shape error {error:.3f} px "
-                                    f"(mean of the last {activity.settings.settle_cycles} cycles)")
+                                    f"(mean of the last {activity.settings.settle_cycles} cycles)"
+                                    + ("; " + HALF_TURN_NOTE if self.symmetric else ""))
             self.activity = Track(self.service.clock.now(), self.controller, self.controller.goal, phase=Phase.HOLDING)
             return
         chain = self.chain
@@ -221,7 +229,8 @@ class Sequencer:
         self._replace_controller(name, contour)
         assert self.controller is not None
         self.controller.lock_on(contour, joints.position, joints.timestamp)
-        self.service.emit("info", f"template {name!r} taught ({contour.n} control points) and saved")
+        self.service.emit("info", f"template {name!r} taught ({contour.n} control points) and saved"
+                          + ("; " + HALF_TURN_NOTE if self.symmetric else ""))
 
     def _locked_on(self, contour: Contour, joints: JointState) -> None:
         """Lock on to the template initialized on (or to the contour itself, if none was given)."""
@@ -237,5 +246,6 @@ class Sequencer:
         s = self.service
         self.controller = VisualController(template, s.kinematics, s.hand_eye, controller_config(s.config))
         self.template_name = name
+        self.symmetric = half_turn_symmetric(template)
         if plane is not None:
             self.controller.set_plane(plane)

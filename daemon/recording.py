@@ -80,7 +80,8 @@ class Recorder:
         self._put(("/contour/event", t, event.model_dump_json().encode()))
 
     def image(self, t: float, image: NDArray[np.uint8], contour: NDArray[np.float64] | None) -> None:
-        if self.image_interval is None or (self._last_image is not None and t - self._last_image < self.image_interval):
+        if self.image_interval is None or (self._last_image is not None
+                                           and t - self._last_image < self.image_interval - 1e-6):  # 0.7 - 0.6 < 0.1
             return
         self._last_image = t
         self._put(("/contour/camera", t, (image, contour)))

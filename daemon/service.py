@@ -491,6 +491,7 @@ class Service:
     def status(self) -> dict[str, Any]:
         state = self.snapshot(self._commanded)
         return {"state": state.model_dump(mode="json"), "template": self.template_name, "locked": self.sequencer.locked,
+                "template_half_turn_symmetric": self.sequencer.symmetric,
                 "templates": self.store.names(), "backends": {"frame_grabber": self.config.frame_grabber.backend,
                                                               "arm": self.config.arm.backend},
                 "poses": sorted(self.poses()), "overruns": self.overruns, "missed": self.missed,

@@ -90,6 +90,7 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
             "wall_s": time.perf_counter() - wall0,
             "shape_error_px": state["shape_error_px"],
             "plane": state["plane"],
+            "template_half_turn_symmetric": status["template_half_turn_symmetric"],
             "start_error": pose_errors(oTc_start, oTc_goal),
             "final_error": pose_errors(oTc_final, oTc_goal),
         }
@@ -108,4 +109,7 @@ def main(args: Any) -> int:
         print(f"final error (ground truth): {err['orientation_deg']:.2f} deg orientation, "
               f"{err['roll_deg']:.2f} deg roll, {err['distance_mm']:.2f} mm distance, "
               f"{err['position_mm']:.2f} mm position; shape error {report['shape_error_px']:.3f} px")
+        if report["template_half_turn_symmetric"]:
+            print("note: the taught outline looks the same turned by half a turn: the daemon cannot tell this "
+                  "view from its half turn (an asymmetric object, such as --object ell, has no such twin)")
     return 0 if report["converged"] else 1

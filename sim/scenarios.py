@@ -183,6 +183,7 @@ async def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
     return {
         "config": {key: settings[key] for key in ("rate_hz", "vision", "task", "servo", "limits")},
         "phases": rig.phases(),
+        "template_half_turn_symmetric": rig.service.status()["template_half_turn_symmetric"],
         "events": [{"t": round(e.t - virtual0, 3), "kind": e.kind, "phase": e.phase.value, "message": e.message}
                    for e in rig.events if e.kind in ("limit", "fault", "refused") or e.phase is Phase.LOST],
         "overruns": rig.service.overruns,

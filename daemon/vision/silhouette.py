@@ -103,6 +103,24 @@ def check_outline(contour: Contour, image: NDArray, n_samples: int, edge: EdgeSe
                          "a background it stands out from")
 
 
+HALF_TURN_TOLERANCE = 0.25
+"""An outline whose half turn lies within this fraction of its rms radius of itself looks the same
+turned. Measured on taught templates: a rectangle (the book, the panel) seen in perspective lies
+within 3 to 22 percent of itself turned (slants 10 to 45 degrees), the L 55 to 63 percent off."""
+
+
+def half_turn_symmetric(contour: Contour, n_samples: int = 400) -> bool:
+    """Whether the outline maps onto itself when turned by half a turn about its centroid (a book,
+    a rectangle, an ellipse): then a view and its half turn give the same contour, and a goal taught
+    from it cannot be told from the goal turned by 180 degrees about the camera's axis."""
+    p = contour.points(n_samples)
+    c = contour.centroid()
+    radius = float(np.sqrt(np.mean(np.sum((p - c) ** 2, axis=1))))
+    turned = 2.0 * c - p
+    gaps = np.min(np.linalg.norm(turned[:, None, :] - p[None, :, :], axis=2), axis=1)
+    return float(np.max(gaps)) <= HALF_TURN_TOLERANCE * radius
+
+
 def _crosses_itself(points: FloatArray) -> bool:
     """Whether the closed polyline through ``points`` (M, 2) has two non-adjacent sides that cross."""
     a = points

@@ -116,9 +116,11 @@ def test_bad_requests_get_error_replies_while_the_cycle_rate_holds(tmp_path: Pat
 
 
 def test_sigterm_during_motion_stops_the_arm_and_exits_within_a_second(tmp_path: Path) -> None:
-    """Also records the run: the MCAP file is complete after the signal."""
+    """Also records the run: the MCAP file is complete after the signal, every frame taught on in it
+    when images are recorded at the loop's rate."""
     recording = tmp_path / "run.mcap"
-    with contourd(tmp_path, "--record", str(recording), speed=1, watchdog_usec=400_000) as daemon:
+    with contourd(tmp_path, "--record", str(recording), speed=1, watchdog_usec=400_000,
+                  env={"CONTOUR_RECORD_IMAGE_HZ": "10"}) as daemon:
         session = client(daemon.endpoint)
         log = StateLog(session, daemon.robot)
         try:

@@ -198,3 +198,17 @@ def test_an_outline_is_checked_before_it_is_taught() -> None:
     shifted = Contour(good.control_points + [30.0, -25.0])  # the same shape where the object is not
     with pytest.raises(ValueError, match="of the outline found lies on an edge"):
         silhouette_module.check_outline(shifted, image, 80)
+
+
+def test_an_outline_that_looks_the_same_turned_by_half_a_turn_is_known_as_such() -> None:
+    """A rectangle, an ellipse, a parallelogram map onto themselves under a half turn (so a goal
+    taught from them cannot be told from its half turn); the arrow and the L do not."""
+    t = np.linspace(0.0, 2.0 * np.pi, 800, endpoint=False)
+    ellipse = np.column_stack([128 + 50 * np.cos(t), 128 + 30 * np.sin(t)])
+    rectangle = np.array([[80.0, 100.0], [180.0, 100.0], [180.0, 160.0], [80.0, 160.0]])
+    parallelogram = np.array([[80.0, 100.0], [170.0, 100.0], [190.0, 160.0], [100.0, 160.0]])
+    ell = np.array([[80.0, 80.0], [110.0, 80.0], [110.0, 150.0], [190.0, 150.0], [190.0, 180.0], [80.0, 180.0]])
+    for outline in (ellipse, rectangle, parallelogram):
+        assert silhouette_module.half_turn_symmetric(fit_control_points(outline, 20))
+    for outline in (arrow_polygon() + 128.0, ell):
+        assert not silhouette_module.half_turn_symmetric(fit_control_points(outline, 20))

@@ -127,7 +127,7 @@ def position(service: "Service", request: m.Position) -> m.Reply:
             raise Refused(f"position: goal slant {view.slant} deg beyond {task.goal_max_slant_deg} deg")
         if service.config.vision.tracker != "affine":
             raise Refused("position: view goals need the affine tracker (the projective one steers "
-                          "perspective to a taught template's); teach the goal instead")
+                          "perspective to a taught template's): teach the goal, or set [vision] tracker = \"affine\"")
         _need_lock(service, "position to a view")
         steps = [*([] if seq.has_plane else [seq.calibrate_step]), seq.position_to_view_step(view, settings)]
         goal = str(view)

@@ -35,14 +35,15 @@ _MIN_INTERVAL = 1e-3
 class ControllerConfig:
     """Everything the cycle needs to know that is not measured.
 
-    Defaults chosen on the simulated sweep: a tracker inertia of 5 (planned motions accelerate the
+    Defaults chosen on the simulated sweep: the projective shape space (it tells a goal from its
+    mirror image across the object's normal, which the affine one cannot), a tracker inertia of 5 (planned motions accelerate the
     contour by a few px/s^2, and a stiffer contour jitters less, jitter the servo turns into motion), and
     plane updates only while the camera translates at 3 percent of its distance per second or more
     (below, at rest on the goal, the invariants are the loop's own noise fed back, which biases p, q).
     """
 
     period: float = 0.1
-    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(n_samples=80, inertia=5.0))
+    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(n_samples=80, inertia=5.0, projective=True))
     servo: ServoConfig = field(default_factory=ServoConfig)
     rates: RateControlConfig = field(default_factory=RateControlConfig)
     estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(min_translation_rate=0.03))

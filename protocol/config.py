@@ -67,11 +67,13 @@ class Zenoh(_Section):
 
 class Vision(_Section):
     """The contour: control points N, samples K searched along normals each cycle (the cost on a
-    slow link: K <= 60 fits 10 Hz over 38400 baud), and the tracker's shape space."""
+    slow link: K <= 60 fits 10 Hz over 38400 baud), and the tracker's shape space: ``projective``
+    (a homography: it tells a goal from its mirror image across the object's normal, and steers
+    near the normal) or ``affine`` (the paper's; goals given as view SPECs need it)."""
 
     control_points: Annotated[int, Field(ge=6, le=40)] = 20
     samples: Annotated[int, Field(ge=6, le=255)] = 80
-    tracker: Literal["affine", "projective"] = "affine"
+    tracker: Literal["affine", "projective"] = "projective"
 
 
 class Servo(_Section):

@@ -41,8 +41,8 @@ DIRECTIONS = ("grabber_to_host", "host_to_grabber", "arm_to_host", "host_to_arm"
 @dataclass(frozen=True, slots=True)
 class BandwidthRun:
     """One bandwidth run: the line, the contour's sizes, the task; ``config`` is the daemon's, whose
-    [vision] control points and samples this run's own replace, and whose [task] duration a
-    ``duration`` given here does."""
+    [vision] control points and samples this run's own replace (and whose tracker the paper's affine
+    one does), and whose [task] duration a ``duration`` given here does."""
 
     mode: str = "onboard"
     baud: int = 38400
@@ -58,7 +58,9 @@ class BandwidthRun:
     config: DaemonConfig = field(default_factory=default_config)
 
     def daemon_config(self) -> DaemonConfig:
-        vision = self.config.vision.model_copy(update={"control_points": self.control_points, "samples": self.samples})
+        """The paper's system over its lines: its affine tracker (see docs/vme.md), this run's contour sizes."""
+        vision = self.config.vision.model_copy(update={"control_points": self.control_points, "samples": self.samples,
+                                                       "tracker": "affine"})
         task = self.config.task.model_copy(update={"duration": self.duration} if self.duration is not None else {})
         return self.config.model_copy(update={"vision": vision, "task": task})
 

@@ -1,9 +1,10 @@
 """``python -m sim sweep``: a fixed, seeded set of positioning runs and a summary table.
 
-The pairs cover the range the product promises: slants 10 to 50 degrees, any tilt, rolls within
-+-60 degrees, distances 0.4 to 1.0 m, every run with the plane estimate 40 percent off and the hand-eye
-rotation 5 degrees off, on the L-shaped target. They are drawn once from a fixed seed, so every sweep runs the same set. Runs
-go to worker processes (one PyBullet world each), two at a time on this machine's two cores.
+The pairs cover the range the product promises: slants 10 to 50 degrees, any tilt and any change
+of tilt, rolls within +-60 degrees, distances 0.4 to 1.0 m, every run with the plane estimate 40
+percent off and the hand-eye rotation 5 degrees off, on the L-shaped target. They are drawn once
+from a fixed seed, so every sweep runs the same set. Runs go to worker processes (one PyBullet
+world each), two at a time on this machine's two cores.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from protocol.config import DaemonConfig
 from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, run_position
 from sim.scene import SCENES
-from sim.world import CAMERA, SUPERSAMPLE
+from sim.world import CAMERA, SUPERSAMPLE, UnreachableError
 
 SWEEP_SEED = 2024
 N_PAIRS = 30
@@ -36,13 +37,9 @@ HAND_EYE_ERROR_DEG = 5.0
 
 
 def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec, ViewSpec]]:
-    """``n`` start and goal views drawn from ``seed`` within the promised range.
-
-    The goal's tilt is within 60 degrees of the start's. Further apart, the goal's mirror image in the
-    object's normal (same slant, tilt turned by 180 degrees: the view an affine camera cannot tell
-    from the goal, since both give the same contour up to perspective) can be the nearer of the two,
-    and the servo may settle there: see the README's note on the Necker twin.
-    """
+    """``n`` start and goal views drawn from ``seed`` within the promised range: any tilt, the goal's
+    anywhere from 0 to 180 degrees from the start's (the far ones are where the goal's mirror image
+    across the object's normal, which an affine camera cannot tell from it, can be the nearer)."""
     rng = np.random.default_rng(seed)
     pairs = []
     for _ in range(n):
@@ -50,7 +47,7 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
         start = ViewSpec(d=round(float(rng.uniform(0.4, 1.0)), 2), slant=round(float(rng.uniform(10, 50)), 1),
                          tilt=round(tilt, 1), roll=round(float(rng.uniform(-60, 60)), 1))
         goal = ViewSpec(d=round(float(rng.uniform(0.4, 1.0)), 2), slant=round(float(rng.uniform(10, 50)), 1),
-                        tilt=round((tilt + float(rng.uniform(-60, 60))) % 360.0, 1), roll=0.0)
+                        tilt=round((tilt + float(rng.uniform(-180, 180))) % 360.0, 1), roll=0.0)
         pairs.append((start, goal))
     return pairs
 
@@ -67,6 +64,9 @@ def _run_one(job: tuple[int, str, str, DaemonConfig, str, int, str]) -> dict[str
     )
     try:
         report = asyncio.run(run_position(scenario))
+    except UnreachableError as err:  # the arm cannot take the camera to both views: no run to judge
+        return {"index": index, "start": start, "goal": goal, "converged": False, "unreachable": True,
+                "reason": f"not run: {err}"}
     except Exception as err:  # a failed run is a row of the table, not the end of the sweep
         return {"index": index, "start": start, "goal": goal, "converged": False, "reason": f"{type(err).__name__}: {err}"}
     report = {k: v for k, v in report.items() if not k.startswith("_")}
@@ -101,14 +101,19 @@ def run_sweep(config: DaemonConfig, quick: bool = False, as_json: bool = False, 
         print()
         for key, value in summary.items():
             print(f"{key}: {value}")
-    return 0 if summary["converged"] == summary["runs"] else 1
+    return 0 if summary["converged"] == summary["runs"] - summary["unreachable"] else 1
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Success rate, median and worst final errors, and time to converge over the converged runs; how
-    many converged within the target of 1 degree and 1 mm; the slowest run's speed."""
+    many converged within the target of 1 degree and 1 mm; the slowest run's speed. A pair no
+    placement of the target lets the arm reach in both views is counted apart (``unreachable``):
+    it says nothing of the loop."""
     ok = [r for r in rows if r["converged"]]
-    out: dict[str, Any] = {"runs": len(rows), "converged": len(ok), "success_rate": len(ok) / len(rows) if rows else 0.0}
+    unreachable = sum(bool(r.get("unreachable")) for r in rows)
+    tried = len(rows) - unreachable
+    out: dict[str, Any] = {"runs": len(rows), "unreachable": unreachable, "converged": len(ok),
+                           "success_rate": len(ok) / tried if tried else 0.0}
     out["within_1deg_1mm"] = sum(r["final_error"]["orientation_deg"] <= 1.0 and r["final_error"]["distance_mm"] <= 1.0
                                  for r in ok)
     for key in ("orientation_deg", "roll_deg", "distance_mm", "position_mm"):

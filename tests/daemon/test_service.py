@@ -82,11 +82,11 @@ def test_a_view_spec_goal_is_reached_through_the_plane_estimate(tmp_path: Path) 
     """No template of the goal exists: the daemon predicts it from p, q, d and its focal guess.
 
     The guess is 500 px; the world's camera has 309 px (45 degrees over 256 px). Bound: the paper's
-    own result, 5 degrees, and 4 percent of the distance."""
+    own result, 5 degrees, and 4 percent of the distance. View goals need the affine tracker."""
     goal = "d=0.5,slant=10,tilt=0,roll=0"
 
     async def scenario() -> None:
-        async with running(tmp_path, views=[START, goal]) as rig:
+        async with running(tmp_path, views=[START, goal], vision={"tracker": "affine"}) as rig:
             assert (await rig.send("init")).ok
             await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.controller is not None)
             assert (await rig.send("position", {"goal": goal, "duration": 10})).ok

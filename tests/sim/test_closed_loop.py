@@ -47,7 +47,7 @@ def test_the_papers_plan_backs_away_and_approaches_again() -> None:
         goal=ViewSpec.parse("d=0.6,slant=30,tilt=0,roll=0"),
         target="ell",
         config=load(None, log_level="error", task={"plan": "paper", "settle_timeout": 20.0},
-                    limits={"singular_stop": 0.001}),
+                    limits={"singular_stop": 0.001}, vision={"tracker": "affine"}),  # the paper's plan and tracker
         guess_error=0.4,
         hand_eye_error_deg=5.0,
     )

@@ -16,7 +16,8 @@ def test_the_pairs_are_fixed_and_within_the_promised_range(seed: int) -> None:
         for view in (start, goal):
             assert 0.4 <= view.d <= 1.0 and 10.0 <= view.slant <= 50.0 and -60.0 <= view.roll <= 60.0
         assert goal.roll == 0.0
-        assert abs((goal.tilt - start.tilt + 180.0) % 360.0 - 180.0) <= 60.0
+    changes = [abs((goal.tilt - start.tilt + 180.0) % 360.0 - 180.0) for start, goal in pairs]
+    assert max(changes) > 150.0 and min(changes) < 30.0  # tilt changes from near 0 to near 180 degrees
 
 
 def test_another_seed_draws_other_pairs() -> None:
@@ -37,3 +38,10 @@ def test_the_summary_counts_runs_within_the_target_and_the_slowest_of_all() -> N
     assert summary["orientation_deg_worst"] == pytest.approx(1.5)
     assert summary["realtime_factor_median"] == pytest.approx(13.0)
     assert summary["realtime_factor_slowest"] == pytest.approx(7.0)  # a failed run is slow too
+
+
+def test_a_pair_the_arm_cannot_reach_is_counted_apart() -> None:
+    rows = [_row(True, 0.1, 0.1, 20.0), {"index": 1, "converged": False, "unreachable": True, "reason": "not run"}]
+    summary = summarize(rows)
+    assert summary["runs"] == 2 and summary["unreachable"] == 1 and summary["converged"] == 1
+    assert summary["success_rate"] == 1.0

@@ -72,9 +72,12 @@ class Row:
 
 
 def _config(kind: str, zenoh_port: int | None) -> DaemonConfig:
+    """The daemon's defaults, but on the VME lines the paper's configuration: 40 samples (what
+    38400 baud carries at 10 Hz) and its affine tracker, which rides through bit errors of 1e-4
+    where the projective one, short of samples the line lost, loses the contour (docs/safety.md)."""
     extra: dict[str, Any] = {"zenoh": {"listen": [f"tcp/127.0.0.1:{zenoh_port}"]}} if zenoh_port else {}
-    return load(None, log_level="error", task={"duration": 10.0}, vision={"samples": 40 if kind == "vme" else 80},
-                **extra)
+    vision = {"samples": 40, "tracker": "affine"} if kind == "vme" else {}
+    return load(None, log_level="error", task={"duration": 10.0}, vision=vision, **extra)
 
 
 def _rig(kind: str, tmp: Path, *, vme: VmeSettings | None = None, can_drop: float = 0.0, speed: float | None = None,

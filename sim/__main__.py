@@ -25,7 +25,6 @@ import argparse
 import asyncio
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -108,17 +107,9 @@ def _pair(text: str) -> tuple[float, float]:
 
 def scene_options(args: argparse.Namespace) -> dict[str, Any]:
     """The scenario's scene from ``--scene`` with the texture, clutter and distortion flags over it."""
-    preset = SCENES[args.scene]
-    given = {"table_texture": getattr(args, "table_texture", None), "cover_texture": getattr(args, "cover_texture", None),
-             "clutter": getattr(args, "clutter", None), "distortion": getattr(args, "distortion", None)}
-    scene = replace(preset.scene, seed=args.seed if hasattr(args, "seed") else 0,
-                    **{k: v for k, v in given.items() if v is not None})
-    options: dict[str, Any] = {"scene": scene}
-    if preset.blur_sigma is not None:
-        options["blur_sigma"] = preset.blur_sigma
-    if preset.noise_sigma is not None:
-        options["noise_sigma"] = preset.noise_sigma
-    return options
+    given = {"table_texture": args.table_texture, "cover_texture": args.cover_texture, "clutter": args.clutter,
+             "distortion": args.distortion}
+    return SCENES[args.scene].scenario_options(args.seed, **{k: v for k, v in given.items() if v is not None})
 
 
 def _config(parser: argparse.ArgumentParser) -> None:

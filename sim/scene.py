@@ -15,14 +15,15 @@ from __future__ import annotations
 
 import functools
 import importlib.util
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.frames import Intrinsics, transform
+from protocol.frames import Intrinsics, project, transform
 from sim.coverage import polygon_coverage
 
 FloatArray = NDArray[np.float64]
@@ -100,6 +101,15 @@ class Preset:
     blur_sigma: float | None = None
     noise_sigma: float | None = None
 
+    def scenario_options(self, seed: int, **changes: Any) -> dict[str, Any]:
+        """A scenario's ``scene`` (this one drawn from ``seed``, with ``changes`` over its fields) and
+        the blur and noise this preset sets, as keywords of :class:`sim.scenarios.Scenario`."""
+        options: dict[str, Any] = {"scene": replace(self.scene, seed=seed, **changes)}
+        for key in ("blur_sigma", "noise_sigma"):
+            if getattr(self, key) is not None:
+                options[key] = getattr(self, key)
+        return options
+
 
 SCENES = {
     "plain": Preset(SceneConfig()),
@@ -164,7 +174,7 @@ def draw_plane(canvas: Image, plane: Plane, cTw: FloatArray, intr: Intrinsics) -
     outline_c = (cTp[:3, :3] @ np.column_stack([plane.outline, np.zeros(len(plane.outline))]).T).T + cTp[:3, 3]
     if np.any(outline_c[:, 2] <= 1e-3):
         return  # reaching behind the lens: nothing on the table comes that close
-    xy = intr.f * outline_c[:, :2] / outline_c[:, 2:3] + intr.centre
+    xy = project(outline_c, intr)
     x0, y0 = np.clip(np.floor(xy.min(axis=0)).astype(int) - 1, 0, [intr.width, intr.height])
     x1, y1 = np.clip(np.ceil(xy.max(axis=0)).astype(int) + 2, 0, [intr.width, intr.height])
     if x1 <= x0 or y1 <= y0:

@@ -13,7 +13,6 @@ import asyncio
 import json
 import multiprocessing
 import sys
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -55,12 +54,10 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
 def _run_one(job: tuple[int, str, str, DaemonConfig, str, int, str]) -> dict[str, Any]:
     index, start, goal, config, camera, supersample, scene = job
     logs.setup("error")  # a worker process: only what goes wrong
-    preset = SCENES[scene]
-    world = {k: v for k, v in (("blur_sigma", preset.blur_sigma), ("noise_sigma", preset.noise_sigma)) if v is not None}
     scenario = PositionScenario(
         start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, guess_error=GUESS_ERROR,
         hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, camera=camera, supersample=supersample, config=config,
-        scene=replace(preset.scene, seed=index), **world,
+        **SCENES[scene].scenario_options(index),
     )
     try:
         report = asyncio.run(run_position(scenario))

@@ -111,7 +111,7 @@ class Sequencer:
 
     def end(self, phase: Phase, message: str, kind: str = "transition") -> None:
         """End the chain and go to ``phase``, saying ``message``."""
-        self.activity, self.chain, self._teaching = None, None, None
+        self.clear(unlock=False)
         self.service.transition(phase, message, kind)
 
     def _start(self, activity: Activity, message: str) -> None:

@@ -158,12 +158,17 @@ async def _step(rig: ServiceRig, verb: str, body: dict[str, Any] | None = None, 
     reply = await rig.run_chain(verb, body, cycles)
     if not reply.ok:
         return f"{verb} refused: {reply.error}"
-    failed = [e.message for e in rig.events[since:] if e.kind == "fault" or e.phase is Phase.LOST]
+    failed = _failures(rig, since)
     if failed:
         return failed[-1]
     if rig.service.phase not in (Phase.IDLE, Phase.HOLDING):
         return f"{verb} did not end within {cycles} cycles (still {rig.service.phase.value})"
     return None
+
+
+def _failures(rig: ServiceRig, since: int) -> list[str]:
+    """What the daemon said went wrong (faults, losses) in the events from index ``since`` on."""
+    return [e.message for e in rig.events[since:] if e.kind == "fault" or e.phase is Phase.LOST]
 
 
 def _chain_cycles(config: DaemonConfig) -> int:
@@ -356,7 +361,7 @@ async def run_track(scenario: TrackScenario) -> dict:
             if failure is None:
                 await rig.until(lambda: rig.service.phase not in (Phase.CALIBRATING, Phase.TRACKING) or (
                     "t" in hold and rig.clock.now() - hold["t"] >= scenario.duration), cycles)
-                ended = [e.message for e in rig.events[since:] if e.kind == "fault" or e.phase is Phase.LOST]
+                ended = _failures(rig, since)
                 if rig.service.phase is not Phase.TRACKING:
                     failure = ended[-1] if ended else f"ended in {rig.service.phase.value}"
         if "unhook" in hold:

@@ -204,11 +204,11 @@ class Service:
             try:
                 async with asyncio.timeout(budget):
                     qdot = await self._command(await self._sense_and_step(t))
+            except DriverError as err:  # first: a driver's own timeout is a TimeoutError too, and says more
+                await self._fault(f"{type(err).__name__}: {err}")
+                qdot = self._zero
             except TimeoutError:
                 await self._fault(f"a driver did not answer within the cycle's I/O budget ({budget} s)")
-                qdot = self._zero
-            except DriverError as err:
-                await self._fault(f"{type(err).__name__}: {err}")
                 qdot = self._zero
             except Exception as err:  # a bug: stop the arm and say so, but keep the loop (and zenoh) alive
                 log.exception("cycle %d failed", self.cycle_index)

@@ -32,6 +32,16 @@ from tests.daemonproc import contourd
 
 BAUD = 1_000_000
 REPLY_MARGIN = 0.05
+LOADED_IO_BUDGET = 2.0
+LOADED_GRABBER_TIMEOUT = 26.5
+LOADED_ARM_TIMEOUT = 5.0
+"""The positioning test's timings, for a loaded machine (defaults: a cycle's I/O budget of 0.25 s,
+the frame grabber's 2.65 s for a raw frame at 1 Mbaud, the arm's 1 s). The emulator is another
+Python process that renders and sends every row and edge reply; with both cores busy (the suite
+run beside a sweep, 2026-12-17) it was starved long enough that each default ran out in turn: a
+raw frame while teaching, a cycle's edge searches mid-positioning, a joint state. The daemon then
+went to ``fault``, as it should on such a machine. This test checks positioning over the boards,
+not the host's speed; ``test_service.py`` checks the budget and the timeouts themselves."""
 """s a VME reply may come after its bits: the boards are a Python process on cores shared with the
 daemon and the other tests, and answer up to ~90 ms late now and then (the default, 20 ms, is for
 a board with its own CPU); a search missed three cycles in a row loses the contour."""
@@ -128,6 +138,11 @@ def _line(port: str) -> dict[str, Any]:
     return {"port": port, "baud": BAUD, "reply_margin": REPLY_MARGIN}
 
 
+def _loaded_line(port: str, timeout: float) -> dict[str, Any]:
+    """A line for a test that must pass on a loaded machine (see :data:`LOADED_IO_BUDGET`)."""
+    return {**_line(port), "timeout": timeout}
+
+
 def _joints(q: list[float]) -> str:
     return ",".join(f"{v:.6f}" for v in q)
 
@@ -136,9 +151,10 @@ def test_contourd_positions_the_arm_over_the_vme_boards_in_another_process(tmp_p
     with emulator(tmp_path, "boards", *VIEW_ARGS, "--baud", str(BAUD)) as boards:
         ports = boards.ready
         path = config(tmp_path, {
-            "frame_grabber": {"backend": "vme"}, "frame_grabber.options": _line(ports["frame_grabber"]),
-            "arm": {"backend": "vme"}, "arm.options": _line(ports["arm"]),
-            "vision": {"samples": 40}, "task": {"duration": 8.0}})
+            "frame_grabber": {"backend": "vme"},
+            "frame_grabber.options": _loaded_line(ports["frame_grabber"], LOADED_GRABBER_TIMEOUT),
+            "arm": {"backend": "vme"}, "arm.options": _loaded_line(ports["arm"], LOADED_ARM_TIMEOUT),
+            "vision": {"samples": 40}, "task": {"duration": 8.0}, "limits": {"io_budget": LOADED_IO_BUDGET}})
         with contourd(tmp_path, "--config", str(path), sim=False) as daemon:
             taught = daemon.ctl("teach", "goal", "--wait")
             assert taught.returncode == 0, taught.stderr

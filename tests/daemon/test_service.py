@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from daemon.templates import TemplateStore
-from drivers.errors import DriverConnectionError
+from drivers.errors import DriverConnectionError, DriverTimeoutError
 from protocol.config import load
 from protocol.messages import Phase
 from protocol.views import ViewSpec
@@ -264,6 +264,26 @@ def test_a_driver_that_stops_answering_is_a_fault_within_the_cycle_budget(tmp_pa
             assert not still.ok and "still does not answer" in still.error
             arm._read_state = real  # the link is back
             assert (await rig.send("reset")).ok and rig.service.phase is Phase.IDLE
+
+    asyncio.run(scenario())
+
+
+def test_a_drivers_own_timeout_is_a_fault_that_says_what_timed_out(tmp_path: Path) -> None:
+    """A driver's :class:`DriverTimeoutError` is a ``TimeoutError`` too; the fault names it and its
+    message, not the cycle's budget (which a frame-reading cycle does not even have)."""
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            await cycles(rig, 3)
+            arm = rig.service.arm
+
+            async def timed_out():
+                raise DriverTimeoutError("no joint state from the board within 1.0 s")
+
+            arm._read_state = timed_out
+            await wait(rig, lambda: rig.service.phase is Phase.FAULT, cycles=5)
+            fault = next(e for e in rig.events if e.kind == "fault")
+            assert fault.message.startswith("DriverTimeoutError: no joint state from the board within 1.0 s")
+            assert "I/O budget" not in fault.message
 
     asyncio.run(scenario())
 

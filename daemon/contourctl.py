@@ -21,8 +21,9 @@ import argparse
 import json
 import queue
 import sys
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from importlib.metadata import version
 from pathlib import Path
@@ -123,6 +124,23 @@ def request(s: zenoh.Session, robot: str, verb: str, body: dict[str, Any] | byte
         raise Refused(answer)
     raise Unreachable(f"no reply from robot {robot!r} to {verb!r} within {timeout:g} s (is contourd running, "
                       "and is this the right --connect and --robot?)")
+
+
+class Presence:
+    """Whether a daemon's liveliness token is declared, as zenoh last said. The token goes when the
+    daemon's session closes, or its link is lost for zenoh's lease; a daemon whose loop is busy with
+    one long cycle keeps it."""
+
+    def __init__(self, s: zenoh.Session, robot: str) -> None:
+        self._alive = threading.Event()
+        self.subscriber = s.liveliness().declare_subscriber(m.liveliness_key(robot), self._said, history=True)
+
+    def _said(self, sample: zenoh.Sample) -> None:
+        (self._alive.set if sample.kind == zenoh.SampleKind.PUT else self._alive.clear)()
+
+    @property
+    def alive(self) -> bool:
+        return self._alive.is_set()
 
 
 def robots(s: zenoh.Session, timeout: float = 2.0) -> list[str]:
@@ -298,14 +316,15 @@ def _wait(s: zenoh.Session, args: argparse.Namespace, send: Any, success: tuple[
     the task ends otherwise (1), printing progress on stderr once a second. Ctrl-C once the command
     was accepted stops the task (130): the arm must not go on with nobody watching."""
     inbox, subscribers = _follow(s, args.robot, 1000)
+    presence = Presence(s, args.robot)
     try:
         reply = send()
         try:
-            return _follow_task(args, inbox, reply, success, deadline_s)
+            return _follow_task(args, inbox, reply, success, deadline_s, lambda: presence.alive)
         except KeyboardInterrupt:
             return _interrupted(s, args)
     finally:
-        for subscriber in subscribers:
+        for subscriber in [*subscribers, presence.subscriber]:
             subscriber.undeclare()
 
 
@@ -323,8 +342,10 @@ def _interrupted(s: zenoh.Session, args: argparse.Namespace) -> int:
 
 
 def _follow_task(args: argparse.Namespace, inbox: queue.Queue[bytes], reply: m.Reply, success: tuple[str, ...],
-                 deadline_s: float) -> int:
-    """Follow state and events after the command, until the task ends (see :func:`_wait`)."""
+                 deadline_s: float, is_alive: Callable[[], bool]) -> int:
+    """Follow state and events after the command, until the task ends (see :func:`_wait`). A daemon
+    that publishes nothing for ``--timeout`` is silent only if its liveliness token is gone too: one
+    cycle can take longer (a raw frame over the paper's 38400-baud line takes 17 s)."""
     started, last_print = time.monotonic(), 0.0
     working = {p.value for p in m.Phase} - {"idle", "lost", "fault", "estop"}
     armed = False  # a sample from before the command may still arrive: judge only after a working phase
@@ -332,7 +353,10 @@ def _follow_task(args: argparse.Namespace, inbox: queue.Queue[bytes], reply: m.R
         try:
             data = json.loads(inbox.get(timeout=args.timeout))
         except queue.Empty:
-            print(f"contourctl: robot {args.robot!r} went silent", file=sys.stderr)
+            if is_alive():
+                continue
+            print(f"contourctl: robot {args.robot!r} went silent (no state for {args.timeout:g} s and no "
+                  "liveliness token): is contourd still running?", file=sys.stderr)
             return UNREACHABLE
         phase, is_event = data["phase"], "kind" in data
         if is_event and data["kind"] not in ("transition", "fault"):

@@ -115,6 +115,37 @@ def test_ctrl_c_during_wait_stops_the_task_it_started(tmp_path: Path) -> None:
         assert max(abs(v) for v in state["joint_velocities"]) < 0.01  # the arm holds still
 
 
+def test_wait_outlasts_a_busy_daemon_and_says_when_one_is_gone(tmp_path: Path) -> None:
+    """A daemon that publishes nothing for longer than ``--timeout`` but holds its liveliness token
+    is busy (one raw frame over a 38400-baud line takes 17 s), not silent; one that is killed is."""
+    budget = {"CONTOUR_LIMITS__IO_BUDGET": "5.0"}  # the pause below must not be a cycle over its budget
+    with contourd(tmp_path, speed=1, env=budget) as daemon:
+        assert daemon.ctl("teach", "goal", "--wait").returncode == 0
+
+        def wait_for_move() -> subprocess.Popen[str]:
+            waiting = subprocess.Popen([str(BIN / "contourctl"), "--connect", daemon.endpoint, "--robot", daemon.robot,
+                                        "--timeout", "0.5", "move", "view1", "--wait"], stdout=subprocess.PIPE,
+                                       stderr=subprocess.PIPE, text=True)
+            deadline = time.monotonic() + 30
+            while daemon.ctl_json("status")["data"]["state"]["phase"] != "moving":
+                assert time.monotonic() < deadline, "the move never started"
+                time.sleep(0.1)
+            return waiting
+
+        waiting = wait_for_move()
+        daemon.proc.send_signal(signal.SIGSTOP)  # four times --timeout without a state
+        time.sleep(2.0)
+        daemon.proc.send_signal(signal.SIGCONT)
+        out, err = waiting.communicate(timeout=60)
+        assert waiting.returncode == 0 and "went silent" not in err, err
+        assert daemon.ctl("move", "view0", "--wait").returncode == 0
+        waiting = wait_for_move()
+        daemon.proc.kill()
+        out, err = waiting.communicate(timeout=30)
+        assert waiting.returncode == 3, err
+        assert "went silent" in one_line(err.splitlines()[-1]) and "Traceback" not in err
+
+
 def sim(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([str(BIN / "python"), "-m", "sim", *args], capture_output=True, text=True, timeout=300)
 

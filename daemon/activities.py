@@ -31,7 +31,10 @@ from daemon.control.planner import affine_in_the_large, make_plan
 from daemon.control.servo import centroid_rates
 from daemon.controller import CycleOutput, VisualController, shape_error_px
 from daemon.vision.affine import fit_affine, invariants_of
-from daemon.vision.silhouette import check_outline, fit_template, init_contour, register_template
+from daemon.templates import Template
+from daemon.vision.appearance import Appearance
+from daemon.vision.profiles import taught_profiles
+from daemon.vision.silhouette import Box, check_outline, fit_template, init_contour, init_contours, register_template
 from daemon.vision.tracker import ProjectiveShapeSpace, ShapeSpace, TrackerConfig, TrackResult
 from drivers.base import Arm, Frame, FrameGrabber, JointState
 from protocol.contour import Contour
@@ -99,7 +102,9 @@ async def sense(grabber: FrameGrabber, arm: Arm, controller: VisualController | 
         return Sensed(t, joints, frame=frame, image_time=frame.timestamp if frame is not None else None)
     samples = controller.predict_samples(joints.timestamp)
     report = await grabber.search_edges(samples, controller.config.tracker.edge)
-    result, measured = controller.observe(report.edges, joints.position, joints.timestamp)
+    edges = controller.correspond(report, samples)
+    result, measured = controller.observe(edges, joints.position, joints.timestamp)
+    controller.learn_appearance(report, samples, edges)
     if result.lost:
         raise ContourLost(f"contour lost (quality {result.quality:.2f}: {result.n_found} of {len(report.edges.found)} "
                           f"edges found, {result.n_accepted} accepted)")
@@ -127,7 +132,8 @@ class Activity(abc.ABC):
 
 
 class Teach(Activity):
-    """The template: the silhouette found automatically in the current view, as the tracker sees it.
+    """The template: the silhouette found automatically in the current view (in ``box``, if a person
+    drew one), as the tracker sees it, with the object's appearance inside it.
 
     The arm is still, so ``n_frames`` frames are averaged first: the template's own noise is a fixed
     error of every goal reached later, and averaging cuts it by ``sqrt(n_frames)``. The free-form
@@ -141,11 +147,12 @@ class Teach(Activity):
     tracks = False
 
     def __init__(self, t0: float, n_control: int, tracker: TrackerConfig, executor: Executor,
-                 n_frames: int = 16) -> None:
+                 n_frames: int = 16, box: Box | None = None) -> None:
         super().__init__(t0)
         self.n_control, self.tracker, self.executor, self.n_frames = n_control, tracker, executor, n_frames
+        self.box = box
         self._frames: list[NDArray[np.float64]] = []
-        self._fit: Future[Contour] | None = None
+        self._fit: Future[Template] | None = None
 
     @property
     def wants_frame(self) -> bool:
@@ -156,36 +163,52 @@ class Teach(Activity):
             self._frames.append(sensed.frame.image.astype(np.float64))
         if self._fit is None and len(self._frames) == self.n_frames:
             self._fit = self.executor.submit(template_from_image, np.mean(self._frames, axis=0), self.n_control,
-                                             self.tracker)
+                                             self.tracker, self.box)
         if self._fit is None or not self._fit.done():
             return Step()
         return Step(done=True, reason="taught", result=_outcome(self._fit, "no silhouette to teach"))
 
 
-def template_from_image(image: NDArray[np.float64], n_control: int, tracker: TrackerConfig) -> Contour:
+def template_from_image(image: NDArray[np.float64], n_control: int, tracker: TrackerConfig,
+                        box: Box | None = None) -> Template:
     """The silhouette in ``image`` moved to the tracker's own fixed point (see :class:`Teach`),
-    checked before it is taught (:func:`~daemon.vision.silhouette.check_outline`)."""
+    checked before it is taught (:func:`~daemon.vision.silhouette.check_outline`), with the
+    appearance inside it.
+
+    Each segmentation's outline (:func:`~daemon.vision.silhouette.init_contours`, best first) is
+    fitted and checked; the first that passes is taught. If none passes, the first one's reason is
+    the refusal."""
     space_kind = ProjectiveShapeSpace if tracker.projective else ShapeSpace
-    space = space_kind(init_contour(image, n_control), tracker.n_samples)
-    X, _ = fit_template(space, np.zeros(space.dim), image, edge=tracker.edge)
-    contour = space.contour(X)
-    check_outline(contour, image, tracker.n_samples)
-    return contour
+    reasons: list[str] = []
+    for found in init_contours(image, n_control, box=box):
+        space = space_kind(found, tracker.n_samples)
+        X, _ = fit_template(space, np.zeros(space.dim), image, edge=tracker.edge)
+        contour = space.contour(X)
+        try:
+            check_outline(contour, image, tracker.n_samples, box=box)
+        except ValueError as err:
+            reasons.append(str(err))
+            continue
+        profiles = taught_profiles(image, contour.sample(tracker.n_samples), tracker.edge)
+        return Template(contour, Appearance.learn(image, contour), profiles)
+    raise ValueError(reasons[0])
 
 
 class Initialize(Activity):
     """Find the contour in the current view: the template's shape if one is given (homologous control
-    points), else the silhouette as it is. The result is ``(contour, joints)`` of the frame it was
-    found in, for :meth:`~daemon.controller.VisualController.lock_on`. ``projective``: the template is
-    placed with the view's perspective, for a projective tracker (see :func:`register_template`)."""
+    points; by its appearance first, if it has one), else the silhouette as it is, in ``box`` if a
+    person drew one. The result is ``(contour, joints)`` of the frame it was found in, for
+    :meth:`~daemon.controller.VisualController.lock_on`. ``projective``: the template is placed with
+    the view's perspective, for a projective tracker (see :func:`register_template`)."""
 
     phase = Phase.INITIALIZING
     tracks = False
 
-    def __init__(self, t0: float, executor: Executor, template: Contour | None, n_control: int,
-                 projective: bool = False) -> None:
+    def __init__(self, t0: float, executor: Executor, template: Template | None, n_control: int,
+                 projective: bool = False, box: Box | None = None) -> None:
         super().__init__(t0)
         self.executor, self.template, self.n_control, self.projective = executor, template, n_control, projective
+        self.box = box
         self._find: Future[Contour] | None = None
         self._joints: JointState | None = None
 
@@ -195,12 +218,13 @@ class Initialize(Activity):
 
     def step(self, sensed: Sensed) -> Step:
         if self._find is None and sensed.frame is not None:
-            image = sensed.frame.image
+            image = sensed.frame.image.astype(np.float64)
             self._joints = sensed.joints
             if self.template is None:
-                self._find = self.executor.submit(init_contour, image.astype(np.float64), self.n_control)
+                self._find = self.executor.submit(init_contour, image, self.n_control, box=self.box)
             else:
-                self._find = self.executor.submit(register_template, self.template, image, projective=self.projective)
+                self._find = self.executor.submit(register_template, self.template.contour, image, box=self.box,
+                                                  appearance=self.template.appearance, projective=self.projective)
         if self._find is None or not self._find.done():
             return Step()
         contour = _outcome(self._find, "no object found in the view")

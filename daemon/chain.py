@@ -34,7 +34,8 @@ from daemon.control.goals import affine_goal, template_for_view
 from daemon.controller import VisualController
 from daemon.errors import Refused
 from daemon.settings import controller_config
-from daemon.vision.silhouette import half_turn_symmetric
+from daemon.templates import Template
+from daemon.vision.silhouette import Box, half_turn_symmetric
 from drivers.base import JointState
 from protocol.contour import Contour
 from protocol.messages import Phase
@@ -72,7 +73,7 @@ class Sequencer:
         self.controller: VisualController | None = None
         self.template_name: str | None = None
         self._teaching: str | None = None
-        self._init_template: tuple[str | None, Contour] | None = None
+        self._init_template: tuple[str | None, Template] | None = None
         self.symmetric = False
         """Whether the controller's template looks the same turned by half a turn (:data:`HALF_TURN_NOTE`)."""
 
@@ -95,11 +96,13 @@ class Sequencer:
         self.chain = Chain(goal=goal, todo=steps[1:])
         self._start(first, f"{first.phase.value} towards {goal}")
 
-    def teach(self, name: str) -> None:
-        """Teach the current view as template ``name`` (saved, and locked on, once taught)."""
+    def teach(self, name: str, box: Box | None = None) -> None:
+        """Teach the current view (the object in ``box``, if given) as template ``name`` (saved, and
+        locked on, once taught)."""
         config = self.service.config
         self.queue(f"template {name!r}", [lambda: Teach(self.service.clock.now(), config.vision.control_points,
-                                                        controller_config(config).tracker, self.service.executor)])
+                                                        controller_config(config).tracker, self.service.executor,
+                                                        box=box)])
         self._teaching = name
 
     def clear(self, unlock: bool) -> None:
@@ -155,14 +158,15 @@ class Sequencer:
 
     # -- the steps -----------------------------------------------------------------------------
 
-    def init_step(self, name: str | None, template: Contour | None) -> StepFactory:
-        """Find ``template``'s shape in the view (homologous control points), or the silhouette as it is."""
+    def init_step(self, name: str | None, template: Template | None, box: Box | None = None) -> StepFactory:
+        """Find ``template``'s shape in the view (homologous control points), or the silhouette as it
+        is; in ``box``, if given."""
         def make() -> Activity:
             self._init_template = (name, template) if template is not None else None
             config = self.service.config
-            n = template.n if template is not None else config.vision.control_points
+            n = template.contour.n if template is not None else config.vision.control_points
             projective = controller_config(config).tracker.projective
-            return Initialize(self.service.clock.now(), self.service.executor, template, n, projective)
+            return Initialize(self.service.clock.now(), self.service.executor, template, n, projective, box)
         return make
 
     def calibrate_step(self) -> Activity:
@@ -220,32 +224,37 @@ class Sequencer:
     def has_plane(self) -> bool:
         return self.controller is not None and self.controller.estimator is not None
 
-    def _taught(self, contour: Contour) -> None:
+    def _taught(self, template: Template) -> None:
         assert self._teaching is not None
-        name = self._teaching
-        self.service.store.save(name, contour, self.service.config.robot_id)
+        name, contour = self._teaching, template.contour
+        self.service.store.save(name, template, self.service.config.robot_id)
         joints = self.service.joints
         assert joints is not None
-        self._replace_controller(name, contour)
+        self._replace_controller(name, template)
         assert self.controller is not None
         self.controller.lock_on(contour, joints.position, joints.timestamp)
-        self.service.emit("info", f"template {name!r} taught ({contour.n} control points) and saved"
+        print_note = (f"; its print ({len(template.appearance.points)} keypoints) finds it again in clutter"
+                      if template.appearance is not None else "")
+        self.service.emit("info", f"template {name!r} taught ({contour.n} control points) and saved{print_note}"
                           + ("; " + HALF_TURN_NOTE if self.symmetric else ""))
 
     def _locked_on(self, contour: Contour, joints: JointState) -> None:
         """Lock on to the template initialized on (or to the contour itself, if none was given)."""
-        name, template = self._init_template or (None, contour)
+        name, template = self._init_template or (None, Template(contour))
         self._replace_controller(name, template)
         assert self.controller is not None
         self.controller.lock_on(contour, joints.position, joints.timestamp)
 
-    def _replace_controller(self, name: str | None, template: Contour) -> None:
+    def _replace_controller(self, name: str | None, template: Template) -> None:
         """A new controller for ``template``, keeping the plane estimate: finding or teaching a
-        contour does not move the camera."""
+        contour does not move the camera. A symmetric outline's half turns are told apart only by
+        its print, if it has one."""
         plane = self.controller.estimator.estimate if self.has_plane else None  # type: ignore[union-attr]
         s = self.service
-        self.controller = VisualController(template, s.kinematics, s.hand_eye, controller_config(s.config))
+        self.controller = VisualController(template.contour, s.kinematics, s.hand_eye, controller_config(s.config))
+        self.controller.taught_profiles = template.profiles
+        self.controller.appearance = template.appearance
         self.template_name = name
-        self.symmetric = half_turn_symmetric(template)
+        self.symmetric = half_turn_symmetric(template.contour) and template.appearance is None
         if plane is not None:
             self.controller.set_plane(plane)

@@ -65,7 +65,7 @@ def config(service: "Service", request: m.ConfigGet) -> m.Reply:
 
 def teach(service: "Service", request: m.Teach) -> m.Reply:
     phases.check(service.phase, Phase.TEACHING)
-    service.sequencer.teach(request.name)
+    service.sequencer.teach(request.name, request.box.corners() if request.box else None)
     return _ok(service)
 
 
@@ -73,7 +73,8 @@ def init(service: "Service", request: m.Init) -> m.Reply:
     phases.check(service.phase, Phase.INITIALIZING)
     template = _template(service, request.template) if request.template else None
     goal = f"contour {'of ' + repr(request.template) if request.template else 'in view'}"
-    service.sequencer.queue(goal, [service.sequencer.init_step(request.template, template)])
+    box = request.box.corners() if request.box else None
+    service.sequencer.queue(goal, [service.sequencer.init_step(request.template, template, box)])
     return _ok(service)
 
 

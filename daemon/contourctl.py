@@ -3,9 +3,9 @@
     contourctl [--connect ENDPOINT] [--zenoh-config FILE] [--robot ID] [--json] [--timeout S] VERB ...
 
 Verbs: ``robots`` (every daemon alive, by its liveliness token), ``status``, ``watch``, ``init
-[--template NAME]``, ``teach NAME``, ``calibrate``, ``track``, ``move NAME | --joints Q,...``,
-``position NAME|SPEC [--duration T]``, ``stop``, ``estop``, ``reset``, ``templates``, ``config get
-[KEY]``. ``--wait`` (init, teach, calibrate, move, position) blocks until the task is done (back in
+[--template NAME] [--box X0,Y0,X1,Y1]``, ``teach NAME [--box X0,Y0,X1,Y1]``, ``calibrate``,
+``track``, ``move NAME | --joints Q,...``, ``position NAME|SPEC [--duration T]``, ``stop``,
+``estop``, ``reset``, ``templates``, ``config get [KEY]``. ``--wait`` (init, teach, calibrate, move, position) blocks until the task is done (back in
 idle; for position, holding the goal) with progress on stderr, or failed.
 
 Exit status: 0 done; 1 refused (the daemon's error reply, or a ``--wait`` that ended in failure);
@@ -189,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     verbs["watch"].add_argument("--count", type=int, help="stop after this many states")
     verbs["init"].add_argument("--template", metavar="NAME", help="lock on to this template's shape")
     verbs["teach"].add_argument("name", metavar="NAME", help="the template's name")
+    for verb in ("init", "teach"):
+        verbs[verb].add_argument("--box", metavar="X0,Y0,X1,Y1", help="where the object is in the image (pixels); "
+                                 "default: the object at the image's centre")
     for verb in ("init", "teach", "calibrate"):
         verbs[verb].add_argument("--wait", action="store_true", help="return when it is done (back in idle)")
     verbs["move"].add_argument("to", nargs="?", metavar="NAME", help="a named configuration of the arm")
@@ -204,10 +207,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _body(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
     """The verb's request; a usage error (exit 2) before anything is sent if it cannot be one."""
-    if args.verb == "init":
-        return {"template": args.template} if args.template else {}
-    if args.verb == "teach":
-        return {"name": args.name}
+    if args.verb in ("init", "teach"):
+        body = {"template": args.template} if args.verb == "init" and args.template else {}
+        if args.verb == "teach":
+            body["name"] = args.name
+        if args.box is not None:
+            try:
+                body["box"] = m.Box.parse(args.box).model_dump()
+            except ValueError as err:
+                parser.error(f"{args.verb} --box: {err}")
+        return body
     if args.verb == "position":
         return {"goal": args.goal} | ({"duration": args.duration} if args.duration else {})
     if args.verb == "move":

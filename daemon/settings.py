@@ -22,7 +22,8 @@ def controller_config(config: DaemonConfig) -> ControllerConfig:
     servo = replace(base.servo, servo_gain=config.servo.gain, centroid_gain=config.servo.centroid_gain,
                     perspective_gain=config.servo.perspective_gain,
                     max_linear_speed=config.limits.max_linear_speed, max_angular_speed=config.limits.max_angular_speed)
-    return replace(base, period=config.period, tracker=tracker, servo=servo)
+    return replace(base, period=config.period, tracker=tracker, servo=servo,
+                   appearance_edges=config.vision.edges == "appearance")
 
 
 def position_settings(task: Task, duration: float | None = None) -> PositionSettings:

@@ -69,11 +69,15 @@ class Vision(_Section):
     """The contour: control points N, samples K searched along normals each cycle (the cost on a
     slow link: K <= 60 fits 10 Hz over 38400 baud), and the tracker's shape space: ``projective``
     (a homography: it tells a goal from its mirror image across the object's normal, and steers
-    near the normal) or ``affine`` (the paper's; goals given as view SPECs need it)."""
+    near the normal) or ``affine`` (the paper's; goals given as view SPECs need it). ``edges``:
+    where along each normal the outline is, ``appearance`` (where the grey profile seen across the
+    outline at that point is found again: a printed cover on a textured table) or ``gradient`` (the
+    nearest strong gradient, the paper's; what a board that searches on board always does)."""
 
     control_points: Annotated[int, Field(ge=6, le=40)] = 20
     samples: Annotated[int, Field(ge=6, le=255)] = 80
     tracker: Literal["affine", "projective"] = "projective"
+    edges: Literal["appearance", "gradient"] = "appearance"
 
 
 class Servo(_Section):

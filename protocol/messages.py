@@ -21,7 +21,7 @@ import typing
 from enum import Enum
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
 
 from protocol.views import ViewSpec
 
@@ -136,13 +136,50 @@ class Empty(_Message):
     """Verbs that take no arguments."""
 
 
+class Box(_Message):
+    """A box a person drew around the object in the image (pixels): where to look for it."""
+
+    x0: float = Field(ge=-1e4, le=1e4)
+    y0: float = Field(ge=-1e4, le=1e4)
+    x1: float = Field(ge=-1e4, le=1e4)
+    y1: float = Field(ge=-1e4, le=1e4)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Box:
+        if not (self.x1 > self.x0 and self.y1 > self.y0):
+            raise ValueError(f"a box needs x1 > x0 and y1 > y0, got {self.x0:g},{self.y0:g},{self.x1:g},{self.y1:g}")
+        return self
+
+    @classmethod
+    def parse(cls, text: str) -> Box:
+        """``X0,Y0,X1,Y1``; ``ValueError`` saying what is wrong."""
+        parts = text.split(",")
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            values = []
+        if len(values) != 4:
+            raise ValueError(f"a box is X0,Y0,X1,Y1 in pixels, got {text!r}")
+        if not (values[2] > values[0] and values[3] > values[1]):
+            raise ValueError(f"a box X0,Y0,X1,Y1 needs X1 > X0 and Y1 > Y0, got {text!r}")
+        try:
+            return cls(x0=values[0], y0=values[1], x1=values[2], y1=values[3])
+        except ValidationError as err:
+            raise ValueError("; ".join(describe_fields(err))) from None
+
+    def corners(self) -> tuple[float, float, float, float]:
+        return (self.x0, self.y0, self.x1, self.y1)
+
+
 class Teach(_Message):
     name: TemplateName
+    box: Box | None = Field(None, description="where the object is in the image; default: at its centre")
 
 
 class Init(_Message):
     template: TemplateName | None = Field(None, description="lock on to this template's shape; default: the "
                                           "silhouette as it is")
+    box: Box | None = Field(None, description="where the object is in the image; default: at its centre")
 
 
 class Position(_Message):

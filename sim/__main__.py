@@ -79,6 +79,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clutter", type=int, metavar="N", help="N distractors on the table around the target")
     parser.add_argument("--distortion", type=_pair, metavar="K1,K2",
                         help="radial lens distortion the controller is not told of, e.g. -0.12,0")
+    _teach_box(parser)
     _config(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write PNG plots into DIR")
@@ -92,9 +93,18 @@ def _tracker(parser: argparse.ArgumentParser) -> None:
 
 def _scene(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="plain", choices=tuple(SCENES),
-                        help="plain: a uniform target on a uniform table; printed: photographs on cover and "
+                        help="plain: a uniform target on a uniform table; cover: a photograph on the cover; "
+                             "cover-cluttered: cover plus 6 distractors; printed: photographs on cover and "
                              "table; cluttered: printed plus 6 distractors; camera: printed through a camera "
                              "that blurs, is noisy, distorts, vignettes and drifts")
+
+
+def _teach_box(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--teach-box", action="store_true",
+                        help="teach and init get a box around the object, as a person would draw it (each side off "
+                             "by up to 15 percent of its size)")
+    parser.add_argument("--teach-plain", action="store_true",
+                        help="teach the goal on a plain table, then lay the scene around the object for the rest")
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -172,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--json", action="store_true")
     _tracker(swp)
     _scene(swp)
+    _teach_box(swp)
     _config(swp)
     swp.add_argument("--pairs-seed", type=int, default=SWEEP_SEED, metavar="S",
                      help=f"draw the pairs from seed S (default {SWEEP_SEED}, the set the README reports): "
@@ -277,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
         return demo(args)  # the file, checked above, read again with the demo's world over it
     if args.command == "sweep":
         return run_sweep(config, quick=args.quick, as_json=args.json, camera=args.camera,
-                         supersample=args.supersample, pairs_seed=args.pairs_seed, scene=args.scene)
+                         supersample=args.supersample, pairs_seed=args.pairs_seed, scene=args.scene,
+                         teach_box=args.teach_box, teach_plain=args.teach_plain)
     if args.command == "bandwidth":
         return _bandwidth(args, config)
     try:
@@ -288,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     scene: dict[str, Any] = dict(
         target=args.object, frame_grabber=args.frame_grabber, arm=args.arm, guess_error=args.guess_error,
         hand_eye_error_deg=args.hand_eye_error, seed=args.seed, can_drop_rate=args.can_drop_rate,
-        camera=args.camera, supersample=args.supersample, config=config, **world)
+        camera=args.camera, supersample=args.supersample, config=config, teach_box=args.teach_box, teach_plain=args.teach_plain, **world)
     if args.plot is not None:
         try:
             args.plot.mkdir(parents=True, exist_ok=True)

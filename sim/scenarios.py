@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -27,7 +27,7 @@ from daemon.control.estimator import PlaneEstimate
 from protocol import messages as m
 from protocol.config import DaemonConfig, load
 from protocol.contour import Contour
-from protocol.frames import inv_transform, plane_from_normal, rot_z, transform
+from protocol.frames import inv_transform, plane_from_normal, project, rot_z, transform
 from protocol.messages import Phase
 from protocol.views import ViewSpec
 from sim.can.rig import DriveRig
@@ -63,6 +63,8 @@ class Scenario:
     blur_sigma: float = WorldConfig.blur_sigma
     noise_sigma: float = WorldConfig.noise_sigma
     vme: VmeSettings = VmeSettings()
+    teach_box: bool = False  # teach and init get a box around the object, as a person draws it (person_box)
+    teach_plain: bool = False  # taught on a plain table, then its texture and clutter laid around (World.set_scene)
     config: DaemonConfig = field(default_factory=default_config)
 
 
@@ -110,6 +112,21 @@ class Trace:
         self.last_contour = ctl.tracker.contour if ctl is not None else None
 
 
+BOX_ERROR = 0.15
+"""A person's box is off by up to this fraction of the object's size on each side."""
+
+
+def person_box(rig: ServiceRig, rng: np.random.Generator) -> dict[str, float]:
+    """A box around the object in the current view as a person would draw it: its image's bounding
+    box from the ground truth, each side moved by up to :data:`BOX_ERROR` of its size."""
+    world = rig.world
+    cTo = inv_transform(world.camera_pose()) @ world.object_pose()
+    outline = project(world.target_outline() @ cTo[:3, :3].T + cTo[:3, 3], world.intrinsics)
+    (x0, y0), (x1, y1) = outline.min(axis=0), outline.max(axis=0)
+    e = rng.uniform(-BOX_ERROR, BOX_ERROR, size=4) * np.array([x1 - x0, y1 - y0, x1 - x0, y1 - y0])
+    return {"x0": float(x0 + e[0]), "y0": float(y0 + e[1]), "x1": float(x1 + e[2]), "y1": float(y1 + e[3])}
+
+
 def perturbed_hand_eye(fTc: FloatArray, error_deg: float, rng: np.random.Generator) -> FloatArray:
     """The hand-eye transform rotated by ``error_deg`` about a random axis: what the controller believes."""
     if error_deg == 0.0:
@@ -135,7 +152,9 @@ class _Run:
         self.scenario = scenario
         self.rng = np.random.default_rng(scenario.seed)
         self.world = WorldConfig(seed=scenario.seed, target=scenario.target, camera=scenario.camera,
-                                 supersample=scenario.supersample, scene=scenario.scene,
+                                 supersample=scenario.supersample,
+                                 scene=replace(scenario.scene, table_texture=None, clutter=0)
+                                 if scenario.teach_plain else scenario.scene,
                                  blur_sigma=scenario.blur_sigma, noise_sigma=scenario.noise_sigma)
         error = scenario.hand_eye_error_deg
         self.hand_eye = perturbed_hand_eye(np.asarray(self.world.fTc), error, self.rng) if error else None
@@ -243,9 +262,14 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
 
         rig.on_event.append(on_event)
         rig.on_state.append(on_state)
-        failure = await _step(rig, "teach", {"name": "goal"})
-        trace.template = rig.service.store.load("goal") if failure is None else None
+        boxes = np.random.default_rng(scenario.seed + 1) if scenario.teach_box else None
+        failure = await _step(rig, "teach", {"name": "goal", **({"box": person_box(rig, boxes)} if boxes else {})})
+        trace.template = rig.service.store.load("goal").contour if failure is None else None
+        if scenario.teach_plain:
+            rig.world.set_scene(scenario.scene)
         failure = failure or await _step(rig, "move", {"to": "view0"})
+        if boxes is not None:  # found in the box, the position request goes on from that contour
+            failure = failure or await _step(rig, "init", {"template": "goal", "box": person_box(rig, boxes)})
         d_start = float(np.linalg.norm(rig.oTc()[:3, 3]))
         since = len(rig.events)
         failure = failure or await _step(rig, "position", {"goal": "goal"}, _chain_cycles(config))
@@ -351,8 +375,11 @@ async def run_track(scenario: TrackScenario) -> dict:
 
         rig.on_event.append(on_event)
         rig.on_state.append(on_state)
-        failure = await _step(rig, "teach", {"name": "view"})
-        trace.template = rig.service.store.load("view") if failure is None else None
+        box = person_box(rig, np.random.default_rng(scenario.seed + 1)) if scenario.teach_box else None
+        failure = await _step(rig, "teach", {"name": "view", **({"box": box} if box else {})})
+        trace.template = rig.service.store.load("view").contour if failure is None else None
+        if scenario.teach_plain:
+            rig.world.set_scene(scenario.scene)
         if failure is None:
             since = len(rig.events)
             reply = await rig.send("track")

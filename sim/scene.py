@@ -113,14 +113,17 @@ class Preset:
 
 SCENES = {
     "plain": Preset(SceneConfig()),
+    "cover": Preset(SceneConfig(cover_texture="astronaut")),
+    "cover-cluttered": Preset(SceneConfig(cover_texture="astronaut", clutter=6)),
     "printed": Preset(SceneConfig(table_texture="gravel", cover_texture="astronaut")),
     "cluttered": Preset(SceneConfig(table_texture="gravel", cover_texture="astronaut", clutter=6)),
     "camera": Preset(SceneConfig(table_texture="gravel", cover_texture="astronaut", distortion=(-0.12, 0.0),
                                  vignetting=0.2, light_drift=0.25), blur_sigma=1.0, noise_sigma=4.0),
 }
-"""The presets of ``--scene NAME``: today's plain scene; photographs on the cover and the table;
-those with six distractors; those seen through a camera that blurs, is noisy, distorts, vignettes
-and whose light drifts by 25 percent."""
+"""The presets of ``--scene NAME``: today's plain scene; a photograph on the cover of a plain table,
+alone and among six distractors; photographs on the cover and the table; those with six
+distractors; those seen through a camera that blurs, is noisy, distorts, vignettes and whose light
+drifts by 25 percent."""
 
 
 def photo_path(name: str) -> Path:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import TracebackType
 
 import cv2
@@ -280,13 +280,8 @@ class World:
         self._rng = np.random.default_rng(config.seed)
         self._carry = 0.0  # substeps owed to the physics by earlier step() calls
         self._face_grey: float | None = None  # measured when first needed after the target moved
-        scene = config.scene
-        for texture in (scene.table_texture, scene.cover_texture):
-            if texture is not None:
-                load_texture(texture)  # a file that cannot be read is an error now, not in some later frame
-        self._lens = Lens.build(*scene.distortion, self.intrinsics) if any(scene.distortion) else None
-        self._vignette = vignette(self.intrinsics, scene.vignetting) if scene.vignetting else None
         self._planes: list[Plane] | None = None  # the scene's table and distractors, laid once the target is placed
+        self._lay(config.scene)
         self._closed = False
         self.client: int = p.connect(p.DIRECT)
         try:
@@ -463,6 +458,20 @@ class World:
         pos, quat = pose_tuple(T)
         p.resetBasePositionAndOrientation(self.object, pos, quat, physicsClientId=self.client)
         self._face_grey = None  # a turned face is lit otherwise
+
+    def set_scene(self, scene: SceneConfig) -> None:
+        """Lay ``scene`` around the target from now on: a person takes the object from the plain
+        sheet it was taught on to the table it is used on (the target keeps its pose)."""
+        self.config = replace(self.config, scene=scene)
+        self._lay(scene)
+
+    def _lay(self, scene: SceneConfig) -> None:
+        for texture in (scene.table_texture, scene.cover_texture):
+            if texture is not None:
+                load_texture(texture)  # a file that cannot be read is an error now, not in some later frame
+        self._lens = Lens.build(*scene.distortion, self.intrinsics) if any(scene.distortion) else None
+        self._vignette = vignette(self.intrinsics, scene.vignetting) if scene.vignetting else None
+        self._planes = None
 
     def set_table_height(self, z_top: float, centre_xy: ArrayLike = (0.0, 0.0)) -> None:
         """Put the table's top face at height ``z_top`` (m, world), centred under ``centre_xy``."""

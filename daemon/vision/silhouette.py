@@ -15,9 +15,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drivers.edges import EdgeSearch, search_edges
+from drivers.edges import EdgeSearch, bilinear, search_edges
 from protocol.contour import Contour, basis_matrix, fit_control_points, signed_area
 
+from .appearance import Appearance
 from .correspondence import ranked_matches, rotation_angle
 from .tracker import ProjectiveShapeSpace, ShapeSpace, affine_of, information, state_of
 
@@ -38,69 +39,238 @@ BORDER_MARGIN = 2.0
 EDGE_SUPPORT = 0.8
 """Share of an outline's samples that must sit on an edge (within :data:`ON_EDGE_PX`) to be taught."""
 
+BACKGROUND_OUTSIDE = 0.8
+"""Share of an outline's samples just outside which the background's greys must be seen: an outline
+of part of a printed cover has more of the cover outside it."""
+
+OUTSIDE_PX = 3.0
+
 ON_EDGE_PX = 1.0
+
+
+Box = tuple[float, float, float, float]
+"""``(x0, y0, x1, y1)`` in pixels: a box a person drew around the object."""
+
+BOX_SLACK = 0.2
+"""A box is taken this fraction of its size larger on every side: a person's box is off by up to
+15 percent of the object's size, so the object may reach beyond it."""
+
+RING_PX = 8
+"""Width of the band of background the background's appearance is learnt from: the image's border,
+or the band around a box."""
+
+BACKGROUND_PERCENTILES = (1.0, 99.0)
+"""Greys of the background band outside this range (with a margin) are the object's."""
+
+MAX_BACKGROUND_SPREAD = 80.0
+"""Grey levels the background band may span for its greys to tell the object: on a table with a
+photograph's contrast, only the print's extremes differ from it, and the blob they make is part of
+the cover, not the object."""
+
+BOX_FIT = 0.3
+"""An outline taught in a box must span it to within this fraction of its size on every side (a
+person's box is off by up to 15 percent): a blob of the print, or of the table, does not."""
 
 
 def find_silhouette(
     image: NDArray,
     *,
     centre: ArrayLike | None = None,
+    box: Box | None = None,
     blur_sigma: float = 1.0,
     min_area: float = 100.0,
     min_contrast: float = 20.0,
 ) -> FloatArray:
     """Outline (M, 2) in pixels of the object blob containing, or else nearest to, ``centre``.
 
-    ``centre`` defaults to the image centre. The object is the Otsu class that covers less of the
-    image border; blobs under ``min_area`` px^2 are noise. Raises ``ValueError`` when the two
+    ``centre`` defaults to the box's centre, or the image's. The object is the Otsu class that
+    covers less of the image border; blobs under ``min_area`` px^2 are noise. With ``box``, only
+    the box (and :data:`BOX_SLACK` around it) is looked at. Raises ``ValueError`` when the two
     classes differ by less than ``min_contrast`` grey levels (no object) or no blob is left.
     """
+    return silhouettes(image, centre=centre, box=box, blur_sigma=blur_sigma, min_area=min_area,
+                       min_contrast=min_contrast, background_model=False)[0]
+
+
+def silhouettes(
+    image: NDArray,
+    *,
+    centre: ArrayLike | None = None,
+    box: Box | None = None,
+    blur_sigma: float = 1.0,
+    min_area: float = 100.0,
+    min_contrast: float = 20.0,
+    background_model: bool = True,
+) -> list[FloatArray]:
+    """The object's outline near ``centre`` as each segmentation sees it, best first: Otsu's classes
+    (a uniform object on a uniform table), then, with ``background_model``, every pixel whose grey
+    the background band (the image's border, or the band around ``box``) does not have (a printed
+    cover, dark and light, on a table of one grey). Raises ``ValueError`` saying why if none finds
+    a blob."""
     img = np.asarray(image)
     if img.ndim != 2:
         raise ValueError(f"expected a 2-D grey image, got shape {img.shape}")
     h, w = img.shape
-    c = np.array([(w - 1) / 2.0, (h - 1) / 2.0]) if centre is None else np.asarray(centre, dtype=float)
+    region = np.ones((h, w), dtype=bool) if box is None else _box_region((h, w), box, BOX_SLACK)
+    if centre is not None:
+        c = np.asarray(centre, dtype=float)
+    elif box is not None:
+        c = np.array([(box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0])
+    else:
+        c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
     smooth = np.clip(img, 0, 255).astype(np.uint8)
     if blur_sigma > 0:
         smooth = cv2.GaussianBlur(smooth, (0, 0), blur_sigma)
-    _, bright = cv2.threshold(smooth, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    bright = bright.astype(bool)
-    if bright.all() or not bright.any():
+    masks, reasons = [], []
+    try:
+        masks.append(_otsu_object(smooth, region, min_contrast))
+    except ValueError as err:
+        reasons.append(str(err))
+    if background_model:
+        try:
+            masks.append(_unlike_background(smooth, region, box))
+        except ValueError as err:
+            reasons.append(str(err))
+    outlines = []
+    for mask in masks:
+        blob = _blob_near(mask & region, c, min_area)
+        if blob is not None:
+            outlines.append(blob)
+    if not outlines:
+        raise ValueError(reasons[0] if reasons else f"no silhouette: no blob of at least {min_area} px^2")
+    return outlines
+
+
+def _box_region(shape: tuple[int, int], box: Box, slack: float) -> NDArray[np.bool_]:
+    x0, y0, x1, y1 = box
+    if not (np.all(np.isfinite(box)) and x1 > x0 and y1 > y0):
+        raise ValueError(f"a box must be X0,Y0,X1,Y1 with X1 > X0 and Y1 > Y0, got {box}")
+    dx, dy = slack * (x1 - x0), slack * (y1 - y0)
+    h, w = shape
+    region = np.zeros(shape, dtype=bool)
+    r0, r1 = int(max(0, np.floor(y0 - dy))), int(min(h, np.ceil(y1 + dy) + 1))
+    c0, c1 = int(max(0, np.floor(x0 - dx))), int(min(w, np.ceil(x1 + dx) + 1))
+    if r1 <= r0 or c1 <= c0:
+        raise ValueError(f"the box {box} is outside the {w} x {h} image")
+    region[r0:r1, c0:c1] = True
+    return region
+
+
+def _otsu_object(smooth: NDArray[np.uint8], region: NDArray[np.bool_], min_contrast: float) -> NDArray[np.bool_]:
+    """The Otsu class (of the region's greys) that covers less of the region's border."""
+    values = smooth[region]
+    threshold, _ = cv2.threshold(values.reshape(1, -1), 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    bright = smooth > threshold
+    inside = bright[region]
+    if inside.all() or not inside.any():
         raise ValueError("no silhouette: the image is uniform")
-    contrast = float(smooth[bright].mean()) - float(smooth[~bright].mean())
+    contrast = float(values[inside].mean()) - float(values[~inside].mean())
     if contrast < min_contrast:
         raise ValueError(f"no silhouette: contrast {contrast:.1f} grey levels < {min_contrast}")
-    border = np.concatenate([bright[0], bright[-1], bright[:, 0], bright[:, -1]])
-    mask = ~bright if border.mean() > 0.5 else bright
+    rows, cols = np.nonzero(region)
+    r0, r1, c0, c1 = rows.min(), rows.max(), cols.min(), cols.max()
+    border = np.concatenate([bright[r0, c0:c1 + 1], bright[r1, c0:c1 + 1], bright[r0:r1 + 1, c0],
+                             bright[r0:r1 + 1, c1]])
+    return ~bright if border.mean() > 0.5 else bright
+
+
+def background_greys(smooth: NDArray[np.uint8], box: Box | None) -> tuple[float, float]:
+    """The range of greys the background has (with a margin): in the band along the image's border,
+    or around ``box``."""
+    h, w = smooth.shape
+    border = np.zeros((h, w), dtype=bool)
+    border[:RING_PX], border[-RING_PX:], border[:, :RING_PX], border[:, -RING_PX:] = True, True, True, True
+    band = border
+    if box is not None:
+        region = _box_region((h, w), box, BOX_SLACK)
+        grown = cv2.dilate(region.astype(np.uint8), np.ones((2 * RING_PX + 1, 2 * RING_PX + 1), np.uint8)) > 0
+        around = grown & ~region
+        if np.count_nonzero(around) >= 4 * RING_PX * RING_PX:  # else the box fills the image: its border then
+            band = around
+    low, high = np.percentile(smooth[band], BACKGROUND_PERCENTILES)
+    margin = 0.1 * (high - low) + 3.0
+    return float(low - margin), float(high + margin)
+
+
+def _unlike_background(smooth: NDArray[np.uint8], region: NDArray[np.bool_], box: Box | None) -> NDArray[np.bool_]:
+    """Pixels whose grey the background band does not have, closed over the print's small gaps."""
+    low, high = background_greys(smooth, box)
+    if high - low > MAX_BACKGROUND_SPREAD:
+        raise ValueError(f"no silhouette: the background spans {high - low:.0f} grey levels (more than "
+                         f"{MAX_BACKGROUND_SPREAD:.0f}), too textured to tell the object by its greys")
+    unlike = (smooth < low) | (smooth > high)
+    if not unlike[region].any():
+        raise ValueError(f"no silhouette: nothing in view differs from the background's greys ({low:.0f} to "
+                         f"{high:.0f})")
+    closed = cv2.morphologyEx(unlike.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    return closed.astype(bool)
+
+
+def _blob_near(mask: NDArray[np.bool_], centre: FloatArray, min_area: float) -> FloatArray | None:
+    """The outline of ``mask``'s blob containing, or else nearest to, ``centre`` (holes filled)."""
     outlines, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     outlines = [o for o in outlines if cv2.contourArea(o) >= min_area]
     if not outlines:
-        raise ValueError(f"no silhouette: no blob of at least {min_area} px^2")
-    point = (float(c[0]), float(c[1]))
+        return None
+    point = (float(centre[0]), float(centre[1]))
     best = max(outlines, key=lambda o: cv2.pointPolygonTest(o, point, True))
     return best[:, 0, :].astype(float)
 
 
-def check_outline(contour: Contour, image: NDArray, n_samples: int, edge: EdgeSearch = REFINE_EDGES) -> None:
+def outline_support(contour: Contour, image: NDArray, n_samples: int, edge: EdgeSearch = REFINE_EDGES) -> float:
+    """Share of the outline's samples that sit on an edge (within :data:`ON_EDGE_PX`)."""
+    s = contour.sample(n_samples)
+    e = search_edges(np.asarray(image), s.points, s.normals, edge)
+    return float(np.mean(e.found & (np.abs(np.nan_to_num(e.offsets, nan=np.inf)) <= ON_EDGE_PX)))
+
+
+def background_outside(contour: Contour, image: NDArray, n_samples: int, box: Box | None = None) -> float:
+    """Share of the outline's samples whose grey :data:`OUTSIDE_PX` outside it is one the background
+    has (:func:`background_greys`)."""
+    smooth = cv2.GaussianBlur(np.clip(np.asarray(image), 0, 255).astype(np.uint8), (0, 0), 1.0)
+    low, high = background_greys(smooth, box)
+    s = contour.sample(n_samples)
+    greys = bilinear(smooth, s.points + OUTSIDE_PX * s.normals)
+    return float(np.mean((greys >= low) & (greys <= high)))
+
+
+def check_outline(contour: Contour, image: NDArray, n_samples: int, edge: EdgeSearch = REFINE_EDGES,
+                  box: Box | None = None) -> float:
     """Raise ``ValueError`` saying why, unless ``contour`` can be taught as a template: wholly inside
-    the image, a simple closed curve (it does not cross itself), and on the image's edges along most
-    of its length (:data:`EDGE_SUPPORT`). A template that fails any of these is not the object's
-    outline, and every goal reached with it later would be wrong."""
+    the image (and near ``box``, if one was drawn), a simple closed curve (it does not cross
+    itself), and on the image's edges along most of its length (:data:`EDGE_SUPPORT`). A template
+    that fails any of these is not the object's outline, and every goal reached with it later would
+    be wrong. Returns the edge support (:func:`outline_support`)."""
     img = np.asarray(image)
     h, w = img.shape
-    s = contour.sample(n_samples)
-    p = s.points
+    p = contour.sample(n_samples).points
     if np.any(p < BORDER_MARGIN) or np.any(p[:, 0] > w - 1 - BORDER_MARGIN) or np.any(p[:, 1] > h - 1 - BORDER_MARGIN):
         raise ValueError("the outline found reaches the image's border: the object is not wholly in view "
                          "(move the camera back, or teach it where it is wholly in the image)")
+    if box is not None:
+        x0, y0, x1, y1 = box
+        size = np.array([x1 - x0, y1 - y0, x1 - x0, y1 - y0])
+        off = np.abs(np.concatenate([p.min(axis=0), p.max(axis=0)]) - np.asarray(box)) / size
+        if np.any(off > BOX_FIT):
+            raise ValueError(f"the outline found does not fill the box {_box_text(box)} (a side {100 * off.max():.0f} "
+                             f"% of its size away): it is not the object; draw the box around the whole object")
     if _crosses_itself(p):
         raise ValueError("the outline found crosses itself: it is no object's silhouette")
-    e = search_edges(img, p, s.normals, edge)
-    on_edge = float(np.mean(e.found & (np.abs(np.nan_to_num(e.offsets, nan=np.inf)) <= ON_EDGE_PX)))
+    outside = background_outside(contour, img, n_samples, box)
+    if outside < BACKGROUND_OUTSIDE:
+        raise ValueError(f"only {100 * outside:.0f} % of the outline found has the background's greys just outside "
+                         f"it (at least {100 * BACKGROUND_OUTSIDE:.0f} % needed): it is part of the object, or "
+                         "runs into another; draw a box around the object (--box)")
+    on_edge = outline_support(contour, img, n_samples, edge)
     if on_edge < EDGE_SUPPORT:
         raise ValueError(f"only {100 * on_edge:.0f} % of the outline found lies on an edge (at least "
                          f"{100 * EDGE_SUPPORT:.0f} % needed): it is not the object's outline; give the object "
                          "a background it stands out from")
+    return on_edge
+
+
+def _box_text(box: Box) -> str:
+    return ",".join(f"{v:.0f}" for v in box)
 
 
 HALF_TURN_TOLERANCE = 0.25
@@ -178,6 +348,7 @@ def init_contour(
     n_control: int = 16,
     *,
     centre: ArrayLike | None = None,
+    box: Box | None = None,
     iterations: int = 5,
     edge: EdgeSearch = REFINE_EDGES,
 ) -> Contour:
@@ -185,11 +356,28 @@ def init_contour(
 
     The numbering starts wherever the outline did: see :func:`register_template` for a homologous one.
     """
-    outline = find_silhouette(image, centre=centre)
-    contour = fit_control_points(outline, n_control)
-    if contour.orientation() < 0:
-        contour = contour.reversed()
-    return lock_on(contour, image, iterations=iterations, edge=edge)
+    return init_contours(image, n_control, centre=centre, box=box, iterations=iterations, edge=edge,
+                         background_model=False)[0]
+
+
+def init_contours(
+    image: NDArray,
+    n_control: int = 16,
+    *,
+    centre: ArrayLike | None = None,
+    box: Box | None = None,
+    iterations: int = 5,
+    edge: EdgeSearch = REFINE_EDGES,
+    background_model: bool = True,
+) -> list[Contour]:
+    """:func:`init_contour` on every outline :func:`silhouettes` finds, best first."""
+    contours = []
+    for outline in silhouettes(image, centre=centre, box=box, background_model=background_model):
+        contour = fit_control_points(outline, n_control)
+        if contour.orientation() < 0:
+            contour = contour.reversed()
+        contours.append(lock_on(contour, image, iterations=iterations, edge=edge))
+    return contours
 
 
 def fit_template(
@@ -236,16 +424,22 @@ def register_template(
     image: NDArray,
     *,
     centre: ArrayLike | None = None,
+    box: Box | None = None,
+    appearance: Appearance | None = None,
     n_candidates: int = 8,
     n_samples: int | None = None,
     edge: EdgeSearch = REGISTER_EDGES,
     tie_tolerance: float = 0.1,
     projective: bool = False,
 ) -> Contour:
-    """The template's contour placed on the object in ``image``: an affine image of ``template``.
+    """The template's contour placed on the object in ``image``: an affine image of ``template``
+    (or a projective one, with ``projective``).
 
-    The silhouette near ``centre`` gives a contour with the template's ``N``. Its ``n_candidates``
-    best numberings (:func:`~daemon.vision.correspondence.ranked_matches`) each give a first affine
+    With the taught ``appearance``, the object is first looked for by its print
+    (:meth:`~daemon.vision.appearance.Appearance.locate`, within ``box`` if given): the template
+    mapped through the homography found, refined on the edges, is the result. Otherwise, or if the
+    print is not found, each silhouette near ``centre`` (or in ``box``; :func:`silhouettes`) in
+    turn gives a contour with the template's ``N``. Its ``n_candidates`` best numberings (:func:`~daemon.vision.correspondence.ranked_matches`) each give a first affine
     guess, refined by a fit to the edges in the template's shape space (:func:`fit_template`, ``K``
     samples, default ``8 N``): a lumpy, nearly symmetric shape can match its silhouette's control
     points best at a wrong shift, but not its edges. The lowest cost wins; fits within
@@ -264,13 +458,56 @@ def register_template(
     lie on one edge: a fit whose area is more than ``AREA_RATIO`` times off the silhouette's (the
     same object in the same image) is dropped.
     """
-    silhouette = init_contour(image, template.n, centre=centre)
+    space = ShapeSpace(template, 8 * template.n if n_samples is None else n_samples)
+    perspective = ProjectiveShapeSpace(template, space.n_samples) if projective else None
+    final = space if perspective is None else perspective
+    if appearance is not None:
+        located = appearance.locate(image, None if box is None else _grown(box, BOX_SLACK))
+        if located is not None:
+            return _refined(final, located.contour(template), image, edge)
+    reasons = []
+    for silhouette in init_contours(image, template.n, centre=centre, box=box):
+        try:
+            return _register_on(silhouette, template, image, space, perspective, n_candidates, edge, tie_tolerance)
+        except ValueError as err:
+            reasons.append(str(err))
+    raise ValueError(reasons[0])
+
+
+APPEARANCE_AGREEMENT_PX = 2.0
+"""An edge fit that moves the contour found by its print further than this (rms over the control
+points) has been pulled onto other edges (the table's, the print's own): the print's contour stands."""
+
+
+def _refined(space: ShapeSpace, target: Contour, image: NDArray, edge: EdgeSearch) -> Contour:
+    """``target`` (the template's control points mapped by a homography) in ``space``, refined on the
+    image's edges unless that moves it away from what the print said."""
+    X0 = space.state_of_contour(target, np.inf)
+    start = space.contour(X0)
+    try:
+        X, _ = fit_template(space, X0, image, edge=edge)
+        fitted = space.contour(X)
+    except ValueError:  # folded over its horizon
+        return start
+    moved = float(np.sqrt(np.mean(np.sum((fitted.control_points - target.control_points) ** 2, axis=1))))
+    before = float(np.sqrt(np.mean(np.sum((start.control_points - target.control_points) ** 2, axis=1))))
+    return fitted if moved <= before + APPEARANCE_AGREEMENT_PX else start
+
+
+def _grown(box: Box, slack: float) -> Box:
+    x0, y0, x1, y1 = box
+    dx, dy = slack * (x1 - x0), slack * (y1 - y0)
+    return (x0 - dx, y0 - dy, x1 + dx, y1 + dy)
+
+
+def _register_on(silhouette: Contour, template: Contour, image: NDArray, space: ShapeSpace,
+                 perspective: ProjectiveShapeSpace | None, n_candidates: int, edge: EdgeSearch,
+                 tie_tolerance: float) -> Contour:
+    """:func:`register_template` from one silhouette's contour (see there)."""
     area = abs(signed_area(silhouette.points(8 * template.n)))
     candidates = ranked_matches(template, silhouette)[:n_candidates]
     if not candidates:
         raise ValueError("the silhouette is no orientation-preserving affine image of the template")
-    space = ShapeSpace(template, 8 * template.n if n_samples is None else n_samples)
-    perspective = ProjectiveShapeSpace(template, space.n_samples) if projective else None
     final = space if perspective is None else perspective
     fits = []
     for match in candidates:

@@ -42,6 +42,8 @@ def test_help_lists_every_verb_with_what_it_does() -> None:
     (["--connect", "127.0.0.1:17447", "status"], "write it as tcp/HOST:PORT"),
     (["--timeout", "-1", "status"], "positive number of seconds"),
     (["fly"], "invalid choice"),
+    (["teach", "goal", "--box", "1,2,3"], "a box is X0,Y0,X1,Y1"),
+    (["init", "--box", "50,50,10,90"], "needs X1 > X0"),
 ])
 def test_usage_errors_exit_2_with_one_line_before_connecting(args: list[str], says: str) -> None:
     started = time.monotonic()

@@ -19,6 +19,7 @@ from drivers.errors import DriverConnectionError, DriverTimeoutError
 from protocol.config import load
 from protocol.messages import Phase
 from protocol.views import ViewSpec
+from sim.scenarios import person_box
 from sim.service_rig import ServiceRig, service_rig
 from sim.spec import pose_errors
 
@@ -264,6 +265,27 @@ def test_a_driver_that_stops_answering_is_a_fault_within_the_cycle_budget(tmp_pa
             assert not still.ok and "still does not answer" in still.error
             arm._read_state = real  # the link is back
             assert (await rig.send("reset")).ok and rig.service.phase is Phase.IDLE
+
+    asyncio.run(scenario())
+
+
+def test_a_box_the_object_does_not_fill_refuses_teaching_and_nothing_moves(tmp_path: Path) -> None:
+    """The box a person drew is checked against what teaching finds in it: one that reaches far to
+    the right of the object is refused with the reason, nothing is stored and the arm never moved;
+    a box as a person draws it around the object teaches it."""
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            q0 = rig.world.joint_positions()
+            drawn = person_box(rig, np.random.default_rng(0))
+            wide = {**drawn, "x1": min(250.0, drawn["x1"] + 1.5 * (drawn["x1"] - drawn["x0"]))}
+            assert (await rig.send("teach", {"name": "goal", "box": wide})).ok  # accepted; the check comes after
+            await wait(rig, lambda: any(e.kind == "fault" for e in rig.events))
+            fault = next(e for e in rig.events if e.kind == "fault")
+            assert "does not fill the box" in fault.message, fault.message
+            assert rig.service.store.names() == [] and np.allclose(rig.world.joint_positions(), q0, atol=1e-6)
+            assert (await rig.send("teach", {"name": "goal", "box": drawn})).ok
+            await wait(rig, lambda: rig.service.template_name == "goal" and rig.service.phase is Phase.IDLE)
+            assert rig.service.store.names() == ["goal"]
 
     asyncio.run(scenario())
 

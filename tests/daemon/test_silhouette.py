@@ -179,8 +179,9 @@ def test_a_fit_collapsed_onto_one_edge_is_not_taken_for_the_object(monkeypatch: 
 
 
 def test_an_outline_is_checked_before_it_is_taught() -> None:
-    """A good silhouette passes; one cut by the frame, one that crosses itself, and one drawn where
-    the image has no edges are refused, each saying why (daemon.vision.silhouette.check_outline)."""
+    """A good silhouette passes; one cut by the frame, one that crosses itself, one across the
+    object (part of it outside) and one drawn where the image has no edges are refused, each saying
+    why (daemon.vision.silhouette.check_outline)."""
     rng = np.random.default_rng(3)
     shape = arrow_polygon()
     image = view(shape, *VIEW_1, rng)
@@ -195,9 +196,13 @@ def test_an_outline_is_checked_before_it_is_taught() -> None:
     bow = fit_control_points(np.column_stack([130 + 40 * np.cos(t), 130 + 30 * np.sin(2 * t)]), 16)  # a figure eight
     with pytest.raises(ValueError, match="crosses itself"):
         silhouette_module.check_outline(bow, image, 80)
-    shifted = Contour(good.control_points + [30.0, -25.0])  # the same shape where the object is not
+    across = Contour(good.control_points + [30.0, -25.0])  # across the object: the object outside it
+    with pytest.raises(ValueError, match="background's greys just outside"):
+        silhouette_module.check_outline(across, image, 80)
+    centre = good.centroid()
+    beside = Contour(0.5 * (good.control_points - centre) + [50.0, 50.0])  # where the object is not
     with pytest.raises(ValueError, match="of the outline found lies on an edge"):
-        silhouette_module.check_outline(shifted, image, 80)
+        silhouette_module.check_outline(beside, image, 80)
 
 
 def test_an_outline_that_looks_the_same_turned_by_half_a_turn_is_known_as_such() -> None:

@@ -1,0 +1,240 @@
+"""Teaching and initialization on printed objects, against the world's ground truth.
+
+Each view is rendered by the simulated world (the cover's photograph through its plane's exact
+homography) and the true outline is the target's polygon projected with the world's own camera pose,
+separately from anything the daemon computes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pytest
+
+from daemon.activities import template_from_image
+from daemon.settings import controller_config
+from daemon.vision.appearance import Appearance, Located, anchored
+from daemon.vision.profiles import ProfileCorrespondence
+from drivers.edges import EdgeSearch, search_edges
+from daemon.vision.silhouette import find_silhouette, register_template
+from protocol.config import load
+from protocol.contour import Contour, Samples, fit_control_points
+from protocol.frames import inv_transform, project
+from protocol.views import ViewSpec
+from sim.scene import SceneConfig
+from sim.world import World, WorldConfig
+
+TEACH = ViewSpec.parse("d=0.77,slant=14.2,tilt=88.8,roll=0")
+START = ViewSpec.parse("d=0.62,slant=16.8,tilt=65.1,roll=10.7")
+TURNED = ViewSpec.parse("d=0.6,slant=15,tilt=200,roll=170")  # the book seen turned by about half a turn
+
+
+@dataclass
+class View:
+    image: np.ndarray  # what the camera sees (uint8)
+    taught: np.ndarray  # 16 frames averaged, as teaching does
+    outline: np.ndarray  # the true outline (M, 2) px: the polygon projected with the true pose
+
+
+def views(target: str, scene: SceneConfig, specs: list[ViewSpec], seed: int = 3) -> list[View]:
+    out = []
+    with World(WorldConfig(seed=seed, target=target, scene=scene)) as world:
+        world.place_object_for([s.oTc() for s in specs])
+        for q in world.placement_joints:
+            world.reset_joints(q)
+            cTo = inv_transform(world.camera_pose()) @ world.object_pose()
+            outline = project(world.target_outline() @ cTo[:3, :3].T + cTo[:3, 3], world.intrinsics)
+            frames = [world.render().astype(float) for _ in range(16)]
+            out.append(View(np.rint(frames[0]).astype(np.uint8), np.mean(frames, axis=0), outline))
+    return out
+
+
+def true_contour(outline: np.ndarray, n: int = 20) -> Contour:
+    dense = np.vstack([np.linspace(a, b, 24, endpoint=False) for a, b in zip(outline, np.roll(outline, -1, axis=0))])
+    return fit_control_points(dense, n)
+
+
+def iou(outline: np.ndarray, truth: np.ndarray, shape: tuple[int, int]) -> float:
+    a, b = np.zeros(shape, np.uint8), np.zeros(shape, np.uint8)
+    cv2.fillPoly(a, [np.round(outline * 16).astype(np.int32)], 1, shift=4)
+    cv2.fillPoly(b, [np.round(truth * 16).astype(np.int32)], 1, shift=4)
+    return float((a & b).sum() / (a | b).sum())
+
+
+def distance_to_outline(points: np.ndarray, outline: np.ndarray) -> np.ndarray:
+    """Each point's distance (px) to the closed polygon ``outline``."""
+    a, b = outline, np.roll(outline, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("pkd,kd->pk", points[:, None, :] - a[None], ab) / np.sum(ab**2, axis=1), 0.0, 1.0)
+    nearest = a[None] + t[..., None] * ab[None]
+    return np.min(np.linalg.norm(points[:, None, :] - nearest, axis=2), axis=1)
+
+
+@pytest.fixture(scope="module")
+def printed_ell() -> list[View]:
+    return views("ell", SceneConfig(cover_texture="astronaut"), [TEACH, START])
+
+
+@pytest.fixture(scope="module")
+def tracker():
+    return controller_config(load(None)).tracker
+
+
+def test_a_printed_cover_on_a_plain_table_is_taught_whole(printed_ell: list[View], tracker) -> None:
+    """Otsu splits the photograph's darks from its lights; the table's own greys tell the whole
+    cover. Measured 2026-12-17: the taught outline 0.2 px from the true one in the median, 1.3 px
+    at the 90th percentile and 3.2 px at worst, on the stem's left side, where the photograph is
+    as light as the table and a stripe of the print draws the fit in."""
+    teach = printed_ell[0]
+    shape = teach.image.shape
+    assert iou(find_silhouette(teach.taught), teach.outline, shape) < 0.8  # the print fools a global threshold
+    taught = template_from_image(teach.taught, 20, tracker)
+    off = distance_to_outline(taught.contour.points(400), teach.outline)
+    assert iou(taught.contour.points(400), teach.outline, shape) > 0.95
+    assert np.median(off) < 0.3 and np.percentile(off, 90) < 1.5, np.percentile(off, [50, 90, 100])
+    assert taught.appearance is not None and len(taught.appearance.points) >= 12
+
+
+def test_the_print_finds_the_object_in_a_new_view_among_distractors(tracker) -> None:
+    """Learnt at the teach view from the true outline, located in the start view with 8 distractors
+    about: the template's control points land where the true homography between the two views'
+    outlines takes them (measured 2026-12-17: 0.2 to 1.4 px, 0.6 in the median)."""
+    teach, start = views("ell", SceneConfig(cover_texture="astronaut", clutter=8, seed=5), [TEACH, START])
+    template = true_contour(teach.outline)
+    appearance = Appearance.learn(teach.taught, template)
+    assert appearance is not None
+    located = appearance.locate(start.image)
+    assert located is not None and located.inliers >= 10
+    H_true, _ = cv2.findHomography(teach.outline, start.outline)
+    truth = cv2.perspectiveTransform(template.control_points[None], H_true)[0]
+    placed = register_template(template, start.image.astype(float), appearance=appearance, projective=True)
+    off = np.linalg.norm(placed.control_points - truth, axis=1)
+    assert np.median(off) < 1.0 and np.max(off) < 2.0, off
+
+
+def test_a_uniform_cover_has_no_appearance_and_the_silhouette_is_used() -> None:
+    teach, = views("ell", SceneConfig(), [TEACH])
+    assert Appearance.learn(teach.taught, true_contour(teach.outline)) is None
+
+
+def test_the_print_tells_a_symmetric_outlines_half_turns_apart() -> None:
+    """The book's outline looks the same turned by half a turn: its silhouette alone numbers the
+    control points by the smallest rotation, half a turn off here; its print numbers them right."""
+    teach, turned = views("book", SceneConfig(cover_texture="astronaut"), [TEACH, TURNED])
+    template = true_contour(teach.outline)
+    appearance = Appearance.learn(teach.taught, template)
+    assert appearance is not None
+    located = appearance.locate(turned.image)
+    assert located is not None
+    # where each taught control point truly went: the true homography between the two outlines
+    H_true, _ = cv2.findHomography(teach.outline, turned.outline)
+    truth = cv2.perspectiveTransform(template.control_points[None], H_true)[0]
+    by_print = register_template(template, turned.image.astype(float), appearance=appearance, projective=True)
+    by_outline = register_template(template, turned.image.astype(float), projective=True)
+    assert np.max(np.linalg.norm(by_print.control_points - truth, axis=1)) < 2.0
+    assert np.max(np.linalg.norm(by_outline.control_points - truth, axis=1)) > 20.0  # 43 px: the far side
+
+
+def test_appearance_round_trips_and_damage_is_reported(printed_ell: list[View]) -> None:
+    teach = printed_ell[0]
+    appearance = Appearance.learn(teach.taught, true_contour(teach.outline))
+    assert appearance is not None
+    again = Appearance.from_json(appearance.to_json())
+    np.testing.assert_array_equal(again.points, appearance.points)
+    np.testing.assert_array_equal(again.descriptors, np.rint(appearance.descriptors))
+    record = appearance.to_json()
+    with pytest.raises(ValueError, match="do not agree"):
+        Appearance.from_json({**record, "points": record["points"][:-1]})
+    with pytest.raises(ValueError, match="unreadable"):
+        Appearance.from_json({"points": record["points"], "descriptors": "not base64!"})
+
+
+def test_a_textured_table_or_a_box_the_outline_does_not_fill_is_refused(tracker) -> None:
+    """On gravel at its own contrast no segmentation finds the whole cover: teaching refuses and
+    says why, rather than teach a blob of the print."""
+    teach, = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [TEACH])
+    with pytest.raises(ValueError, match="edge|border|crosses|box|silhouette"):
+        template_from_image(teach.taught, 20, tracker)
+    plain, = views("ell", SceneConfig(), [TEACH])
+    (x0, y0), (x1, y1) = plain.outline.min(axis=0), plain.outline.max(axis=0)
+    taught = template_from_image(plain.taught, 20, tracker, box=(x0 - 3, y0 - 3, x1 + 3, y1 + 3))
+    assert np.median(distance_to_outline(taught.contour.points(400), plain.outline)) < 0.3
+    w = x1 - x0
+    with pytest.raises(ValueError, match="does not fill the box"):
+        template_from_image(plain.taught, 20, tracker, box=(x0 - w, y0 - 3, x1 + w, y1 + 3))
+
+
+@pytest.mark.parametrize("table", [None, "gravel"])
+def test_profiles_find_the_outline_where_the_nearest_gradient_is_the_print_or_the_table(table: str | None) -> None:
+    """Profiles learnt on the true outline in one view; from samples 3 px off along the normals,
+    inwards and outwards (the tracker's prediction after a jolt), each sample's edge is looked for
+    both ways and compared with the true outline. Measured 2026-12-17, samples found within 0.5 px
+    of it, inwards and outwards: by profile 85 and 85 % on a plain table, 62 and 62 % on gravel;
+    by the nearest gradient 61 and 82 %, 35 and 51 %."""
+    teach, = views("ell", SceneConfig(cover_texture="astronaut", table_texture=table), [TEACH])
+    samples = true_contour(teach.outline, 40).sample(80)
+    edge = EdgeSearch()
+    profiles = ProfileCorrespondence(teach.image, samples, edge)
+    by_profile, by_gradient = [], []
+    for shift in (-3.0, 3.0):
+        shifted = Samples(samples.points + shift * samples.normals, samples.normals)
+        nearest = search_edges(teach.image, shifted.points, shifted.normals, edge)
+        matched = profiles.search(teach.image, shifted, edge, nearest)
+        for edges, into in ((matched, by_profile), (nearest, by_gradient)):
+            at = shifted.points + np.nan_to_num(edges.offsets, nan=1e3)[:, None] * shifted.normals
+            into.append(float(np.mean(edges.found & (distance_to_outline(at, teach.outline) < 0.5))))
+    assert min(by_profile) > 0.55 and np.mean(by_profile) > np.mean(by_gradient) + 0.1, (by_profile, by_gradient)
+
+
+def test_adapted_profiles_stay_on_a_still_outline() -> None:
+    """Searched and adapted 100 times on frames of a still view (fresh noise each), the profiles'
+    edges stay where they were: adapting at the edges found, not at the contour, does not drift."""
+    with World(WorldConfig(seed=4, target="ell", scene=SceneConfig(cover_texture="astronaut"))) as world:
+        world.place_object_for([TEACH.oTc()])
+        world.reset_joints(world.placement_joints[0])
+        first = world.render()
+        cTo = inv_transform(world.camera_pose()) @ world.object_pose()
+        outline = project(world.target_outline() @ cTo[:3, :3].T + cTo[:3, 3], world.intrinsics)
+        samples = true_contour(outline, 40).sample(80)
+        edge = EdgeSearch()
+        profiles = ProfileCorrespondence(first, samples, edge)
+        start = profiles.search(first, samples, edge, search_edges(first, samples.points, samples.normals, edge))
+        for _ in range(100):
+            image = world.render()
+            found = profiles.search(image, samples, edge, search_edges(image, samples.points, samples.normals, edge))
+            profiles.adapt(image, samples, found)
+    both = start.found & found.found
+    assert np.mean(both) > 0.8
+    assert np.median(np.abs(found.offsets[both] - start.offsets[both])) < 0.1
+
+
+def test_the_print_anchors_the_edges_on_a_table_of_stones() -> None:
+    """The contour predicted 2 px off the true outline on gravel: the nearest gradient along each
+    normal is as often a stone as the outline; anchored by the homography found from the print,
+    the samples land on the outline. A homography that would move the contour further than the
+    search reaches leaves the edges as they were. Measured 2026-12-17, samples within 0.5 px of
+    the outline: 54 % by the nearest gradient, 82 % anchored (the rest at the corners, which the
+    40-point spline rounds)."""
+    teach, start = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [TEACH, START])
+    template = true_contour(teach.outline, 40)
+    appearance = Appearance.learn(teach.taught, template)
+    assert appearance is not None
+    H_true, _ = cv2.findHomography(teach.outline, start.outline)
+    truth = Contour(cv2.perspectiveTransform(template.control_points[None], H_true)[0]).sample(80)
+    predicted = Samples(truth.points + 2.0 * truth.normals, truth.normals)
+    edge = EdgeSearch()
+    nearest = search_edges(start.image, predicted.points, predicted.normals, edge)
+    located = appearance.locate(start.image)
+    assert located is not None
+
+    def on_outline(edges) -> float:
+        at = predicted.points + np.nan_to_num(edges.offsets, nan=1e3)[:, None] * predicted.normals
+        return float(np.mean(edges.found & (distance_to_outline(at, start.outline) < 0.5)))
+
+    held = anchored(located, template, predicted, nearest, edge.search_range)
+    assert on_outline(held) > 0.75 and on_outline(held) > on_outline(nearest) + 0.2, (on_outline(held), on_outline(nearest))
+    far = Located(np.array([[1.0, 0.0, 40.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ located.H, located.inliers,
+                  located.matches)
+    assert anchored(far, template, predicted, nearest, edge.search_range) is nearest

@@ -1,11 +1,13 @@
 """``contourd``: the contourservo control daemon.
 
     contourd [--config FILE] [--sim] [--robot-id ID] [--zenoh-config FILE] [--listen ENDPOINT]
-             [--connect ENDPOINT] [--record FILE.mcap] [--data-dir DIR] [--list-backends]
+             [--connect ENDPOINT] [--record FILE.mcap] [--live [HOST:PORT]] [--data-dir DIR]
+             [--list-backends]
 
 Starts the drivers named in the configuration (or, with ``--sim``, the in-process simulated world),
 opens the zenoh session, tells systemd it is ready, and runs the control loop until SIGTERM or
-SIGINT, which stop the arm and close the drivers before it exits. SIGHUP reloads the configuration
+SIGINT, which stop the arm and close the drivers before it exits. ``--live`` also serves the live
+view for Foxglove (:mod:`daemon.live`, docs/live.md) on loopback, or on the address given. SIGHUP reloads the configuration
 file and applies what can change live (:data:`protocol.config.RELOADABLE`), saying what it did.
 
 Exit status: 0 after a clean stop; 78 (``EX_CONFIG``) for a configuration that is refused, before
@@ -22,7 +24,7 @@ import sys
 from collections.abc import AsyncIterator, Callable
 from concurrent.futures import Executor, ThreadPoolExecutor
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -37,14 +39,18 @@ from daemon.bus import Bus
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics
 from daemon.notify import Notifier
+from daemon.foxglove_view import ArmModel, Camera, ViewOptions
+from daemon.live import LiveServer
 from daemon.recording import Recorder
-from daemon.service import Outputs, Service
+from daemon.service import CycleView, Outputs, Service
+from daemon.settings import controller_config
+from daemon.view_sink import ViewSink
 from daemon.templates import TemplateStore
 from drivers.base import Arm, Driver, FrameGrabber, bring_up
 from drivers.clock import Clock, MonotonicClock, PacedClock
 from drivers.errors import BackendImportError, BackendNotFoundError, DriverConfigError, DriverError
 from drivers.registry import available, get_arm_class, get_frame_grabber_class
-from protocol.config import ConfigError, DaemonConfig, load
+from protocol.config import DEFAULT_LIVE, ConfigError, DaemonConfig, load
 
 EX_CONFIG = 78
 log = logging.getLogger("contourd")
@@ -61,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on (repeat)")
     parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeat)")
     parser.add_argument("--record", type=Path, metavar="FILE.mcap", help="record state, events and images (MCAP)")
+    parser.add_argument("--live", nargs="?", const="", metavar="HOST:PORT",
+                        help=f"serve the live view for Foxglove (default {DEFAULT_LIVE}, loopback)")
     parser.add_argument("--data-dir", type=Path, metavar="DIR", help="where taught templates are kept")
     return parser
 
@@ -77,6 +85,8 @@ def configuration(args: argparse.Namespace) -> DaemonConfig:
     overrides: dict[str, Any] = {"robot_id": args.robot_id, "record": args.record, "data_dir": args.data_dir}
     if zenoh_flags:
         overrides["zenoh"] = zenoh_flags  # merged into the file's [zenoh] table, field by field
+    if args.live is not None:
+        overrides["live"] = {"enabled": True, **({"address": args.live} if args.live else {})}
     if args.sim:
         overrides["sim"] = {}  # the file's [sim] table if it has one, else the defaults
     return load(args.config, **overrides)
@@ -138,6 +148,19 @@ def build_service(config: DaemonConfig, clock: Clock, grabber: FrameGrabber, arm
                    outputs, calibrated)
 
 
+def view_options(service: Service) -> ViewOptions:
+    """What the recording and the live view show of this daemon: the arm the controller believes,
+    the camera's image size and the focal length the servo assumes."""
+    k = service.kinematics
+    caps = service.grabber.capabilities
+    return ViewOptions(arm=ArmModel(k.urdf_path, k.scale, k.tool_link, service.hand_eye),
+                       camera=Camera(caps.width, caps.height, controller_config(service.config).servo.f_guess))
+
+
+def _interval(hz: float) -> float | None:
+    return 1.0 / hz if hz > 0 else None
+
+
 @dataclass
 class Running:
     """A started daemon: drivers active, the service built, zenoh open (its loop not yet running)."""
@@ -146,6 +169,8 @@ class Running:
     service: Service
     bus: Bus
     notifier: Notifier
+    sinks: list[ViewSink]
+    """The recording and the live view, those configured."""
 
 
 @asynccontextmanager
@@ -158,18 +183,23 @@ async def started(config: DaemonConfig, notifier: Notifier | None = None) -> Asy
     executor = make_executor(config)
     drivers: list[Driver] = []
     bus: Bus | None = None
-    recorder: Recorder | None = None
+    sinks: list[ViewSink] = []
     try:
         grabber, arm = make_drivers(config, clock)
         drivers = [grabber, arm]
         await bring_up(grabber, arm)
-        recorder = None if config.record is None else Recorder(
-            config.record, image_interval=1.0 / config.record_image_hz if config.record_image_hz > 0 else None)
         outputs = Outputs()
         service = build_service(config, clock, grabber, arm, executor, outputs)
+        options = view_options(service)
+        if config.record is not None:
+            sinks.append(Recorder(config.record, _interval(config.record_image_hz), options=options))
+        if config.live.enabled:
+            sinks.append(LiveServer(config.live, replace(
+                options, image_interval=_interval(config.live.image_hz), image_format=config.live.image_format,
+                jpeg_quality=config.live.jpeg_quality), name=f"contourd {config.robot_id}"))
         bus = Bus(config.zenoh, config.robot_id, loop, service.submit)
-        _wire(outputs, bus, recorder, notifier)
-        yield Running(config, service, bus, notifier)
+        _wire(outputs, bus, sinks, notifier)
+        yield Running(config, service, bus, notifier, sinks)
     finally:
         for driver in reversed(drivers):
             try:
@@ -178,8 +208,8 @@ async def started(config: DaemonConfig, notifier: Notifier | None = None) -> Asy
                 log.error("closing %s: %s", type(driver).__name__, err)
         if bus is not None:
             bus.close()
-        if recorder is not None:
-            recorder.close()
+        for sink in sinks:
+            sink.close()
         executor.shutdown(wait=False, cancel_futures=True)
 
 
@@ -215,23 +245,23 @@ async def serve(config: DaemonConfig, args: argparse.Namespace) -> int:
         notifier.close()
 
 
-def _wire(outputs: Outputs, bus: Bus, recorder: Recorder | None, notifier: Notifier) -> None:
-    """Every cycle's state and every event to zenoh and the recording; the phase into systemd's STATUS."""
-    def state(s: Any) -> None:
-        bus.publish_state(s)
-        if recorder is not None:
-            recorder.state(s.timing.t, s)
+def _wire(outputs: Outputs, bus: Bus, sinks: list[ViewSink], notifier: Notifier) -> None:
+    """Every cycle's state and every event to zenoh, the recording and the live view; the phase
+    into systemd's STATUS."""
+    def cycle(view: CycleView) -> None:
+        for sink in sinks:
+            sink.cycle(view)
 
     def event(e: Any) -> None:
         bus.publish_event(e)
-        if recorder is not None:
-            recorder.event(e.t, e)
+        for sink in sinks:
+            sink.event(e)
         if e.kind in ("transition", "fault"):
             notifier.status(f"{e.robot_id}: {e.phase.value}: {e.message}"[:200])
 
-    outputs.state, outputs.event, outputs.tick = state, event, notifier.tick
-    if recorder is not None:
-        outputs.image = recorder.image
+    outputs.state, outputs.event, outputs.tick = bus.publish_state, event, notifier.tick
+    if sinks:
+        outputs.cycle = cycle
 
 
 def _say_where(config: DaemonConfig) -> None:

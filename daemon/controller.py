@@ -63,6 +63,8 @@ class CycleOutput:
     plane: PlaneEstimate
     rates: RateInfo
     shape_error_px: float
+    planned: Contour | None = None
+    """The contour the plan (or the held view) wanted this cycle."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,6 +207,7 @@ class VisualController:
             plane=plane,
             rates=info,
             shape_error_px=shape_error_px(result.contour, self.goal),
+            planned=want.contour,
         )
 
     def _perspective_radius(self) -> float:

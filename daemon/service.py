@@ -62,6 +62,7 @@ from drivers.clock import Clock
 from drivers.errors import DriverError
 from protocol import messages as m
 from protocol.config import RELOADABLE, DaemonConfig
+from protocol.contour import Contour
 from protocol.messages import Phase
 
 log = logging.getLogger("contourd")
@@ -80,13 +81,28 @@ after the last fresh image at most (a live camera's image is at most one link tr
 FloatArray = NDArray[np.float64]
 
 
+@dataclass(frozen=True, slots=True)
+class CycleView:
+    """What a viewer shows of one cycle (the recording, the live view): its state, the frame it read
+    if any, the tracked contour, the one the plan wanted and the goal's; ``wall_ns`` is the wall
+    clock (Unix ns) when the cycle handed it over, the time every message of the cycle carries."""
+
+    wall_ns: int
+    state: m.State
+    image: NDArray[np.uint8] | None = None
+    tracked: Contour | None = None
+    planned: Contour | None = None
+    goal: Contour | None = None
+
+
 @dataclass
 class Outputs:
-    """Where a cycle's state and the events go (zenoh, the recording, tests); each may be None."""
+    """Where a cycle's state and the events go (zenoh, the recording, the live view, tests); each
+    may be None. ``cycle`` gets the state with what a viewer draws: it must only hand it on."""
 
     state: Callable[[m.State], None] | None = None
     event: Callable[[m.Event], None] | None = None
-    image: Callable[[float, NDArray[np.uint8], FloatArray | None], None] | None = None
+    cycle: Callable[[CycleView], None] | None = None
     tick: Callable[[], None] | None = None
 
 
@@ -119,6 +135,8 @@ class Service:
         """The joints the last cycle read."""
         self._last_out: CycleOutput | None = None
         self._sensed: Sensed | None = None
+        self._frame: NDArray[np.uint8] | None = None
+        """The image the current cycle read, if it read one."""
         self._reset_waiters: list[asyncio.Future[m.Reply]] = []
         self._inbox: deque[tuple[str, Any, asyncio.Future[m.Reply]]] = deque()
         self._estop_fault: str | None = None
@@ -190,6 +208,7 @@ class Service:
         lateness = max(0.0, wall_start - due) if due is not None else 0.0
         t = self.clock.now()
         qdot = self._zero
+        self._frame = None
         self._drain()
         if self._reset_waiters and self.phase is Phase.FAULT:
             await self._recover()
@@ -240,7 +259,7 @@ class Service:
             self._lost(str(err))
             return self._zero
         self.joints, self._sensed = sensed.joints, sensed
-        self._record_image(sensed)
+        self._frame = sensed.frame.image if sensed.frame is not None else None
         if sensed.image_time is not None and t - sensed.image_time > STALE_CYCLES * self.config.period:
             await self._fault(f"the camera is stale: its newest image is {t - sensed.image_time:.2f} s old")
             return self._zero
@@ -452,11 +471,6 @@ class Service:
 
     # -- state ---------------------------------------------------------------------------------
 
-    def _record_image(self, sensed: Sensed) -> None:
-        if self.outputs.image is not None and sensed.frame is not None:
-            contour = sensed.track.contour.points(80) if sensed.track is not None else None
-            self.outputs.image(sensed.frame.timestamp, sensed.frame.image, contour)
-
     def snapshot(self, qdot: FloatArray) -> m.State:
         timing = self._last_timing or m.Timing(index=0, t=self.clock.now(), period_s=0.0, compute_s=0.0,
                                                lateness_s=0.0, overruns=0)
@@ -485,8 +499,17 @@ class Service:
         )
 
     def _publish_state(self, qdot: FloatArray) -> None:
+        if self.outputs.state is None and self.outputs.cycle is None:
+            return
+        state = self.snapshot(qdot)
         if self.outputs.state is not None:
-            self.outputs.state(self.snapshot(qdot))
+            self.outputs.state(state)
+        if self.outputs.cycle is not None:
+            track = self._sensed.track if self._sensed is not None and state.control_points else None
+            out = self._last_out if self.phase in phases.MOTION else None
+            ctl = self.controller
+            self.outputs.cycle(CycleView(time.time_ns(), state, self._frame, track.contour if track else None,
+                                         out.planned if out else None, ctl.goal if ctl is not None else None))
 
     def status(self) -> dict[str, Any]:
         state = self.snapshot(self._commanded)

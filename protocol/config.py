@@ -12,6 +12,7 @@ need a restart) and says so.
 
 from __future__ import annotations
 
+import ipaddress
 import re
 import tomllib
 from contextvars import ContextVar
@@ -24,6 +25,8 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 from protocol.messages import RobotId, describe_fields
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_LIVE = "127.0.0.1:8765"
+"""Where ``contourd --live`` serves without an address: loopback, Foxglove's own default port."""
 
 
 class ConfigError(ValueError):
@@ -173,6 +176,46 @@ class Sim(_Section):
     seed: int = 0
 
 
+def live_address(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (``[::1]:PORT`` for IPv6) as host and port; ``ValueError`` saying why not. The
+    host is an IP address or ``localhost``, so that nothing is served on an interface by accident."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"{text!r} is no HOST:PORT with a port from 1 to 65535, such as {DEFAULT_LIVE}")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if host != "localhost":
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            raise ValueError(f"{host!r} is no IP address: write one, such as {DEFAULT_LIVE}") from None
+    return host, int(port)
+
+
+def is_loopback(host: str) -> bool:
+    return host == "localhost" or ipaddress.ip_address(host).is_loopback
+
+
+class Live(_Section):
+    """The live view for Foxglove (``contourd --live``, docs/live.md): a Foxglove WebSocket server at
+    ``address`` (loopback unless another address is written here; it has no authentication) with the
+    camera, the contours, the plan, the arm in 3D and the signals. ``image_hz``: camera images sent
+    per second (0: none), as ``image_format``; ``queue``: cycles that may wait for the sending
+    thread, beyond which the oldest are dropped (and counted): the loop never waits for a viewer."""
+
+    enabled: bool = False
+    address: str = DEFAULT_LIVE
+    image_hz: Annotated[float, Field(ge=0.0, le=100.0)] = 10.0
+    image_format: Literal["jpeg", "png"] = "jpeg"
+    jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 80
+    queue: Annotated[int, Field(ge=1, le=1000)] = 16
+
+    @field_validator("address")
+    @classmethod
+    def _address(cls, v: str) -> str:
+        live_address(v)
+        return v
+
+
 _FILE_DATA: ContextVar[dict[str, Any] | None] = ContextVar("contourd_config_file", default=None)
 """The table of the file :func:`load` reads, for the duration of one load."""
 
@@ -206,6 +249,7 @@ class DaemonConfig(BaseSettings):
     frame_grabber: Backend = Field(default_factory=Backend)
     arm: Backend = Field(default_factory=Backend)
     zenoh: Zenoh = Field(default_factory=Zenoh)
+    live: Live = Field(default_factory=Live)
     vision: Vision = Field(default_factory=Vision)
     task: Task = Field(default_factory=Task)
     servo: Servo = Field(default_factory=Servo)

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from daemon.activities import Inline
 from daemon.bus import Bus
-from daemon.contourd import build_service
+from daemon.contourd import build_service, view_options
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import default_urdf_path
 from daemon.recording import Recorder
@@ -159,13 +159,13 @@ async def service_rig(config: DaemonConfig, views: Sequence[FloatArray], *, at: 
         on_state: list[Callable[[m.State], None]] = [states.append]
         on_event: list[Callable[[m.Event], None]] = [events.append]
         outputs = Outputs(state=lambda s: _each(s, on_state), event=lambda e: _each(e, on_event))
-        if record is not None:
-            recorder = Recorder(record)
-            stack.callback(recorder.close)
-            on_state.append(lambda s: recorder.state(s.timing.t, s))
-            on_event.append(lambda e: recorder.event(e.t, e))
         peak = _tap_commands(arm_driver)
         service = build_service(config, sim.clock, grabber, arm_driver, Inline(), outputs, calibrated)
+        if record is not None:
+            recorder = Recorder(record, image_interval=None, options=view_options(service))
+            stack.callback(recorder.close)
+            outputs.cycle = recorder.cycle
+            on_event.append(recorder.event)
         rig = ServiceRig(service=service, world=sim.world, backend=backend, recording=record, states=states,
                          events=events, peak_command=peak, on_state=on_state, on_event=on_event)
         if zenoh:

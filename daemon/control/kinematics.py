@@ -146,3 +146,21 @@ class ArmKinematics:
         cTf = inv_transform(checked_pose(fTc, "fTc"))
         J_f = pin.computeFrameJacobian(self._model, self._data, self._q(q), self._tool, pin.LOCAL)
         return pin.SE3(cTf[:3, :3], cTf[:3, 3]).toActionMatrix() @ J_f
+
+    def link_transforms(self, q: ArrayLike) -> list[tuple[str, str, FloatArray]]:
+        """``(parent, link, parentTlink)`` for every URDF link below the root at joints ``q``, parents
+        first: what a viewer places the links (and their meshes) by."""
+        pin.framesForwardKinematics(self._model, self._data, self._q(q))
+        frames = self._model.frames
+        out = []
+        for i, frame in enumerate(frames):
+            if frame.type != pin.FrameType.BODY:
+                continue
+            parent = frame.parentFrame
+            while parent != 0 and frames[parent].type != pin.FrameType.BODY:
+                parent = frames[parent].parentFrame
+            if parent == 0 and frames[0].type != pin.FrameType.BODY:
+                continue  # the URDF's root link: nothing above it
+            pTl = self._data.oMf[parent].inverse() * self._data.oMf[i]
+            out.append((frames[parent].name, frame.name, np.array(pTl.homogeneous)))
+        return out

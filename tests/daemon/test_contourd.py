@@ -16,7 +16,7 @@ from pathlib import Path
 import zenoh
 
 from protocol import messages as m
-from tests.daemon.test_recording import read
+from tests.foxglove_messages import read
 from tests.daemonproc import BIN, contourctl, contourd, free_port
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import base64
-import json
 import time
 from pathlib import Path
 
@@ -11,30 +10,36 @@ import cv2
 import numpy as np
 from mcap.reader import make_reader
 
+from daemon.foxglove_view import ArmModel, Camera, ViewOptions
+from daemon.control.kinematics import default_urdf_path
 from daemon.recording import Recorder
-from protocol.messages import Event, Phase, State, Timing
+from daemon.service import CycleView
+from protocol.contour import Contour
+from protocol.messages import Event, Phase, Plane, State, Timing
+from tests.foxglove_messages import read, stamp_ns
+
+SQUARE = Contour([[30.0, 20.0], [40.0, 19.0], [50.0, 20.0], [50.0, 40.0], [40.0, 41.0], [30.0, 40.0]])
 
 
-def read(path: Path) -> dict[str, list[tuple[str, dict]]]:
-    topics: dict[str, list[tuple[str, dict]]] = {}
-    with open(path, "rb") as fh:
-        for schema, channel, message in make_reader(fh).iter_messages():
-            topics.setdefault(channel.topic, []).append((schema.name, json.loads(message.data)))
-    return topics
+def state(i: int, t: float, **fields: object) -> State:
+    timing = Timing(index=i, t=t, period_s=0.1, compute_s=0.01, lateness_s=0.0, overruns=0)
+    return State(robot_id="r", phase=Phase.IDLE, timing=timing, joint_positions=[0.0] * 6,
+                 joint_velocities=[0.0] * 6, commanded_velocities=[0.0] * 6, **fields)
 
 
-def test_state_events_and_images_read_back(tmp_path: Path) -> None:
+def test_state_events_images_annotations_and_transforms_read_back(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
-    recorder = Recorder(path, image_interval=0.0)
+    options = ViewOptions(arm=ArmModel(default_urdf_path(), 1.0, "link6", np.eye(4)), camera=Camera(80, 64, 100.0))
+    recorder = Recorder(path, image_interval=0.0, options=options)
     image = np.zeros((64, 80), dtype=np.uint8)
     image[20:40, 30:50] = 200
+    stamps = []
     for i in range(5):
-        timing = Timing(index=i, t=0.1 * i, period_s=0.1, compute_s=0.01, lateness_s=0.0, overruns=0)
-        recorder.state(0.1 * i, State(robot_id="r", phase=Phase.IDLE, timing=timing, joint_positions=[0.0],
-                                      joint_velocities=[0.0], commanded_velocities=[0.0]))
-    recorder.event(0.2, Event(robot_id="r", t=0.2, kind="info", phase=Phase.IDLE, message="hello"))
-    square = np.array([[30.0, 20.0], [50.0, 20.0], [50.0, 40.0], [30.0, 40.0]])
-    recorder.image(0.3, image, square)
+        stamps.append(time.time_ns())
+        recorder.cycle(CycleView(stamps[-1], state(i, 0.1 * i, plane=Plane(p=0.1, q=0.0, d=0.5),
+                                                   control_points=[tuple(p) for p in SQUARE.control_points.tolist()]),
+                                 image if i == 3 else None, SQUARE, None, SQUARE))
+    recorder.event(Event(robot_id="r", t=0.2, kind="info", phase=Phase.IDLE, message="hello"))
     recorder.close()
     recorder.close()  # idempotent
     topics = read(path)
@@ -42,10 +47,17 @@ def test_state_events_and_images_read_back(tmp_path: Path) -> None:
     assert topics["/contour/event"][0][1]["message"] == "hello"
     (schema, picture), = topics["/contour/camera"]
     assert schema == "foxglove.CompressedImage" and picture["format"] == "png"
-    decoded = cv2.imdecode(np.frombuffer(base64.b64decode(picture["data"]), np.uint8), cv2.IMREAD_COLOR)
-    assert decoded.shape == (64, 80, 3)
-    assert decoded[20, 40, 1] > decoded[20, 40, 0]  # the contour drawn in green on the square's edge
-    assert recorder.dropped == 0 and recorder.written == 7
+    assert stamp_ns(picture["timestamp"]) == stamps[3]
+    decoded = cv2.imdecode(np.frombuffer(base64.b64decode(picture["data"]), np.uint8), cv2.IMREAD_GRAYSCALE)
+    np.testing.assert_array_equal(decoded, image)  # PNG: the frame as it was
+    (_, marks), = topics["/contour/camera/annotations"]
+    points = {p["type"]: p for p in marks["points"]}
+    assert [[q.get("x", 0.0), q.get("y", 0.0)] for q in points["POINTS"]["points"]] == SQUARE.control_points.tolist()
+    (_, transforms), *_ = topics["/tf"]
+    chain = [(t["parent_frame_id"], t["child_frame_id"]) for t in transforms["transforms"]]
+    assert chain[0] == ("world", "link_base") and ("link6", "camera") in chain and ("camera", "object_plane") in chain
+    assert topics["/robot_description"][0][1]["data"].startswith("<?xml")
+    assert recorder.dropped == 0 and recorder.written == 6
 
 
 def test_log_times_are_the_wall_clock_and_images_are_thinned_to_their_interval(tmp_path: Path) -> None:
@@ -56,16 +68,11 @@ def test_log_times_are_the_wall_clock_and_images_are_thinned_to_their_interval(t
     before = time.time_ns()
     image = np.zeros((32, 32), dtype=np.uint8)
     for i in range(20):  # 2 s of cycles at 10 Hz, each with a frame
-        t = 0.1 * i
-        timing = Timing(index=i, t=t, period_s=0.1, compute_s=0.01, lateness_s=0.0, overruns=0)
-        recorder.state(t, State(robot_id="r", phase=Phase.IDLE, timing=timing, joint_positions=[0.0],
-                                joint_velocities=[0.0], commanded_velocities=[0.0]))
-        recorder.image(t, image, None)
+        recorder.cycle(CycleView(time.time_ns(), state(i, 0.1 * i), image))
     recorder.close()
     after = time.time_ns()
     with open(path, "rb") as fh:
         messages = [(channel.topic, message) for _, channel, message in make_reader(fh).iter_messages()]
     assert all(before <= message.log_time <= after for _, message in messages)
-    assert [json.loads(m.data)["timing"]["t"] for topic, m in messages if topic == "/contour/state"] == \
-        [0.1 * i for i in range(20)]
+    assert [t["timing"]["t"] for _, t in read(path)["/contour/state"]] == [0.1 * i for i in range(20)]
     assert sum(topic == "/contour/camera" for topic, _ in messages) == 4  # at 0, 0.5, 1.0, 1.5 s

@@ -14,6 +14,7 @@ def test_defaults_listen_on_loopback_only() -> None:
     config = load(None)
     assert config.zenoh.listen == ["tcp/127.0.0.1:7447"] and config.zenoh.mode == "peer"
     assert config.zenoh.multicast_scouting is False and config.period == pytest.approx(0.1)
+    assert config.live.enabled is False and config.live.address.startswith("127.0.0.1:")
 
 
 def test_file_then_environment_then_flags(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -36,6 +37,9 @@ def test_file_then_environment_then_flags(tmp_path: Path, monkeypatch: pytest.Mo
     ('[task]\nplan = "straight"', "task.plan", "'decomposed' or 'paper'"),
     ("[task]\ngoal_distance = [1.0, 0.5]", "task.goal_distance", "near < far"),
     ("[zenoh]\nlisten = 7447", "zenoh.listen", "valid list"),
+    ('[live]\naddress = "0.0.0.0"', "live.address", "no HOST:PORT"),
+    ('[live]\naddress = "example.org:8765"', "live.address", "no IP address"),
+    ('[live]\nimage_format = "gif"', "live.image_format", "'jpeg' or 'png'"),
     ("[vision]\ncontrol_points = 3", "vision.control_points", "greater than or equal to 6"),
     ("[model]\nhand_eye = [[1, 0], [0, 1]]", "model.hand_eye", "4x4"),
     ("[sim]\nspeed = -1", "sim.speed", "greater than or equal to 0"),

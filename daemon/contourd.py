@@ -33,19 +33,19 @@ import numpy as np
 import zenoh
 
 from daemon import logs
-from daemon.cli import OneLineParser, zenoh_reason
 from daemon.activities import Inline
 from daemon.bus import Bus
+from daemon.cli import OneLineParser, zenoh_reason
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics
-from daemon.notify import Notifier
 from daemon.foxglove_view import ArmModel, Camera, ViewOptions
 from daemon.live import LiveServer
+from daemon.notify import Notifier
 from daemon.recording import Recorder
 from daemon.service import CycleView, Outputs, Service
 from daemon.settings import controller_config
-from daemon.view_sink import ViewSink
 from daemon.templates import TemplateStore
+from daemon.view_sink import ViewSink
 from drivers.base import Arm, Driver, FrameGrabber, bring_up
 from drivers.clock import Clock, MonotonicClock, PacedClock
 from drivers.errors import BackendImportError, BackendNotFoundError, DriverConfigError, DriverError

@@ -45,7 +45,6 @@ from scipy.spatial.transform import Rotation
 from daemon.control.kinematics import ArmKinematics
 from daemon.service import CycleView
 from protocol import messages as m
-from protocol.contour import Contour
 from protocol.frames import plane_normal
 
 FloatArray = NDArray[np.float64]

@@ -12,6 +12,7 @@ backlog per client, dropping its oldest messages: a slow or absent viewer loses 
 from __future__ import annotations
 
 import logging
+
 import foxglove
 
 from daemon.foxglove_view import ViewOptions

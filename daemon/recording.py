@@ -29,9 +29,11 @@ class Recorder(ViewSink):
     """An MCAP file being written by a background thread (``close()`` finishes it)."""
 
     def __init__(self, path: Path, image_interval: float | None = 0.5, queue_size: int = 512,
-                 options: ViewOptions = ViewOptions()) -> None:
-        """``image_interval`` (s): the least time between two recorded images; None records none."""
-        super().__init__("mcap-writer", queue_size, replace(options, image_interval=image_interval, image_format="png"))
+                 options: ViewOptions | None = None) -> None:
+        """``image_interval`` (s): the least time between two recorded images; None records none.
+        ``options``: the arm and camera to show (none by default: no 3D arm)."""
+        super().__init__("mcap-writer", queue_size, replace(options or ViewOptions(), image_interval=image_interval,
+                                                            image_format="png"))
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self.context)

@@ -4,9 +4,9 @@ own schemas as protobuf decoded from the schema the channel carries (its FileDes
 from __future__ import annotations
 
 import json
-from datetime import datetime, timezone
-from pathlib import Path
 from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 from google.protobuf.json_format import MessageToDict
@@ -44,5 +44,5 @@ def read(path: Path) -> dict[str, list[tuple[str, dict[str, Any]]]]:
 def stamp_ns(stamp: str) -> int:
     """A protobuf Timestamp as JSON (``2026-12-17T07:18:58.371936490Z``) in Unix ns."""
     whole, _, fraction = stamp.rstrip("Z").partition(".")
-    seconds = datetime.fromisoformat(whole).replace(tzinfo=timezone.utc).timestamp()
+    seconds = datetime.fromisoformat(whole).replace(tzinfo=UTC).timestamp()
     return int(seconds) * 1_000_000_000 + int((fraction or "0").ljust(9, "0"))

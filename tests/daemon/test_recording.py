@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 from mcap.reader import make_reader
 
-from daemon.foxglove_view import ArmModel, Camera, ViewOptions
 from daemon.control.kinematics import default_urdf_path
+from daemon.foxglove_view import ArmModel, Camera, ViewOptions
 from daemon.recording import Recorder
 from daemon.service import CycleView
 from protocol.contour import Contour

@@ -5,6 +5,7 @@ transforms and state, which must agree with each other."""
 from __future__ import annotations
 
 import base64
+import json
 import math
 import socket
 import subprocess
@@ -12,10 +13,11 @@ from collections import defaultdict
 from pathlib import Path
 
 import cv2
+import foxglove
 import numpy as np
 import pytest
 
-from daemon.foxglove_view import JSON_SCHEMAS
+from daemon.foxglove_view import INVARIANTS, JSON_SCHEMAS, TWIST, ViewChannels
 from tests.daemonproc import BIN, contourd, free_port
 from tests.foxglove_client import Received, viewer
 from tests.foxglove_messages import read, stamp_ns
@@ -79,3 +81,19 @@ def test_a_bad_live_address_is_a_configuration_error_and_a_taken_port_a_start_fa
                                  f"tcp/127.0.0.1:{free_port()}", "--data-dir", str(tmp_path)],
                                 capture_output=True, check=False, text=True, timeout=60)
     assert failed.returncode == 1 and f"live view: cannot listen on 127.0.0.1:{port}" in failed.stderr
+
+
+def test_the_foxglove_layout_in_deploy_shows_only_channels_the_view_has() -> None:
+    """Every topic the layout's panels name is a channel of the view (a renamed topic shows nothing)."""
+    layout = json.loads((Path(__file__).parents[2] / "deploy" / "contourservo.foxglove-layout.json").read_text())
+    topics = ViewChannels(foxglove.Context()).topics()
+    named = set()
+    for panel in layout["configById"].values():
+        image = panel.get("imageMode", {})
+        named |= {image[k] for k in ("imageTopic", "calibrationTopic") if k in image} | set(image.get("annotations", {}))
+        named |= set(panel.get("topics", {})) | {p["value"].split(".")[0] for p in panel.get("paths", [])}
+        named |= {panel["topicPath"]} if "topicPath" in panel else set()
+    assert named and named <= topics.keys(), named - topics.keys()
+    paths = {p["value"] for panel in layout["configById"].values() for p in panel.get("paths", [])}
+    assert {f"/contour/invariants.measured.{name}" for name in INVARIANTS} <= paths
+    assert {f"/contour/twist.{name}" for name in TWIST} <= paths

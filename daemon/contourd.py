@@ -50,7 +50,7 @@ from drivers.base import Arm, Driver, FrameGrabber, bring_up
 from drivers.clock import Clock, MonotonicClock, PacedClock
 from drivers.errors import BackendImportError, BackendNotFoundError, DriverConfigError, DriverError
 from drivers.registry import available, get_arm_class, get_frame_grabber_class
-from protocol.config import DEFAULT_LIVE, ConfigError, DaemonConfig, load
+from protocol.config import DEFAULT_LIVE, ConfigError, DaemonConfig, live_overrides, load
 
 EX_CONFIG = 78
 log = logging.getLogger("contourd")
@@ -86,7 +86,7 @@ def configuration(args: argparse.Namespace) -> DaemonConfig:
     if zenoh_flags:
         overrides["zenoh"] = zenoh_flags  # merged into the file's [zenoh] table, field by field
     if args.live is not None:
-        overrides["live"] = {"enabled": True, **({"address": args.live} if args.live else {})}
+        overrides["live"] = live_overrides(args.live)
     if args.sim:
         overrides["sim"] = {}  # the file's [sim] table if it has one, else the defaults
     return load(args.config, **overrides)

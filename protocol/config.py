@@ -191,6 +191,11 @@ def live_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def live_overrides(address: str) -> dict[str, Any]:
+    """``[live]`` as the flag ``--live [HOST:PORT]`` sets it (an empty address: the default)."""
+    return {"enabled": True, **({"address": address} if address else {})}
+
+
 def is_loopback(host: str) -> bool:
     return host == "localhost" or ipaddress.ip_address(host).is_loopback
 

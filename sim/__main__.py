@@ -1,6 +1,7 @@
 """``python -m sim``: scenarios in the simulated world, with JSON reports and plots.
 
-    python -m sim demo [--start SPEC] [--goal SPEC] [--speed S] [--config FILE] [--json]
+    python -m sim demo [--start SPEC] [--goal SPEC] [--speed S] [--live [HOST:PORT]] [--record FILE.mcap]
+                       [--config FILE] [--json]
     python -m sim faults [--only WORDS] [--json]
     python -m sim position --start d=0.7,slant=30,tilt=45,roll=10 --goal d=0.5,slant=15 [--config FILE] [--json]
                            [--plot DIR]
@@ -30,7 +31,7 @@ from typing import Any
 
 from daemon import logs
 from daemon.cli import EX_USAGE, OneLineParser
-from protocol.config import ConfigError, DaemonConfig, load
+from protocol.config import DEFAULT_LIVE, ConfigError, DaemonConfig, live_overrides, load
 from protocol.views import ViewSpec
 from sim.can.serve import add_arguments as add_drive_arguments
 from sim.scenarios import PositionScenario, TrackScenario, run_position, run_track
@@ -157,8 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
     dem.add_argument("--goal", type=_spec, default=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"), metavar="SPEC")
     dem.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
     dem.add_argument("--duration", type=float, default=None, metavar="T", help="the plan's T (s), [task] duration")
-    dem.add_argument("--speed", type=float, default=0.0, metavar="S",
-                     help="virtual seconds per wall second (1: real time; 0, the default: as fast as it goes)")
+    dem.add_argument("--speed", type=float, default=None, metavar="S",
+                     help="virtual seconds per wall second (1: real time, the default with --live; 0, the "
+                     "default otherwise: as fast as it goes)")
+    dem.add_argument("--live", nargs="?", const="", metavar="HOST:PORT",
+                     help=f"serve the live view for Foxglove, as contourd --live (default {DEFAULT_LIVE})")
+    dem.add_argument("--record", type=Path, metavar="FILE.mcap", help="record the run, as contourd --record")
     dem.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _config(dem)
 
@@ -225,7 +230,8 @@ def daemon_config(args: argparse.Namespace) -> DaemonConfig:
                               ("law", getattr(args, "law", None))) if v is not None}
     vision = {k: v for k, v in (("tracker", getattr(args, "tracker", None)),
                                 ("samples", getattr(args, "samples", None))) if v is not None}
-    config = load(args.config, **({"task": task} if task else {}), **({"vision": vision} if vision else {}))
+    config = load(args.config, **({"task": task} if task else {}), **({"vision": vision} if vision else {}),
+                  **({"live": live_overrides(args.live)} if getattr(args, "live", None) is not None else {}))
     logs.setup(config.log_level if args.config is not None else "error")
     return config
 

@@ -18,7 +18,8 @@ from typing import Any
 
 from daemon.contourctl import request, session
 from daemon.contourd import started
-from protocol.config import DaemonConfig, load
+from daemon.live import LiveServer
+from protocol.config import DaemonConfig, live_overrides, load
 from protocol.frames import inv_transform
 from protocol.messages import Phase
 from protocol.views import ViewSpec
@@ -27,22 +28,30 @@ from sim.spec import pose_errors
 
 
 def demo_config(start: ViewSpec, goal: ViewSpec, target: str, speed: float, data_dir: Path,
-                duration: float | None = None, path: Path | None = None) -> DaemonConfig:
+                duration: float | None = None, path: Path | None = None, live: str | None = None,
+                record: Path | None = None) -> DaemonConfig:
     """``contourd --sim``'s configuration: the file at ``path`` (or the defaults) with the demo's world,
-    a scratch data directory and a free loopback port over it."""
+    a scratch data directory and a free loopback port over it; ``live`` and ``record`` as
+    ``contourd --live`` and ``--record`` take them."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     return load(path, robot_id="demo", data_dir=data_dir, zenoh={"listen": [endpoint]},
                 sim={"object": target, "views": [str(goal), str(start)], "speed": speed},
-                **({"task": {"duration": duration}} if duration is not None else {}), log_level="warning")
+                **({"task": {"duration": duration}} if duration is not None else {}), log_level="warning",
+                **({"live": live_overrides(live)} if live is not None else {}), record=record)
 
 
 async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed: float = 0.0,
-                   duration: float | None = None, say: Any = print, path: Path | None = None) -> dict[str, Any]:
+                   duration: float | None = None, say: Any = print, path: Path | None = None,
+                   live: str | None = None, record: Path | None = None) -> dict[str, Any]:
     """Teach at ``goal``, move to ``start``, position; the report with ground-truth errors."""
     with tempfile.TemporaryDirectory(prefix="contourservo-demo-") as tmp:
-        config = demo_config(start, goal, target, speed, Path(tmp), duration, path)
+        config = demo_config(start, goal, target, speed, Path(tmp), duration, path, live, record)
         async with started(config) as daemon:
             service = daemon.service
+            for sink in daemon.sinks:
+                if isinstance(sink, LiveServer):
+                    say(f"live view on ws://{config.live.address.rpartition(':')[0]}:{sink.port}: open it in "
+                        "Foxglove with the layout deploy/contourservo.foxglove-layout.json (docs/live.md)")
             loop_task = asyncio.create_task(service.run())
             world = service.grabber.world  # type: ignore[attr-defined]
             wall0, virtual0 = time.perf_counter(), service.clock.now()
@@ -98,7 +107,9 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
 
 def main(args: Any) -> int:
     say = (lambda _: None) if args.json else print
-    report = asyncio.run(run_demo(args.start, args.goal, args.object, args.speed, args.duration, say, args.config))
+    speed = args.speed if args.speed is not None else (1.0 if args.live is not None else 0.0)  # a person watches
+    report = asyncio.run(run_demo(args.start, args.goal, args.object, speed, args.duration, say, args.config,
+                                  args.live, args.record))
     if args.json:
         print(json.dumps(report))
     else:

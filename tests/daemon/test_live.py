@@ -17,13 +17,15 @@ import foxglove
 import numpy as np
 import pytest
 
-from daemon.foxglove_view import INVARIANTS, JSON_SCHEMAS, TWIST, ViewChannels
+from daemon.foxglove_view import INVARIANTS, TWIST, ViewChannels
 from tests.daemonproc import BIN, contourd, free_port
 from tests.foxglove_client import Received, viewer
 from tests.foxglove_messages import read, stamp_ns
 
+VIEW = ViewChannels(foxglove.Context()).topics()
+"""Topic -> schema name of every channel of the view, as the recording and the live server make them."""
 SHOWN = ["/contour/camera", "/contour/camera/annotations", "/contour/camera/calibration", "/tf", "/contour/state"]
-"""What the test subscribes to; the advertisement must also hold every other channel of the view."""
+"""What the test subscribes to."""
 
 
 def test_a_viewer_sees_one_cycle_the_same_in_image_annotations_transforms_and_state(tmp_path: Path) -> None:
@@ -32,11 +34,8 @@ def test_a_viewer_sees_one_cycle_the_same_in_image_annotations_transforms_and_st
     with contourd(tmp_path, "--live", f"127.0.0.1:{port}", "--record", str(recording)) as daemon:
         assert daemon.ctl("teach", "here", "--wait").returncode == 0  # locked on: every cycle has a frame
         with viewer(port) as view:
-            channels = view.wait_for_channels(set(SHOWN) | set(JSON_SCHEMAS) | {"/contour/scene"})
-            assert channels["/contour/camera"].schema_name == "foxglove.CompressedImage"
-            assert channels["/contour/camera/annotations"].schema_name == "foxglove.ImageAnnotations"
-            assert channels["/tf"].schema_name == "foxglove.FrameTransforms"
-            assert channels["/contour/state"].schema_name == "contourservo.State"
+            channels = view.wait_for_channels(set(VIEW))
+            assert {topic: c.schema_name for topic, c in channels.items()} == VIEW
             view.subscribe(SHOWN)
             by_time: dict[int, dict[str, Received]] = defaultdict(dict)
             complete: dict[str, Received] | None = None
@@ -86,14 +85,13 @@ def test_a_bad_live_address_is_a_configuration_error_and_a_taken_port_a_start_fa
 def test_the_foxglove_layout_in_deploy_shows_only_channels_the_view_has() -> None:
     """Every topic the layout's panels name is a channel of the view (a renamed topic shows nothing)."""
     layout = json.loads((Path(__file__).parents[2] / "deploy" / "contourservo.foxglove-layout.json").read_text())
-    topics = ViewChannels(foxglove.Context()).topics()
     named = set()
     for panel in layout["configById"].values():
         image = panel.get("imageMode", {})
         named |= {image[k] for k in ("imageTopic", "calibrationTopic") if k in image} | set(image.get("annotations", {}))
         named |= set(panel.get("topics", {})) | {p["value"].split(".")[0] for p in panel.get("paths", [])}
         named |= {panel["topicPath"]} if "topicPath" in panel else set()
-    assert named and named <= topics.keys(), named - topics.keys()
+    assert named and named <= VIEW.keys(), named - VIEW.keys()
     paths = {p["value"] for panel in layout["configById"].values() for p in panel.get("paths", [])}
     assert {f"/contour/invariants.measured.{name}" for name in INVARIANTS} <= paths
     assert {f"/contour/twist.{name}" for name in TWIST} <= paths

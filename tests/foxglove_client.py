@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import base64
 import json
+import socket
 import struct
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 from websockets.sync.client import ClientConnection, connect
@@ -35,16 +37,32 @@ class Advertised:
 
 @dataclass(frozen=True)
 class Received:
-    topic: str
+    channel: Advertised
     log_time: int
-    message: dict[str, Any]
+    data: bytes
+
+    @property
+    def topic(self) -> str:
+        return self.channel.topic
+
+    @cached_property
+    def message(self) -> dict[str, Any]:
+        """The message decoded with its channel's schema."""
+        return decode(self.channel.encoding, self.channel.schema_name, self.channel.schema, self.data)
 
 
 @contextmanager
-def viewer(port: int, timeout: float = 10.0) -> Iterator[Viewer]:
-    """A viewer connected to the live view on 127.0.0.1 (the only address tests use)."""
-    with connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol(SUBPROTOCOL)], open_timeout=timeout,
-                 max_size=None) as ws:
+def viewer(port: int, timeout: float = 10.0, stalls: bool = False) -> Iterator[Viewer]:
+    """A viewer connected to the live view on 127.0.0.1 (the only address tests use). One that
+    ``stalls`` stops reading the socket as soon as one frame waits for :meth:`Viewer.receive`, and
+    its socket buffers little, so the server soon has to hold (or drop) what it sends."""
+    sock = socket.socket()
+    if stalls:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.settimeout(timeout)
+    sock.connect(("127.0.0.1", port))
+    with connect(f"ws://127.0.0.1:{port}", sock=sock, subprotocols=[Subprotocol(SUBPROTOCOL)],
+                 open_timeout=timeout, max_size=None, max_queue=1 if stalls else 16) as ws:
         yield Viewer(ws)
 
 
@@ -83,7 +101,7 @@ class Viewer:
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
 
     def receive(self, timeout: float) -> Received | None:
-        """The next message on a subscription, decoded; None if none came within ``timeout`` s."""
+        """The next message on a subscription; None if none came within ``timeout`` s."""
         deadline = time.monotonic() + timeout
         while (left := deadline - time.monotonic()) > 0:
             try:
@@ -96,7 +114,5 @@ class Viewer:
             if frame[0] != MESSAGE_DATA:
                 continue
             subscription, log_time = struct.unpack_from("<IQ", frame, 1)
-            channel = self._by_subscription[subscription]
-            return Received(channel.topic, log_time,
-                            decode(channel.encoding, channel.schema_name, channel.schema, frame[13:]))
+            return Received(self._by_subscription[subscription], log_time, frame[13:])
         return None

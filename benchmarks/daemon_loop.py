@@ -131,6 +131,8 @@ def _watch(port: int, how: str, received: dict[str, int]) -> Iterator[None]:
     """A viewer subscribed to every channel of the live view: one that reads all it gets (counting
     messages per topic in ``received``), or one that stops reading once subscribed, and at the end
     reads what is still waiting for it (what the server did not drop)."""
+    from websockets.exceptions import ConnectionClosed
+
     from tests.foxglove_client import viewer  # the test extra: websockets, protobuf
 
     with viewer(port, stalls=how == "stalled") as view:
@@ -140,7 +142,12 @@ def _watch(port: int, how: str, received: dict[str, int]) -> Iterator[None]:
         def read(until: threading.Event, caught_up_ns: int | None = None) -> None:
             """Count what comes until ``until`` is set, or until a message logged after ``caught_up_ns``."""
             while not until.is_set():
-                got = view.receive(0.5)
+                try:
+                    got = view.receive(0.5)
+                except ConnectionClosed as closed:  # the server let go of a viewer too slow for it
+                    received["disconnected"] = 1
+                    print(f"the live view closed the viewer's connection: {closed}", file=sys.stderr)
+                    return
                 if got is not None:
                     received[got.topic] = received.get(got.topic, 0) + 1
                     if caught_up_ns is not None and got.log_time >= caught_up_ns:

@@ -38,7 +38,7 @@ from daemon.bus import Bus
 from daemon.cli import OneLineParser, zenoh_reason
 from daemon.control.estimator import PlaneEstimate
 from daemon.control.kinematics import ArmKinematics
-from daemon.foxglove_view import ArmModel, Camera, ViewOptions
+from daemon.foxglove_view import ArmModel, ViewOptions
 from daemon.live import LiveServer
 from daemon.notify import Notifier
 from daemon.recording import Recorder
@@ -150,11 +150,10 @@ def build_service(config: DaemonConfig, clock: Clock, grabber: FrameGrabber, arm
 
 def view_options(service: Service) -> ViewOptions:
     """What the recording and the live view show of this daemon: the arm the controller believes,
-    the camera's image size and the focal length the servo assumes."""
+    and the focal length the servo assumes."""
     k = service.kinematics
-    caps = service.grabber.capabilities
     return ViewOptions(arm=ArmModel(k.urdf_path, k.scale, k.tool_link, service.hand_eye),
-                       camera=Camera(caps.width, caps.height, controller_config(service.config).servo.f_guess))
+                       focal_px=controller_config(service.config).servo.f_guess)
 
 
 def _interval(hz: float) -> float | None:

@@ -115,21 +115,13 @@ class ArmModel:
 
 
 @dataclass(frozen=True)
-class Camera:
-    """The image's size and the focal length (pixels) the controller assumes."""
-
-    width: int
-    height: int
-    f: float
-
-
-@dataclass(frozen=True)
 class ViewOptions:
-    """What a sink shows: the arm and camera (None: no 3D arm, the image's size for the frustum), and
-    images at most one every ``image_interval`` s of the daemon's clock (None: no images)."""
+    """What a sink shows: the arm (None: no 3D arm), the focal length (pixels) the servo assumes, for
+    the frustum (None: the image's larger side), and images at most one every ``image_interval`` s
+    of the daemon's clock (None: no images)."""
 
     arm: ArmModel | None = None
-    camera: Camera | None = None
+    focal_px: float | None = None
     image_interval: float | None = 0.5
     image_format: Literal["jpeg", "png"] = "png"
     jpeg_quality: int = 80
@@ -142,7 +134,7 @@ class ViewPainter:
     def __init__(self, channels: ViewChannels, options: ViewOptions) -> None:
         self.channels = channels
         arm = self.arm = options.arm
-        self.camera = options.camera
+        self.focal_px = options.focal_px
         self.image_interval = options.image_interval
         self.image_format = options.image_format
         self.jpeg_quality = options.jpeg_quality
@@ -161,7 +153,7 @@ class ViewPainter:
         self._static(ns)
         if view.image is not None and self._image_due(state.timing.t):
             self._image(stamp, ns, view)
-        if self._kinematics is not None and self.arm is not None and state.joint_positions:
+        if self._kinematics is not None and state.joint_positions:
             self._transforms(stamp, ns, state)
         self.channels.json["/contour/state"].log(state.model_dump_json().encode(), log_time=ns)
         signals = self.channels.json
@@ -195,7 +187,7 @@ class ViewPainter:
                                                    format=self.image_format), log_time=ns)
         self.channels.annotations.log(annotations(stamp, view), log_time=ns)
         height, width = view.image.shape[:2]
-        f = self.camera.f if self.camera is not None else float(max(width, height))
+        f = self.focal_px if self.focal_px is not None else float(max(width, height))
         cx, cy = width / 2.0, height / 2.0
         self.channels.calibration.log(fm.CameraCalibration(
             timestamp=stamp, frame_id="camera", width=width, height=height, distortion_model="plumb_bob",

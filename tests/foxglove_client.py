@@ -62,7 +62,8 @@ def viewer(port: int, timeout: float = 10.0, stalls: bool = False) -> Iterator[V
     sock.settimeout(timeout)
     sock.connect(("127.0.0.1", port))
     with connect(f"ws://127.0.0.1:{port}", sock=sock, subprotocols=[Subprotocol(SUBPROTOCOL)],
-                 open_timeout=timeout, max_size=None, max_queue=1 if stalls else 16) as ws:
+                 open_timeout=timeout, max_size=None, max_queue=1 if stalls else 16,
+                 ping_interval=None if stalls else 20.0) as ws:  # one that reads nothing cannot see a pong
         yield Viewer(ws)
 
 

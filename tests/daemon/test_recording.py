@@ -11,7 +11,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from daemon.control.kinematics import default_urdf_path
-from daemon.foxglove_view import ArmModel, Camera, ViewOptions
+from daemon.foxglove_view import ArmModel, ViewOptions
 from daemon.recording import Recorder
 from daemon.service import CycleView
 from protocol.contour import Contour
@@ -29,7 +29,7 @@ def state(i: int, t: float, **fields: object) -> State:
 
 def test_state_events_images_annotations_and_transforms_read_back(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
-    options = ViewOptions(arm=ArmModel(default_urdf_path(), 1.0, "link6", np.eye(4)), camera=Camera(80, 64, 100.0))
+    options = ViewOptions(arm=ArmModel(default_urdf_path(), 1.0, "link6", np.eye(4)), focal_px=100.0)
     recorder = Recorder(path, image_interval=0.0, options=options)
     image = np.zeros((64, 80), dtype=np.uint8)
     image[20:40, 30:50] = 200

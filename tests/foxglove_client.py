@@ -24,6 +24,7 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 """What the SDK's server speaks (0.30): the successor of ws-protocol's ``foxglove.websocket.v1``,
 with the same messages."""
 MESSAGE_DATA = 0x01
+FETCH_ASSET_RESPONSE = 0x04
 
 
 @dataclass(frozen=True)
@@ -74,20 +75,19 @@ class Viewer:
         self.ws = ws
         self.channels: dict[str, Advertised] = {}
         self._by_subscription: dict[int, Advertised] = {}
-        self.server_info: dict[str, Any] = {}
+        self.capabilities: list[str] = []
+        self._assets: dict[int, bytes | None] = {}
 
     def wait_for_channels(self, topics: set[str], timeout: float = 10.0) -> dict[str, Advertised]:
         """Read the server's text messages until every topic of ``topics`` is advertised."""
         deadline = time.monotonic() + timeout
         while not topics <= self.channels.keys():
-            frame = self.ws.recv(timeout=max(0.01, deadline - time.monotonic()))
-            if isinstance(frame, str):
-                self._text(json.loads(frame))
+            self._next(max(0.01, deadline - time.monotonic()))
         return self.channels
 
     def _text(self, op: dict[str, Any]) -> None:
         if op["op"] == "serverInfo":
-            self.server_info = op
+            self.capabilities = op.get("capabilities", [])
         elif op["op"] == "advertise":
             for c in op["channels"]:
                 schema = base64.b64decode(c["schema"]) if c.get("schemaEncoding") == "protobuf" \
@@ -106,14 +106,31 @@ class Viewer:
         deadline = time.monotonic() + timeout
         while (left := deadline - time.monotonic()) > 0:
             try:
-                frame = self.ws.recv(timeout=left)
+                got = self._next(left)
             except TimeoutError:
                 return None
-            if isinstance(frame, str):
-                self._text(json.loads(frame))
-                continue
-            if frame[0] != MESSAGE_DATA:
-                continue
+            if got is not None:
+                return got
+        return None
+
+    def _next(self, timeout: float) -> Received | None:
+        """Read one frame: a message on a subscription is returned, anything else is taken note of."""
+        frame = self.ws.recv(timeout=timeout)
+        if isinstance(frame, str):
+            self._text(json.loads(frame))
+        elif frame[0] == FETCH_ASSET_RESPONSE:
+            request, status, length = struct.unpack_from("<IBI", frame, 1)
+            self._assets[request] = frame[10 + length:] if status == 0 else None
+        elif frame[0] == MESSAGE_DATA:
             subscription, log_time = struct.unpack_from("<IQ", frame, 1)
             return Received(self._by_subscription[subscription], log_time, frame[13:])
         return None
+
+    def fetch_asset(self, uri: str, timeout: float = 10.0) -> bytes | None:
+        """An asset as Foxglove fetches a URDF's meshes: its bytes, or None if the server refused."""
+        request = len(self._assets) + 1
+        self.ws.send(json.dumps({"op": "fetchAsset", "uri": uri, "requestId": request}))
+        deadline = time.monotonic() + timeout
+        while request not in self._assets:
+            self._next(max(0.01, deadline - time.monotonic()))  # TimeoutError once the deadline passes
+        return self._assets[request]

@@ -7,6 +7,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import re
 import socket
 import subprocess
 from collections import defaultdict
@@ -17,7 +18,10 @@ import foxglove
 import numpy as np
 import pytest
 
-from daemon.foxglove_view import INVARIANTS, TWIST, ViewChannels
+from daemon.control.kinematics import default_urdf_path
+from daemon.foxglove_view import INVARIANTS, TWIST, ArmModel, ViewChannels, ViewOptions
+from daemon.live import LiveServer
+from protocol.config import Live
 from tests.daemonproc import BIN, contourd, free_port
 from tests.foxglove_client import Received, viewer
 from tests.foxglove_messages import read, stamp_ns
@@ -95,3 +99,20 @@ def test_the_foxglove_layout_in_deploy_shows_only_channels_the_view_has() -> Non
     paths = {p["value"] for panel in layout["configById"].values() for p in panel.get("paths", [])}
     assert {f"/contour/invariants.measured.{name}" for name in INVARIANTS} <= paths
     assert {f"/contour/twist.{name}" for name in TWIST} <= paths
+
+
+def test_the_urdf_s_meshes_are_served_as_assets_and_nothing_outside_its_directory() -> None:
+    """What the 3D panel fetches to draw the arm live: the meshes the URDF names, by the URDF's own URIs."""
+    urdf = default_urdf_path()
+    port = free_port()
+    server = LiveServer(Live(enabled=True, address=f"127.0.0.1:{port}"),
+                        ViewOptions(arm=ArmModel(urdf, 1.0, "link6", np.eye(4))))
+    try:
+        with viewer(port) as view:
+            view.wait_for_channels({"/robot_description"})
+            assert "assets" in view.capabilities
+            mesh = re.search(r'filename="(package://[^"]+\.stl)"', urdf.read_text()).group(1)
+            assert view.fetch_asset(mesh) == (urdf.parent / mesh.removeprefix("package://")).read_bytes()
+            assert view.fetch_asset("package://../../../../../../etc/hostname") is None
+    finally:
+        server.close()

@@ -4,7 +4,7 @@
 
 Left: the camera image of the cycle of the positioning where the tracked contour is furthest from
 the planned one, with that cycle's
-``ImageAnnotations`` drawn as Foxglove's image panel draws them (line loops, points, the legend).
+``ImageAnnotations`` drawn from the message (line loops, points, the legend).
 Right: the run's planned and measured invariants and its commanded twist, from the same file. It is
 made with OpenCV and matplotlib from the decoded messages, not by Foxglove.
 """

@@ -16,8 +16,8 @@ from pathlib import Path
 import zenoh
 
 from protocol import messages as m
-from tests.foxglove_messages import read
 from tests.daemonproc import BIN, contourctl, contourd, free_port
+from tests.foxglove_messages import read
 
 
 def client(endpoint: str) -> zenoh.Session:

@@ -1,0 +1,88 @@
+"""The tracking benchmark's ground truth, and its trackers on a short sequence.
+
+The truth must be the picture: an object printed with a uniform white photograph on a black table,
+without noise, must cover exactly the polygon the benchmark projects with the true pose (its area
+and centroid, computed here by the shoelace formula, independently of the renderer's pixel
+coverage). Then ten frames of each tracker, on the scene where it is meant to work.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from benchmarks.tracking import (
+    SCENES, Clip, Scene, build_visp, outline_error, render_sequence, sample_polygon, score, trackers,
+)
+
+
+def shoelace(polygon: np.ndarray) -> tuple[float, np.ndarray]:
+    """Area (px^2, unsigned) and area centroid (px) of a simple polygon."""
+    x, y = polygon[:, 0], polygon[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = 0.5 * np.sum(cross)
+    return abs(float(area)), np.array([np.sum((x + xn) * cross), np.sum((y + yn) * cross)]) / (6.0 * area)
+
+
+@pytest.fixture(scope="module")
+def plain_photos(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, str]:
+    """A white and a black photograph, as files any scene can be given."""
+    root = tmp_path_factory.mktemp("photos")
+    white, black = root / "white.png", root / "black.png"
+    cv2.imwrite(str(white), np.full((300, 400), 255, np.uint8))
+    cv2.imwrite(str(black), np.zeros((300, 400), np.uint8))
+    return str(white), str(black)
+
+
+@pytest.mark.parametrize("target", ["ell", "book"])
+def test_the_rendered_cover_fills_exactly_the_projected_polygon(target: str, plain_photos: tuple[str, str]) -> None:
+    white, black = plain_photos
+    clip = render_sequence(Scene("check", cover=white, table=black), target, 40, noise_sigma=0.0)
+    v, u = np.mgrid[0:clip.frames[0].shape[0], 0:clip.frames[0].shape[1]]
+    for k in (0, 13, 39):
+        share = clip.frames[k] / 255.0
+        area, centroid = shoelace(clip.outline_px(k))
+        partial = np.count_nonzero((share > 0) & (share < 1))
+        rounding = partial * 0.5 / 255.0  # each partly covered pixel is rounded to a grey level
+        assert abs(share.sum() - area) <= rounding + 1e-6
+        assert area > 2000.0  # the object is well inside the view, not clipped away
+        # the rounding moves the centroid by at most its mass times the farthest a pixel can lie, over the area
+        np.testing.assert_allclose([np.sum(share * u), np.sum(share * v)] / share.sum(), centroid,
+                                   atol=rounding * np.hypot(*share.shape) / area)
+
+
+def test_the_error_of_an_outline_is_its_distance_to_the_truth() -> None:
+    square = np.array([[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]])
+    assert outline_error(sample_polygon(square), square) == pytest.approx(0.0, abs=1e-12)
+    assert outline_error(sample_polygon(0.97 * square), square) == pytest.approx(0.3)
+
+
+@pytest.fixture(scope="module")
+def clips() -> dict[str, Clip]:
+    return {scene.name: render_sequence(scene, "ell", 10) for scene in SCENES[:2]}
+
+
+@pytest.mark.parametrize(("tracker", "scene"), [
+    ("cs-projective-20", "uniform"), ("cs-affine-20", "uniform"), ("cs-projective-40", "uniform"),
+    ("orb", "printed"), ("sift", "printed"), ("ecc", "printed"),
+])
+def test_each_tracker_follows_ten_frames_of_its_easy_scene(tracker: str, scene: str, clips: dict[str, Clip]) -> None:
+    """contourservo's on a uniform object, the appearance trackers on a printed one (a uniform one
+    gives keypoints nothing to hold on to)."""
+    figures = score(clips[scene], trackers(None)[tracker](clips[scene]))
+    assert figures["lost"] == 0
+    assert figures["median_px"] < 1.0
+    assert figures["ms"] > 0.0
+
+
+def test_visp_follows_ten_frames_of_a_uniform_object(tmp_path: Path, clips: dict[str, Clip]) -> None:
+    built = build_visp(tmp_path)
+    if not isinstance(built, Path):
+        pytest.skip(f"ViSP's tracker cannot be built here: {built}")
+    figures = score(clips["uniform"], trackers(built)["visp"](clips["uniform"]))
+    assert figures["lost"] == 0
+    assert figures["median_px"] < 1.0

@@ -97,11 +97,9 @@ TARGETS = ("ell", "book")
 
 @dataclass(frozen=True)
 class Clip:
-    """A rendered sequence: its ``frames`` (uint8), each frame's true pose ``cTo`` of the object and
-    the object's ``outline`` (M, 2, metres, its own frame, CCW about +z)."""
+    """A rendered sequence: its ``frames`` (uint8) ``dt`` s apart, each frame's true pose ``cTo`` of
+    the object, and the object's ``outline`` (M, 2, metres, its own frame, CCW about +z)."""
 
-    scene: Scene
-    target: str
     frames: list[Frame]
     cTo: list[FloatArray]
     outline: FloatArray
@@ -164,7 +162,7 @@ def render_sequence(scene: Scene, target: str, n_frames: int, seed: int = 0, dt:
         canvas += noise_sigma * rng.standard_normal(canvas.shape, dtype=np.float32)
         frames.append(np.clip(np.rint(canvas), 0, 255).astype(np.uint8))
         poses.append(cTw @ wTo)
-    return Clip(scene, target, frames, poses, outline, dt)
+    return Clip(frames, poses, outline, dt)
 
 
 def sample_polygon(vertices: FloatArray, n: int = ERROR_SAMPLES) -> FloatArray:
@@ -311,6 +309,11 @@ def build_visp(directory: Path) -> Path | str:
     return binary
 
 
+def visp_version() -> str:
+    """The version of the ViSP the tracker was built against."""
+    return subprocess.run(["pkg-config", "--modversion", "visp"], capture_output=True, text=True).stdout.strip()
+
+
 def cao_model(outline: FloatArray) -> str:
     """ViSP's .cao model of the planar polygon: its points (z = 0) and one face through them, in
     order (counter-clockwise seen from the side its normal points to, the camera's)."""
@@ -377,6 +380,24 @@ def score(seq: Clip, track: Track) -> dict[str, float | int]:
             "ms": float(np.median(track.ms[1:]))}
 
 
+def outline_edges(seq: Clip, config: TrackerConfig) -> float:
+    """The share of normals across the true outline, ``config.n_samples`` a frame, on which the
+    daemon's edge search (:func:`search_edges`, ``config.edge``) picks an edge within 1 px of it:
+    what any tracker built on that search can hold on to in the scene."""
+    hits = 0
+    for k, frame in enumerate(seq.frames):
+        polygon = seq.outline_px(k)
+        points = sample_polygon(polygon, config.n_samples)
+        sides = np.roll(polygon, -1, axis=0) - polygon
+        closed = np.vstack([polygon, polygon[:1]])
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+        side = np.searchsorted(cum, np.arange(config.n_samples) * cum[-1] / config.n_samples, side="right") - 1
+        tangents = sides[side] / np.linalg.norm(sides[side], axis=1, keepdims=True)
+        edges = search_edges(frame, points, np.column_stack([tangents[:, 1], -tangents[:, 0]]), config.edge)
+        hits += int(np.count_nonzero(edges.found & (np.abs(np.nan_to_num(edges.offsets, nan=np.inf)) <= 1.0)))
+    return hits / (len(seq.frames) * config.n_samples)
+
+
 def motion_px(seq: Clip) -> tuple[float, float]:
     """The true outline's motion between frames: median and largest of the vertices' mean step (px)."""
     steps = [float(np.mean(np.linalg.norm(seq.outline_px(k) - seq.outline_px(k - 1), axis=1)))
@@ -388,7 +409,7 @@ def benchmark(n_frames: int, scenes: Sequence[Scene], targets: Sequence[str], na
               seed: int) -> dict:
     """Every tracker (or those ``names``) on every sequence, frames ``contourd``'s period apart; the
     report as a JSON-able dict."""
-    period = load(None).period
+    period, edge_config = load(None).period, controller_config(load(None)).tracker
     with tempfile.TemporaryDirectory(prefix="visp-build-") as build:
         built = build_visp(Path(build))
         runners = trackers(built if isinstance(built, Path) else None)
@@ -402,16 +423,27 @@ def benchmark(n_frames: int, scenes: Sequence[Scene], targets: Sequence[str], na
             for target in targets:
                 seq = render_sequence(scene, target, n_frames, seed, dt=period)
                 median_step, max_step = motion_px(seq)
+                held = outline_edges(seq, edge_config)
                 for name, runner in runners.items():
                     rows.append({"scene": scene.name, "target": target, "tracker": name, "motion_px": median_step,
-                                 "max_motion_px": max_step, **score(seq, runner(seq))})
-    return {"date": date.today().isoformat(), "machine": f"{platform.node()} {platform.machine()} "
-            f"{platform.processor() or ''}".strip(), "python": platform.python_version(), "opencv": cv2.__version__,
-            "frames": n_frames, "seed": seed, "lost_px": LOST_PX,
+                                 "max_motion_px": max_step, "outline_edges": held, **score(seq, runner(seq))})
+    return {"date": date.today().isoformat(), "machine": machine(), "python": platform.python_version(),
+            "opencv": cv2.__version__, "frames": n_frames, "seed": seed, "lost_px": LOST_PX,
+            "visp": visp_version() if isinstance(built, Path) else None,
             "skipped": {} if isinstance(built, Path) else {"visp": built}, "rows": rows}
 
 
+def machine() -> str:
+    """The CPU's model and count, and the OS, for the report."""
+    cpuinfo = Path("/proc/cpuinfo")
+    names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
+             if line.startswith("model name")] if cpuinfo.exists() else []
+    cpu = f"{names[0]} x {len(names)}" if names else platform.processor() or platform.machine()
+    return f"{cpu}, {platform.platform(terse=True)}"
+
+
 def print_table(report: dict) -> None:
+    print(f"{report['date']} on {report['machine']}; OpenCV {report['opencv']}, ViSP {report['visp'] or '-'}")
     print(f"{report['frames']} frames a sequence, seed {report['seed']}; lost: the tracker says so, or error > "
           f"{report['lost_px']} px")
     for name, reason in report["skipped"].items():
@@ -423,10 +455,28 @@ def print_table(report: dict) -> None:
         if (r["scene"], r["target"]) != previous:
             previous = (r["scene"], r["target"])
             print(f"\n{r['scene']} / {r['target']}: the outline moves {r['motion_px']:.1f} px a frame "
-                  f"(median; at most {r['max_motion_px']:.1f})")
+                  f"(median; at most {r['max_motion_px']:.1f}); the daemon's edge search finds it within 1 px on "
+                  f"{100 * r['outline_edges']:.0f} % of the normals across it")
             print(header)
         print(f"{r['scene']:<10} {r['target']:<6} {r['tracker']:<17} {r['start_px']:>8.3f} {r['median_px']:>9.3f} "
               f"{r['worst_px']:>9.2f} {r['lost']:>5d} {r['ms']:>7.2f}")
+    print_summary(report)
+
+
+def print_summary(report: dict) -> None:
+    """Tracker by scene: the larger median error of the two outlines, the lost frames of both, and
+    the median of the ms a frame."""
+    rows = report["rows"]
+    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    print("\nsummary: median px (the worse outline) / lost frames (both) / ms a frame (median)")
+    print(f"{'tracker':<17}" + "".join(f" {scene:>20}" for scene in scenes))
+    for name in dict.fromkeys(r["tracker"] for r in rows):
+        cells = []
+        for scene in scenes:
+            mine = [r for r in rows if r["tracker"] == name and r["scene"] == scene]
+            cells.append(f"{max(r['median_px'] for r in mine):.2f} / {sum(r['lost'] for r in mine)} / "
+                         f"{np.median([r['ms'] for r in mine]):.1f}")
+        print(f"{name:<17}" + "".join(f" {cell:>20}" for cell in cells))
 
 
 def main() -> None:

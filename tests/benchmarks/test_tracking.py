@@ -15,8 +15,10 @@ import numpy as np
 import pytest
 
 from benchmarks.tracking import (
-    SCENES, Clip, Scene, build_visp, outline_error, render_sequence, sample_polygon, score, trackers,
+    SCENES, Clip, Scene, build_visp, outline_edges, outline_error, render_sequence, sample_polygon, score, trackers,
 )
+from daemon.settings import controller_config
+from protocol.config import load
 
 
 def shoelace(polygon: np.ndarray) -> tuple[float, np.ndarray]:
@@ -64,6 +66,12 @@ def test_the_error_of_an_outline_is_its_distance_to_the_truth() -> None:
 @pytest.fixture(scope="module")
 def clips() -> dict[str, Clip]:
     return {scene.name: render_sequence(scene, "ell", 10) for scene in SCENES[:2]}
+
+
+def test_the_edges_of_the_uniform_scene_lie_on_the_true_outline(clips: dict[str, Clip]) -> None:
+    """In the noisy frames themselves: along every normal across the projected polygon, the
+    daemon's edge search finds the object's edge within a pixel of it."""
+    assert outline_edges(clips["uniform"], controller_config(load(None)).tracker) == 1.0
 
 
 @pytest.mark.parametrize(("tracker", "scene"), [

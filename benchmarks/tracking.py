@@ -55,7 +55,7 @@ from daemon.vision.silhouette import fit_template
 from daemon.vision.tracker import AffineTracker, ProjectiveShapeSpace, ShapeSpace, TrackerConfig
 from drivers.edges import search_edges
 from protocol.config import load
-from protocol.contour import Contour, fit_control_points
+from protocol.contour import fit_control_points, signed_area
 from protocol.frames import Intrinsics, inv_transform, project, rot_x, rot_z, transform
 from sim.scene import Plane, SceneConfig, cover_plane, distractors, draw_plane, load_texture
 from sim.targets import THICKNESS, make_target
@@ -380,22 +380,27 @@ def score(seq: Clip, track: Track) -> dict[str, float | int]:
             "ms": float(np.median(track.ms[1:]))}
 
 
-def outline_edges(seq: Clip, config: TrackerConfig) -> float:
-    """The share of normals across the true outline, ``config.n_samples`` a frame, on which the
-    daemon's edge search (:func:`search_edges`, ``config.edge``) picks an edge within 1 px of it:
-    what any tracker built on that search can hold on to in the scene."""
-    hits = 0
+def outline_edges(seq: Clip, config: TrackerConfig) -> dict[str, float]:
+    """Where the daemon's edge search (:func:`search_edges`, ``config.edge``) puts the edge along
+    normals across the true outline, ``config.n_samples`` a frame: the shares of normals on which it
+    is within 1 px of the outline (``on``), further inside the object (``inside``), outside it
+    (``outside``), or found nowhere. What any tracker built on that search can hold on to."""
+    counts = np.zeros(3)
     for k, frame in enumerate(seq.frames):
         polygon = seq.outline_px(k)
-        points = sample_polygon(polygon, config.n_samples)
-        sides = np.roll(polygon, -1, axis=0) - polygon
         closed = np.vstack([polygon, polygon[:1]])
         cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
         side = np.searchsorted(cum, np.arange(config.n_samples) * cum[-1] / config.n_samples, side="right") - 1
-        tangents = sides[side] / np.linalg.norm(sides[side], axis=1, keepdims=True)
-        edges = search_edges(frame, points, np.column_stack([tangents[:, 1], -tangents[:, 0]]), config.edge)
-        hits += int(np.count_nonzero(edges.found & (np.abs(np.nan_to_num(edges.offsets, nan=np.inf)) <= 1.0)))
-    return hits / (len(seq.frames) * config.n_samples)
+        tangents = (np.roll(polygon, -1, axis=0) - polygon)[side]
+        tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+        outward = np.sign(signed_area(polygon)) * np.column_stack([tangents[:, 1], -tangents[:, 0]])  # as Contour's
+        edges = search_edges(frame, sample_polygon(polygon, config.n_samples), outward, config.edge)
+        offsets = np.where(edges.found, edges.offsets, np.nan)
+        with np.errstate(invalid="ignore"):
+            counts += [np.count_nonzero(np.abs(offsets) <= 1.0), np.count_nonzero(offsets < -1.0),
+                       np.count_nonzero(offsets > 1.0)]
+    on, inside, outside = counts / (len(seq.frames) * config.n_samples)
+    return {"on": float(on), "inside": float(inside), "outside": float(outside)}
 
 
 def motion_px(seq: Clip) -> tuple[float, float]:
@@ -455,8 +460,11 @@ def print_table(report: dict) -> None:
         if (r["scene"], r["target"]) != previous:
             previous = (r["scene"], r["target"])
             print(f"\n{r['scene']} / {r['target']}: the outline moves {r['motion_px']:.1f} px a frame "
-                  f"(median; at most {r['max_motion_px']:.1f}); the daemon's edge search finds it within 1 px on "
-                  f"{100 * r['outline_edges']:.0f} % of the normals across it")
+                  f"(median; at most {r['max_motion_px']:.1f})")
+            e = r["outline_edges"]
+            print(f"  along normals across the true outline the daemon's edge search takes an edge within 1 px of "
+                  f"it on {100 * e['on']:.0f} %, inside the object on {100 * e['inside']:.0f} %, outside on "
+                  f"{100 * e['outside']:.0f} %")
             print(header)
         print(f"{r['scene']:<10} {r['target']:<6} {r['tracker']:<17} {r['start_px']:>8.3f} {r['median_px']:>9.3f} "
               f"{r['worst_px']:>9.2f} {r['lost']:>5d} {r['ms']:>7.2f}")

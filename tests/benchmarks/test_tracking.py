@@ -71,7 +71,7 @@ def clips() -> dict[str, Clip]:
 def test_the_edges_of_the_uniform_scene_lie_on_the_true_outline(clips: dict[str, Clip]) -> None:
     """In the noisy frames themselves: along every normal across the projected polygon, the
     daemon's edge search finds the object's edge within a pixel of it."""
-    assert outline_edges(clips["uniform"], controller_config(load(None)).tracker) == 1.0
+    assert outline_edges(clips["uniform"], controller_config(load(None)).tracker)["on"] == 1.0
 
 
 @pytest.mark.parametrize(("tracker", "scene"), [

@@ -497,6 +497,8 @@ def main() -> None:
     parser.add_argument("--trackers", default=None, help="comma-separated names (default: all)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    if args.frames < 2:
+        parser.error("--frames must be at least 2: frame 0 is the start, the rest are tracked")
     by_name = {s.name: s for s in SCENES}
     try:
         scenes = [by_name[name] for name in args.scenes.split(",")]

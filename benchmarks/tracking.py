@@ -1,6 +1,6 @@
 """Tracking on photographs with ground truth: contourservo's tracker beside OpenCV's and ViSP's.
 
-    python benchmarks/tracking.py [--frames 150] [--json]
+    python benchmarks/tracking.py [--frames 150] [--json] [--figure FILE]
 
 Each sequence is a flat object (an L, or the 21 x 15 cm book) sliding and turning on a table while
 the camera moves about it (distance, slant, azimuth and roll all change), seen at 10 Hz through the
@@ -324,7 +324,7 @@ def cao_model(outline: FloatArray) -> str:
 
 def visp(binary: Path) -> Runner:
     """ViSP's edge tracker (``benchmarks/visp/track_edges.cpp``) in a process of its own, on the frames
-    as PGM files; frames after it stopped (its stderr says why) count as lost at its last pose."""
+    as PGM files; frames after it stopped (why is printed on stderr) count as lost at its last pose."""
 
     def run(seq: Clip) -> Track:
         with tempfile.TemporaryDirectory(prefix="visp-") as tmp:
@@ -333,10 +333,13 @@ def visp(binary: Path) -> Runner:
                 cv2.imwrite(str(root / f"{k:04d}.pgm"), frame)
             (root / "model.cao").write_text(cao_model(seq.outline))
             np.savetxt(root / "pose.txt", seq.cTo[0])
-            subprocess.run([str(binary), str(root / "model.cao"), str(root), str(len(seq.frames)), repr(INTRINSICS.f),
-                            repr(INTRINSICS.cx), repr(INTRINSICS.cy), str(root / "pose.txt"), str(root / "out.txt")],
-                           capture_output=True, text=True)
-            rows = np.loadtxt(root / "out.txt", ndmin=2)
+            out = root / "out.txt"
+            done = subprocess.run([str(binary), str(root / "model.cao"), str(root), str(len(seq.frames)),
+                                   repr(INTRINSICS.f), repr(INTRINSICS.cx), repr(INTRINSICS.cy), str(root / "pose.txt"),
+                                   str(out)], capture_output=True, text=True)
+            if done.returncode != 0:
+                print(f"visp stopped: {done.stderr.strip()}", file=sys.stderr)
+            rows = np.loadtxt(out, ndmin=2) if out.exists() and out.stat().st_size else np.empty((0, 15))
         points, lost, ms = [], [], []
         cTo = seq.cTo[0]
         for k in range(len(seq.frames)):
@@ -372,12 +375,14 @@ def trackers(visp_binary: Path | None) -> dict[str, Runner]:
 
 def score(seq: Clip, track: Track) -> dict[str, float | int]:
     """The figures of one tracker on one sequence: the start's error, the median and worst error
-    over the tracked frames (1 on), the lost frames among them, and the median ms a frame."""
+    over the tracked frames (1 on), the lost frames among them, and the median ms a frame (of the
+    frames it ran on)."""
     errors = np.array([outline_error(p, seq.outline_px(k)) for k, p in enumerate(track.points)])
     lost = np.asarray(track.lost) | (errors > LOST_PX)
+    timed = [t for t in track.ms[1:] if np.isfinite(t)]
     return {"start_px": float(errors[0]), "median_px": float(np.median(errors[1:])),
             "worst_px": float(np.max(errors[1:])), "lost": int(np.count_nonzero(lost[1:])),
-            "ms": float(np.median(track.ms[1:]))}
+            "ms": float(np.median(timed)) if timed else float("nan")}
 
 
 def outline_edges(seq: Clip, config: TrackerConfig) -> dict[str, float]:
@@ -410,10 +415,39 @@ def motion_px(seq: Clip) -> tuple[float, float]:
     return float(np.median(steps)), float(np.max(steps))
 
 
+FIGURE_FRAME = 20
+"""The frame each scene shows in ``--figure``: two seconds in, when a tracker that slips has slipped."""
+
+
+FIGURE_WINDOW = (176, 128)
+"""Width and height (px) of the part of each frame ``--figure`` shows, about the true outline's centre."""
+
+
+def draw_figure(path: Path, shots: Sequence[tuple[str, Frame, FloatArray, FloatArray]]) -> None:
+    """``(title, frame, true outline, tracked points)`` side by side, each the window about the
+    object at twice the size: the truth in green, the tracked outline in red."""
+    tiles = []
+    w, h = FIGURE_WINDOW
+    for title, frame, truth, tracked in shots:
+        x0 = int(np.clip(np.mean(truth[:, 0]) - w / 2, 0, frame.shape[1] - w))
+        y0 = int(np.clip(np.mean(truth[:, 1]) - h / 2, 0, frame.shape[0] - h))
+        tile = cv2.resize(cv2.cvtColor(frame[y0:y0 + h, x0:x0 + w], cv2.COLOR_GRAY2BGR), None, fx=2, fy=2,
+                          interpolation=cv2.INTER_NEAREST)
+        for outline, colour in ((truth, (0, 200, 0)), (tracked, (0, 0, 255))):
+            # pixel centres at integer coordinates: x at 2 (x - x0) + 0.5 in the doubled window, 4 fractional bits
+            xy = 2 * (outline - [x0, y0]) + 0.5
+            cv2.polylines(tile, [np.round(xy * 16).astype(np.int32)], True, colour, 1, cv2.LINE_AA, 4)
+        cv2.putText(tile, title, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    if not cv2.imwrite(str(path), np.hstack(tiles)):
+        raise ValueError(f"cannot write the figure to {path}")
+
+
 def benchmark(n_frames: int, scenes: Sequence[Scene], targets: Sequence[str], names: Sequence[str] | None,
-              seed: int) -> dict:
+              seed: int, figure: Path | None = None) -> dict:
     """Every tracker (or those ``names``) on every sequence, frames ``contourd``'s period apart; the
-    report as a JSON-able dict."""
+    report as a JSON-able dict. ``figure``: a picture of the first tracker on the first target,
+    frame :data:`FIGURE_FRAME` of each scene (:func:`draw_figure`)."""
     period, edge_config = load(None).period, controller_config(load(None)).tracker
     with tempfile.TemporaryDirectory(prefix="visp-build-") as build:
         built = build_visp(Path(build))
@@ -423,15 +457,22 @@ def benchmark(n_frames: int, scenes: Sequence[Scene], targets: Sequence[str], na
             if unknown:
                 raise ValueError(f"no tracker {', '.join(sorted(unknown))} here; choose from {', '.join(runners)}")
             runners = {name: runners[name] for name in names}
-        rows = []
+        rows, shots = [], []
         for scene in scenes:
             for target in targets:
                 seq = render_sequence(scene, target, n_frames, seed, dt=period)
                 median_step, max_step = motion_px(seq)
                 held = outline_edges(seq, edge_config)
                 for name, runner in runners.items():
+                    track = runner(seq)
                     rows.append({"scene": scene.name, "target": target, "tracker": name, "motion_px": median_step,
-                                 "max_motion_px": max_step, "outline_edges": held, **score(seq, runner(seq))})
+                                 "max_motion_px": max_step, "outline_edges": held, **score(seq, track)})
+                    if target == targets[0] and name == next(iter(runners)):
+                        k = min(FIGURE_FRAME, n_frames - 1)
+                        shots.append((f"{scene.name}, {name}, frame {k}", seq.frames[k], seq.outline_px(k),
+                                      track.points[k]))
+    if figure is not None:
+        draw_figure(figure, shots)
     return {"date": date.today().isoformat(), "machine": machine(), "python": platform.python_version(),
             "opencv": cv2.__version__, "frames": n_frames, "seed": seed, "lost_px": LOST_PX,
             "visp": visp_version() if isinstance(built, Path) else None,
@@ -496,6 +537,8 @@ def main() -> None:
     parser.add_argument("--targets", default=",".join(TARGETS))
     parser.add_argument("--trackers", default=None, help="comma-separated names (default: all)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="PNG: the first tracker on the first target in each scene, the truth in green")
     args = parser.parse_args()
     if args.frames < 2:
         parser.error("--frames must be at least 2: frame 0 is the start, the rest are tracked")
@@ -506,7 +549,7 @@ def main() -> None:
         sys.exit(f"unknown scene {err}; choose from {', '.join(by_name)}")
     names = args.trackers.split(",") if args.trackers else None
     try:
-        report = benchmark(args.frames, scenes, args.targets.split(","), names, args.seed)
+        report = benchmark(args.frames, scenes, args.targets.split(","), names, args.seed, args.figure)
     except ValueError as err:
         sys.exit(str(err))
     if args.json:

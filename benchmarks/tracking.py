@@ -303,7 +303,7 @@ def ecc(seq: Clip) -> Track:
 def build_visp(directory: Path) -> Path | str:
     """The ViSP tracker built into ``directory`` by ``benchmarks/visp/build.sh``, or why it could not be."""
     binary = directory / "track_edges"
-    done = subprocess.run(["sh", str(VISP_DIR / "build.sh"), str(binary)], capture_output=True, text=True)
+    done = subprocess.run(["sh", str(VISP_DIR / "build.sh"), str(binary)], check=False, capture_output=True, text=True)
     if done.returncode != 0:
         return (done.stderr.strip().splitlines() or [f"build.sh exited {done.returncode}"])[-1]
     return binary
@@ -311,7 +311,8 @@ def build_visp(directory: Path) -> Path | str:
 
 def visp_version() -> str:
     """The version of the ViSP the tracker was built against."""
-    return subprocess.run(["pkg-config", "--modversion", "visp"], capture_output=True, text=True).stdout.strip()
+    done = subprocess.run(["pkg-config", "--modversion", "visp"], check=False, capture_output=True, text=True)
+    return done.stdout.strip()
 
 
 def cao_model(outline: FloatArray) -> str:
@@ -336,7 +337,7 @@ def visp(binary: Path) -> Runner:
             out = root / "out.txt"
             done = subprocess.run([str(binary), str(root / "model.cao"), str(root), str(len(seq.frames)),
                                    repr(INTRINSICS.f), repr(INTRINSICS.cx), repr(INTRINSICS.cy), str(root / "pose.txt"),
-                                   str(out)], capture_output=True, text=True)
+                                   str(out)], check=False, capture_output=True, text=True)
             if done.returncode != 0:
                 print(f"visp stopped: {done.stderr.strip()}", file=sys.stderr)
             rows = np.loadtxt(out, ndmin=2) if out.exists() and out.stat().st_size else np.empty((0, 15))

@@ -15,7 +15,16 @@ import numpy as np
 import pytest
 
 from benchmarks.tracking import (
-    SCENES, Clip, Scene, build_visp, outline_edges, outline_error, render_sequence, sample_polygon, score, trackers,
+    SCENES,
+    Clip,
+    Scene,
+    build_visp,
+    outline_edges,
+    outline_error,
+    render_sequence,
+    sample_polygon,
+    score,
+    trackers,
 )
 from daemon.settings import controller_config
 from protocol.config import load

@@ -6,8 +6,9 @@
 //
 // FRAMES_DIR holds 0000.pgm, 0001.pgm, ...; POSE.txt the first pose cMo (object to camera) as 16
 // numbers, row-major. Frame 0 initialises the tracker from that pose; every later frame is tracked.
-// One line per frame in OUT.txt (ViSP prints its model's summary on stdout): index, 1 if ViSP gave up on the frame (an exception) else 0, the
-// milliseconds of track(), and the first three rows of cMo (12 numbers).
+// One line per frame in OUT.txt (ViSP prints its model's summary on stdout): index, 1 if ViSP gave
+// up on the frame (an exception) else 0, the milliseconds of track(), and the first three rows of
+// cMo (12 numbers).
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>

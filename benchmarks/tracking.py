@@ -51,6 +51,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daemon.settings import controller_config
+from daemon.vision.appearance import Appearance
+from daemon.vision.appearance_edges import AppearanceEdges
+from daemon.vision.profiles import taught_profiles
 from daemon.vision.silhouette import fit_template
 from daemon.vision.tracker import AffineTracker, ProjectiveShapeSpace, ShapeSpace, TrackerConfig
 from drivers.edges import search_edges
@@ -202,21 +205,32 @@ def _polygon_mask(polygon: FloatArray) -> Frame:
     return mask
 
 
-def contourservo(config: TrackerConfig, n_control: int) -> Runner:
-    """The daemon's tracker with ``config`` over a template of ``n_control`` points (see the module docstring)."""
+def contourservo(config: TrackerConfig, n_control: int, by_appearance: bool = False) -> Runner:
+    """The daemon's tracker with ``config`` over a template of ``n_control`` points (see the module
+    docstring); with ``by_appearance``, its edges chosen and anchored by appearance as the daemon
+    does where the host has the frame (:class:`daemon.vision.appearance_edges.AppearanceEdges`,
+    the print and the profiles taught on frame 0)."""
 
     def run(seq: Clip) -> Track:
         outline0 = seq.outline_px(0)
         space = (ProjectiveShapeSpace if config.projective else ShapeSpace)(
             fit_control_points(sample_polygon(outline0, 40 * len(outline0)), n_control), config.n_samples)
         X, _ = fit_template(space, np.zeros(space.dim), seq.frames[0], edge=config.edge)  # the teach step's fit
-        tracker = AffineTracker(space.contour(X), config)
+        template = space.contour(X)
+        tracker = AffineTracker(template, config)
+        chooser = AppearanceEdges(template, Appearance.learn(seq.frames[0], template), taught_profiles(
+            seq.frames[0], template.sample(config.n_samples), config.edge), config.edge) if by_appearance else None
         points, lost, ms = [tracker.contour.points(ERROR_SAMPLES)], [False], [0.0]
         for frame in seq.frames[1:]:
             t0 = time.perf_counter()
             tracker.predict(seq.dt)
             s = tracker.samples()
-            result = tracker.update(search_edges(frame, s.points, s.normals, config.edge))
+            edges = search_edges(frame, s.points, s.normals, config.edge)
+            if chooser is not None:
+                edges = chooser.edges(frame, s, edges)
+            result = tracker.update(edges)
+            if chooser is not None:
+                chooser.learn(frame, tracker.samples(), s, edges)
             ms.append(1e3 * (time.perf_counter() - t0))
             points.append(result.contour.points(ERROR_SAMPLES))
             lost.append(result.lost)
@@ -363,6 +377,7 @@ def trackers(visp_binary: Path | None) -> dict[str, Runner]:
     n40 = load(None, vision={"control_points": 40}).vision.control_points  # refused if the schema does not allow it
     runners: dict[str, Runner] = {
         f"cs-projective-{n}": contourservo(cfg, n),
+        f"cs-appearance-{n}": contourservo(cfg, n, by_appearance=True),
         f"cs-affine-{n}": contourservo(replace(cfg, projective=False), n),
         f"cs-projective-{n40}": contourservo(cfg, n40),
         "orb": features("orb"),

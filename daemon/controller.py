@@ -21,8 +21,8 @@ from daemon.control.planner import Plan
 from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController
 from daemon.control.servo import PerspectiveTarget, ServoConfig, ServoLaw
 from daemon.vision.affine import fit_affine
-from daemon.vision.appearance import Appearance, anchored
-from daemon.vision.profiles import ProfileCorrespondence
+from daemon.vision.appearance import Appearance
+from daemon.vision.appearance_edges import AppearanceEdges
 from daemon.vision.tracker import AffineTracker, TrackerConfig, TrackResult
 from drivers.base import EdgeReport
 from drivers.edges import Edges
@@ -50,9 +50,10 @@ class ControllerConfig:
     servo: ServoConfig = field(default_factory=ServoConfig)
     rates: RateControlConfig = field(default_factory=RateControlConfig)
     estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(min_translation_rate=0.03))
-    appearance_edges: bool = True
-    """Edges by each sample's profile across the outline where the host has the frame
-    (:mod:`daemon.vision.profiles`); else the nearest strong gradient, as the boards search."""
+    appearance_edges: bool = False
+    """Where the host has the frame: edges chosen by each sample's profile across the outline
+    (:mod:`daemon.vision.profiles`) and anchored by the template's print if it has one
+    (:func:`daemon.vision.appearance.anchored`); else the nearest strong gradient, as the boards search."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,7 +115,7 @@ class VisualController:
         self._previous: Contour | None = None
         self._q_previous: FloatArray | None = None
         self._t_previous = 0.0
-        self._profiles: ProfileCorrespondence | None = None
+        self._appearance_edges: AppearanceEdges | None = None
         self.taught_profiles: FloatArray | None = None
         """The template's profiles across the outline, as taught (:class:`daemon.templates.Template`)."""
         self.appearance: Appearance | None = None
@@ -124,7 +125,8 @@ class VisualController:
     def lock_on(self, contour: Contour, q: ArrayLike, t: float) -> None:
         """Start tracking from ``contour`` (an affine image of the template) at joints ``q``, time ``t`` (s)."""
         self.tracker.reset(contour)
-        self._profiles = None  # learnt from the first frame tracked
+        self._appearance_edges = (AppearanceEdges(self.template, self.appearance, self.taught_profiles,
+                                                  self.config.tracker.edge) if self.config.appearance_edges else None)
         self._previous = self.tracker.contour
         self._q_previous = np.asarray(q, dtype=float).copy()
         self._t_previous = float(t)
@@ -161,32 +163,15 @@ class VisualController:
 
     def correspond(self, report: EdgeReport, samples: Samples) -> Edges:
         """The edges to track with: the report's, or, where the host searched a frame and
-        :attr:`ControllerConfig.appearance_edges` is on, where each sample's profile is found again,
-        anchored by the print if the template has one (:func:`daemon.vision.appearance.anchored`)."""
-        if report.frame is None or not self.config.appearance_edges:
+        :attr:`ControllerConfig.appearance_edges` is on, those of :class:`AppearanceEdges`."""
+        if report.frame is None or self._appearance_edges is None:
             return report.edges
-        image = report.frame.image
-        edges = report.edges
-        if self._profiles is not None:
-            edges = self._profiles.search(image, samples, self.config.tracker.edge, edges)
-        if self.appearance is not None:
-            (x0, y0), (x1, y1) = samples.points.min(axis=0), samples.points.max(axis=0)
-            margin = 0.25 * max(x1 - x0, y1 - y0) + self.config.tracker.edge.search_range
-            located = self.appearance.locate(image, (x0 - margin, y0 - margin, x1 + margin, y1 + margin))
-            if located is not None:
-                edges = anchored(located, self.template, samples, edges, self.config.tracker.edge.search_range)
-        return edges
+        return self._appearance_edges.edges(report.frame.image, samples, report.edges)
 
     def learn_appearance(self, report: EdgeReport, samples: Samples, edges: Edges) -> None:
-        """After an update: learn the profiles across the outline from the report's frame, at the
-        contour as updated (the first time), or adapt them at ``edges`` (found along ``samples``)."""
-        if report.frame is None or not self.config.appearance_edges:
-            return
-        if self._profiles is None:
-            self._profiles = ProfileCorrespondence(report.frame.image, self.tracker.samples(), self.config.tracker.edge,
-                                                   self.taught_profiles)
-        else:
-            self._profiles.adapt(report.frame.image, samples, edges)
+        """After an update: learn or adapt the profiles across the outline (:meth:`AppearanceEdges.learn`)."""
+        if report.frame is not None and self._appearance_edges is not None:
+            self._appearance_edges.learn(report.frame.image, self.tracker.samples(), samples, edges)
 
     def observe(self, edges: Edges, q: ArrayLike, t: float) -> tuple[TrackResult, FloatArray]:
         """Fold edges into the tracker and the measured motion into the plane estimate.

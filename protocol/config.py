@@ -73,14 +73,16 @@ class Vision(_Section):
     slow link: K <= 60 fits 10 Hz over 38400 baud), and the tracker's shape space: ``projective``
     (a homography: it tells a goal from its mirror image across the object's normal, and steers
     near the normal) or ``affine`` (the paper's; goals given as view SPECs need it). ``edges``:
-    where along each normal the outline is, ``appearance`` (where the grey profile seen across the
-    outline at that point is found again: a printed cover on a textured table) or ``gradient`` (the
-    nearest strong gradient, the paper's; what a board that searches on board always does)."""
+    where along each normal the outline is, ``gradient`` (the nearest strong gradient, the paper's;
+    what a board that searches on board always does) or ``appearance`` (anchored by the object's
+    print and chosen by the grey profile across the outline, where the host has the frame: it
+    holds a printed object on a textured table where the gradient loses it, but rests less
+    exactly on a plain one, and costs a keypoint search a cycle)."""
 
     control_points: Annotated[int, Field(ge=6, le=40)] = 20
     samples: Annotated[int, Field(ge=6, le=255)] = 80
     tracker: Literal["affine", "projective"] = "projective"
-    edges: Literal["appearance", "gradient"] = "appearance"
+    edges: Literal["gradient", "appearance"] = "gradient"
 
 
 class Servo(_Section):

@@ -88,8 +88,11 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 def _tracker(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracker", default=None, choices=("affine", "projective"),
-                        help="shape space of the contour tracker, [vision] tracker (default affine); projective "
+                        help="shape space of the contour tracker, [vision] tracker (default projective); projective "
                              "also steers by perspective")
+    parser.add_argument("--edges", default=None, choices=("gradient", "appearance"),
+                        help="[vision] edges (default gradient): appearance anchors them by the object's print and "
+                             "chooses them by their profiles, for a textured table")
 
 
 def _scene(parser: argparse.ArgumentParser) -> None:
@@ -239,7 +242,7 @@ def daemon_config(args: argparse.Namespace) -> DaemonConfig:
     plan_duration = getattr(args, "duration", None) if args.command != "track" else None  # track's is the run's
     task = {k: v for k, v in (("duration", plan_duration), ("plan", getattr(args, "plan", None)),
                               ("law", getattr(args, "law", None))) if v is not None}
-    vision = {k: v for k, v in (("tracker", getattr(args, "tracker", None)),
+    vision = {k: v for k, v in (("tracker", getattr(args, "tracker", None)), ("edges", getattr(args, "edges", None)),
                                 ("samples", getattr(args, "samples", None))) if v is not None}
     config = load(args.config, **({"task": task} if task else {}), **({"vision": vision} if vision else {}),
                   **({"live": live_overrides(args.live)} if getattr(args, "live", None) is not None else {}))

@@ -5,12 +5,13 @@ on a printed cover lying on a textured table it is as often a line of the print 
 table. What does not change from frame to frame is what the outline looks like at each of its
 points: the cover's print on one side, the patch of table it lies on on the other, fixed to the
 object while the camera moves. So each sample keeps the profile of greys across the outline
-(:data:`HALF` pixels each side), learnt where the contour was locked on and adapted as it is
-tracked, and the edge along its normal is where the image matches that profile best (normalized
-cross-correlation, whose offset is refined to sub-pixel by a parabola), with the contrast test of
-ViSP's moving edges: a match with less than half or more than twice the profile's contrast is not
-the same edge. A sample whose profile has no contrast (the cover as grey as the table there) keeps
-the gradient search's edge.
+(:data:`HALF` pixels each side): the one taught with the template, and one learnt where the
+contour was locked on and adapted as it is tracked. Of the gradient maxima along its normal (each
+placed to sub-pixel as the gradient search places it), the edge is the one whose profile matches
+either reference best (normalized cross-correlation), with the contrast test of ViSP's moving
+edges: a match with less than half or more than twice the profile's contrast is not the same
+edge. A sample whose profile has no contrast (the cover as grey as the table there) keeps the
+gradient search's edge.
 
 This needs the frame on the host. The VME boards search on board and send only edge offsets: to
 run this there, the board would need each sample's profile (``2 HALF + 1`` bytes, 7 at ``HALF =

@@ -74,7 +74,7 @@ def test_the_error_of_an_outline_is_its_distance_to_the_truth() -> None:
 
 @pytest.fixture(scope="module")
 def clips() -> dict[str, Clip]:
-    return {scene.name: render_sequence(scene, "ell", 10) for scene in SCENES[:2]}
+    return {scene.name: render_sequence(scene, "ell", 10) for scene in SCENES[:3]}
 
 
 def test_the_edges_of_the_uniform_scene_lie_on_the_true_outline(clips: dict[str, Clip]) -> None:
@@ -85,11 +85,12 @@ def test_the_edges_of_the_uniform_scene_lie_on_the_true_outline(clips: dict[str,
 
 @pytest.mark.parametrize(("tracker", "scene"), [
     ("cs-projective-20", "uniform"), ("cs-affine-20", "uniform"), ("cs-projective-40", "uniform"),
-    ("orb", "printed"), ("sift", "printed"), ("ecc", "printed"),
+    ("orb", "printed"), ("sift", "printed"), ("ecc", "printed"), ("cs-appearance-20", "textured"),
 ])
 def test_each_tracker_follows_ten_frames_of_its_easy_scene(tracker: str, scene: str, clips: dict[str, Clip]) -> None:
     """contourservo's on a uniform object, the appearance trackers on a printed one (a uniform one
-    gives keypoints nothing to hold on to)."""
+    gives keypoints nothing to hold on to), and contourservo's with its edges by appearance on a
+    printed one lying on gravel, where the nearest gradient loses it."""
     figures = score(clips[scene], trackers(None)[tracker](clips[scene]))
     assert figures["lost"] == 0
     assert figures["median_px"] < 1.0

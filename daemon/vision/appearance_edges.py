@@ -1,0 +1,56 @@
+"""The edges a tracker updates with where the host has the frame: chosen and anchored by appearance.
+
+One object per lock-on, so that the daemon's controller and the tracking benchmark run the same
+thing: each cycle, the gradient search's edges are re-chosen by each sample's profile across the
+outline (:mod:`daemon.vision.profiles`) and anchored by the template's print where it is found
+(:func:`daemon.vision.appearance.anchored`); after the update, the profiles are learnt (the first
+frame) or adapted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daemon.vision.appearance import Appearance, anchored
+from daemon.vision.profiles import ProfileCorrespondence
+from drivers.edges import EdgeSearch, Edges
+from protocol.contour import Contour, Samples
+
+FloatArray = NDArray[np.float64]
+
+PRINT_MARGIN = 0.25
+"""The print is looked for in the tracked contour's box grown by this fraction of its size (and the
+edge search's range): where the object can be one cycle later."""
+
+
+class AppearanceEdges:
+    """Edges by appearance for a tracker over ``template`` (its ``appearance`` and ``taught``
+    profiles from the template, either may be None)."""
+
+    def __init__(self, template: Contour, appearance: Appearance | None, taught: FloatArray | None,
+                 edge: EdgeSearch) -> None:
+        self.template, self.appearance, self.taught, self.edge = template, appearance, taught, edge
+        self._profiles: ProfileCorrespondence | None = None  # learnt from the first frame tracked
+
+    def edges(self, image: NDArray, samples: Samples, gradient: Edges) -> Edges:
+        """The edges along ``samples`` (the predicted contour's) in ``image``, from ``gradient``
+        (the nearest strong maxima, searched on the same frame)."""
+        edges = gradient
+        if self._profiles is not None:
+            edges = self._profiles.search(image, samples, self.edge, edges)
+        if self.appearance is not None:
+            (x0, y0), (x1, y1) = samples.points.min(axis=0), samples.points.max(axis=0)
+            margin = PRINT_MARGIN * max(x1 - x0, y1 - y0) + self.edge.search_range
+            located = self.appearance.locate(image, (x0 - margin, y0 - margin, x1 + margin, y1 + margin))
+            if located is not None:
+                edges = anchored(located, self.template, samples, edges, self.edge.search_range)
+        return edges
+
+    def learn(self, image: NDArray, updated: Samples, searched: Samples, edges: Edges) -> None:
+        """After the update: learn the profiles at the ``updated`` contour's samples (the first
+        frame), or adapt them at ``edges``, found along the ``searched`` samples."""
+        if self._profiles is None:
+            self._profiles = ProfileCorrespondence(image, updated, self.edge, self.taught)
+        else:
+            self._profiles.adapt(image, searched, edges)

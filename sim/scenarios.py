@@ -241,6 +241,8 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
             if state.phase is not Phase.POSITIONING:
                 trace.finish(rig)
 
+        cycle_of: dict[int, int] = {}  # the cycle each event was published in, by its index in rig.events
+        rig.on_event.append(lambda e: cycle_of.setdefault(len(rig.events) - 1, rig.service.cycle_index))
         rig.on_event.append(on_event)
         rig.on_state.append(on_state)
         failure = await _step(rig, "teach", {"name": "goal"})
@@ -251,8 +253,13 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         failure = failure or await _step(rig, "position", {"goal": "goal"}, _chain_cycles(config))
         if trace.recording:
             trace.finish(rig)
-        held = [e.t for e in rig.events[since:] if e.kind == "transition" and e.phase is Phase.HOLDING]
-        started = [e.t for e in rig.events[since:] if e.kind == "transition"]
+        held = [i for i in range(since, len(rig.events))
+                if rig.events[i].kind == "transition" and rig.events[i].phase is Phase.HOLDING]
+        started = [i for i in range(since, len(rig.events)) if rig.events[i].kind == "transition"]
+        time_to_hold = rig.events[held[0]].t - rig.events[started[0]].t if held and started else None
+        cycles_to_hold = cycle_of[held[0]] - cycle_of[started[0]] if held and started else None
+        bound = joint_move_bound_s(rig.world.placement_joints[0], rig.world.placement_joints[1],
+                                   rig.world.joint_limits()[2])
         oTc_final = rig.oTc()
         ctl = rig.service.controller
         plane = ctl.estimator.estimate if ctl is not None and ctl.estimator is not None else None
@@ -276,7 +283,9 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         "reason": reason,
         "cycles": len(trace.states),
         "position_s": t_position,
-        "time_to_hold_s": held[0] - started[0] if held and started else None,
+        "time_to_hold_s": time_to_hold,
+        "cycles_to_hold": cycles_to_hold,
+        "joint_move_bound_s": bound,
         "setup_s": setup_s,
         "virtual_s": virtual_s,
         "wall_s": wall_s,
@@ -291,6 +300,13 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         **backend,
         "_trace": trace,
     }
+
+
+def joint_move_bound_s(q_start: FloatArray, q_goal: FloatArray, velocity_limits: FloatArray) -> float:
+    """A lower bound on any positioning's time (s): the slowest joint's travel from the start's to the
+    goal's configuration at its rated speed, every joint at full speed from the first instant."""
+    travel = np.abs(np.asarray(q_goal, dtype=float) - np.asarray(q_start, dtype=float))
+    return float(np.max(travel / np.asarray(velocity_limits, dtype=float)))
 
 
 def _true_plane(oTc: FloatArray) -> PlaneEstimate:

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+import numpy as np
+
+from sim.scenarios import joint_move_bound_s
 from sim.sweep import N_PAIRS, SWEEP_SEED, summarize, sweep_pairs
 
 
@@ -45,3 +48,19 @@ def test_a_pair_the_arm_cannot_reach_is_counted_apart() -> None:
     summary = summarize(rows)
     assert summary["runs"] == 2 and summary["unreachable"] == 1 and summary["converged"] == 1
     assert summary["success_rate"] == 1.0
+
+
+def test_the_summary_gives_median_and_worst_time_and_cycles_to_hold_and_their_bound() -> None:
+    rows = [_row(True, 0.1, 0.1, 20.0) | {"time_to_hold_s": t, "cycles_to_hold": c, "joint_move_bound_s": b}
+            for t, c, b in ((3.0, 30, 0.5), (9.0, 90, 1.0), (4.0, 40, 0.25))]
+    summary = summarize(rows + [{"converged": False, "reason": "lost", "time_to_hold_s": None}])
+    assert (summary["time_to_hold_s_median"], summary["time_to_hold_s_worst"]) == (4.0, 9.0)
+    assert (summary["cycles_to_hold_median"], summary["cycles_to_hold_worst"]) == (40, 90)
+    assert (summary["joint_move_bound_s_median"], summary["joint_move_bound_s_worst"]) == (0.5, 1.0)
+
+
+def test_the_joint_bound_is_the_slowest_joints_travel_at_its_rated_speed() -> None:
+    q0 = np.zeros(6)
+    q1 = np.array([0.3, -1.2, 0.0, 0.5, 0.0, 2.0])
+    rated = np.array([1.0, 2.0, 1.0, 0.25, 1.0, 4.0])
+    assert joint_move_bound_s(q0, q1, rated) == 2.0  # joint 3: 0.5 rad at 0.25 rad/s; joint 1 needs 0.6 s

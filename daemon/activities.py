@@ -24,6 +24,7 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from daemon.control.duration import Duration, DurationLimits, shortest_duration
 from daemon.control.estimator import CalibrationMove, PlaneEstimate
 from daemon.control.estimator import calibrate as calibrate_plane
 from daemon.control.geometry import fixation_rates
@@ -97,7 +98,7 @@ async def sense(grabber: FrameGrabber, arm: Arm, controller: VisualController | 
     frame = await grabber.read_frame() if wants_frame else None
     if not (tracks and controller is not None and controller.locked):
         return Sensed(t, joints, frame=frame, image_time=frame.timestamp if frame is not None else None)
-    samples = controller.predict_samples(joints.timestamp)
+    samples = controller.predict_samples(joints.timestamp, joints.position, joints.velocity)
     report = await grabber.search_edges(samples, controller.config.tracker.edge)
     result, measured = controller.observe(report.edges, joints.position, joints.timestamp)
     if result.lost:
@@ -124,6 +125,10 @@ class Activity(abc.ABC):
     @abc.abstractmethod
     def step(self, sensed: Sensed) -> Step:
         """Advance by one cycle; raise :class:`TaskError` if the step cannot go on."""
+
+    def describe(self) -> str:
+        """What the event that starts it says of it, beyond its phase (empty: nothing)."""
+        return ""
 
 
 class Teach(Activity):
@@ -242,8 +247,13 @@ class MoveJoints(Activity):
 class Calibrate(Activity):
     """The three fixating translations of (12): along the camera's z, x and y axes, each out and back.
 
-    Each leg translates at ``speed`` (m/s) for ``move_time`` s with the fixation rotations (5) for the
-    current depth estimate plus centroid feedback. The six legs, with the invariants measured over each,
+    Each leg translates ``length`` (m) at ``speed`` (m/s) with the fixation rotations (5) for the
+    current depth estimate plus centroid feedback, then holds still for ``pause`` s before it is
+    measured; meanwhile the tracker predicts the image motion from a fronto-parallel plane at that
+    depth (:attr:`~daemon.controller.VisualController.provisional_plane`). The tracked contour lags
+    a moving image (its filter's inertia): legs of 0.45 s measured on the move, predicted by the
+    filter alone, made ``d`` up to 60 percent too far (sweep pairs 20, 21, 26); with both, ``d``
+    comes within 4 percent on six sweep pairs, as legs of 1.5 s at 0.03 m/s did. The six legs, with the invariants measured over each,
     go to :func:`daemon.control.estimator.calibrate`, which fits the plane through the exact model of
     the moves; the result is the plane at the end, which is where the positioning starts. That fit
     integrates every move many times (about 0.16 s), so it goes to ``executor`` while the arm holds
@@ -255,10 +265,12 @@ class Calibrate(Activity):
     LEGS = ((2, 1.0), (2, -1.0), (0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))
 
     def __init__(self, t0: float, controller: VisualController, executor: Executor, d_guess: float,
-                 speed: float = 0.03, move_time: float = 1.5) -> None:
+                 speed: float = 0.03, length: float = 0.045, pause: float = 0.1) -> None:
         super().__init__(t0)
         self.controller, self.executor, self.d, self.speed = controller, executor, d_guess, speed
-        self.cycles_per_leg = max(1, int(round(move_time / controller.config.period)))
+        period = controller.config.period
+        self.moving_cycles = max(2, int(round(length / speed / period)))
+        self.cycles_per_leg = self.moving_cycles + int(round(pause / period))
         self.centre = controller.tracker.contour.centroid()
         self.moves: list[CalibrationMove] = []
         self._leg = -1
@@ -291,7 +303,11 @@ class Calibrate(Activity):
                 self._fit = self.executor.submit(calibrate_plane, self.moves, d_range=(limits.d_min, limits.d_max),
                                                  max_slant_deg=limits.max_slant_deg)
                 return self.step(sensed)
+        self._count += 1
+        if self._count > self.moving_cycles:
+            return Step(qdot=np.zeros_like(sensed.joints.position))  # still: the tracked contour catches up
         axis, sign = self.LEGS[self._leg]
+        self.controller.provisional_plane = PlaneEstimate(0.0, 0.0, self.d)  # the tracker's prediction, for now
         V = np.zeros(3)
         V[axis] = sign * self.speed
         servo = self.controller.config.servo
@@ -299,7 +315,6 @@ class Calibrate(Activity):
             sensed.track.contour.centroid() - self.centre, servo.centroid_gain, servo.f_guess
         )
         qdot, _ = self.controller.rate_control.joint_velocities(sensed.joints.position, V, W)
-        self._count += 1
         return Step(qdot=qdot)
 
     def _close_leg(self, sensed: Sensed) -> None:
@@ -346,22 +361,23 @@ class RunawayWatch:
 class PositionSettings:
     """How a positioning task is planned and when it is done.
 
-    ``duration`` is the plan's T (s). The camera lags the plan by the servo's time constant and the
-    arm's response, so the loop servos on the template for at least ``settle_time`` s more, then until
-    the RMS control-point error, averaged over windows of ``settle_cycles`` cycles (the tracker jitters
-    by a few hundredths of a pixel), is under ``tolerance_px`` and has stopped falling; it gives up
-    ``settle_timeout`` s after the plan's end. ``plan`` names the law of
-    :func:`daemon.control.planner.make_plan`: the decomposed law keeps large rolls from making the
-    camera retreat (the paper's law stays available as ``"paper"``). The daemon's come from its
-    configuration (:func:`daemon.settings.position_settings`).
+    ``duration`` is the plan's T (s); None makes it the shortest within ``limits``
+    (:func:`daemon.control.duration.shortest_duration`). Once the plan has ended the task is done
+    as soon as the RMS control-point error, averaged over windows of ``settle_window`` s (the
+    tracker jitters by a few hundredths of a pixel), is under ``tolerance_px`` and has stopped
+    falling: no fixed wait, the loop is as fast as its error; it gives up ``settle_timeout`` s after
+    the plan's end. ``plan`` names the law of :func:`daemon.control.planner.make_plan`: the
+    decomposed law keeps large rolls from making the camera retreat (the paper's law stays
+    available as ``"paper"``). The daemon's come from its configuration
+    (:func:`daemon.settings.position_settings`).
     """
 
     plan: str = "decomposed"
     law: str = "quintic"
-    duration: float = 20.0
+    duration: float | None = None
+    limits: DurationLimits | None = None
     tolerance_px: float = 0.1
-    settle_cycles: int = 20
-    settle_time: float = 5.0
+    settle_window: float = 1.0
     settle_timeout: float = 40.0
 
 
@@ -395,16 +411,32 @@ class Position(_Servoing):
         controller.begin_plan(h)
         self.h_initial = np.zeros(2) if h is None else h
         controller.goal = controller.template if goal is None else goal
+        self.duration: Duration | None = None
+        """The limits' bounds on the plan's T, when they chose it."""
         try:
-            self.plan = make_plan(settings.plan, affine_in_the_large(self.initial, controller.goal), settings.duration,
-                                  settings.law)
+            A_T = affine_in_the_large(self.initial, controller.goal)
+            unit = make_plan(settings.plan, A_T, 1.0, settings.law)  # refuses an A_T no smooth path reaches
+            T = settings.duration
+            if T is None:
+                if settings.limits is None:
+                    raise ValueError("no duration given, and no limits to choose one within")
+                self.duration = shortest_duration(controller.plan_demands(unit, self.initial, self.h_initial),
+                                                  settings.limits)
+                T = self.duration.T
+            self.plan = make_plan(settings.plan, A_T, T, settings.law)
         except ValueError as err:  # no smooth path from this contour to the goal (a mirror image, a half turn)
             raise TaskError(f"cannot plan from the contour tracked to the goal: {err}") from err
-        self._recent: deque[float] = deque(maxlen=2 * settings.settle_cycles)
+        self.settle_cycles = max(3, round(settings.settle_window / controller.config.period))
+        """The settling window in cycles of the loop's period."""
+        self._recent: deque[float] = deque(maxlen=2 * self.settle_cycles)
         self.runaway = RunawayWatch()
         self.progress = 0.0
         self.settled_px: float | None = None
         """The shape error's mean over the last window once converged (px): the criterion met."""
+
+    def describe(self) -> str:
+        T = self.plan.duration
+        return f"plan of {T:.2f} s" + (f" ({self.duration.binding} limit)" if self.duration is not None else "")
 
     def step(self, sensed: Sensed) -> Step:
         assert sensed.track is not None and sensed.measured is not None
@@ -413,31 +445,31 @@ class Position(_Servoing):
         out = self.controller.command(t, sensed.track, sensed.measured, sensed.joints.position, want)
         self._record(out)
         self.runaway.check(self.plan.progress(t)[0], shape_error_px(sensed.track.contour, want.contour), t)
-        self.progress = min(1.0, t / self.settings.duration)
+        T = self.plan.duration
+        self.progress = min(1.0, t / T)
         self._recent.append(out.shape_error_px)
-        if t >= self.settings.duration + self.settings.settle_time and _settled(self._recent, self.settings):
-            window = list(self._recent)[-self.settings.settle_cycles:]
+        if t >= T and _settled(self._recent, self.settle_cycles, self.settings.tolerance_px):
+            window = list(self._recent)[-self.settle_cycles:]
             self.settled_px = sum(window) / len(window)
             return Step(qdot=out.qdot, out=out, done=True, reason="converged")
-        if t >= self.settings.duration + self.settings.settle_timeout:
+        if t >= T + self.settings.settle_timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
                         reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s")
         return Step(qdot=out.qdot, out=out)
 
 
-def _settled(errors: deque[float], settings: PositionSettings) -> bool:
+def _settled(errors: deque[float], n: int, tolerance_px: float) -> bool:
     """Whether the shape error has stopped falling, under ``tolerance_px``.
 
-    Compares the mean of the last ``settle_cycles`` errors with that of the ``settle_cycles`` before:
+    Compares the mean of the last ``n`` errors with that of the ``n`` before:
     once it falls by less than a fifth per window, the loop is at the floor the image noise sets, and
     servoing longer only moves the camera about that floor.
     """
-    n = settings.settle_cycles
     if len(errors) < 2 * n:
         return False
     values = list(errors)
     before, now = sum(values[:n]) / n, sum(values[n:]) / n
-    return now < settings.tolerance_px and now > 0.8 * before
+    return now < tolerance_px and now > 0.8 * before
 
 
 class Track(_Servoing):

@@ -58,6 +58,11 @@ class Chain:
     todo: list[StepFactory] = field(default_factory=list)
 
 
+def _described(activity: Activity) -> str:
+    note = activity.describe()
+    return f": {note}" if note else ""
+
+
 class Sequencer:
     """The activity the loop steps, the chain it belongs to, and what each finished step leaves.
 
@@ -93,7 +98,7 @@ class Sequencer:
             raise Refused(str(err)) from None
         phases.check(self.service.phase, first.phase)
         self.chain = Chain(goal=goal, todo=steps[1:])
-        self._start(first, f"{first.phase.value} towards {goal}")
+        self._start(first, f"{first.phase.value} towards {goal}" + _described(first))
 
     def teach(self, name: str) -> None:
         """Teach the current view as template ``name`` (saved, and locked on, once taught)."""
@@ -137,7 +142,7 @@ class Sequencer:
             assert self.controller is not None
             error = activity.settled_px if activity.settled_px is not None else float("nan")
             self.service.transition(Phase.HOLDING, f"{self.goal or 'the goal'} reached: shape error {error:.3f} px "
-                                    f"(mean of the last {activity.settings.settle_cycles} cycles)"
+                                    f"(mean of the last {activity.settle_cycles} cycles)"
                                     + ("; " + HALF_TURN_NOTE if self.symmetric else ""))
             self.activity = Track(self.service.clock.now(), self.controller, self.controller.goal, phase=Phase.HOLDING)
             return
@@ -149,7 +154,7 @@ class Sequencer:
                 await self.service.stop_arm()
                 self.end(Phase.IDLE, f"cannot go on towards {chain.goal}: {err}", kind="fault")
                 return
-            self._start(nxt, f"{step.reason}; now {nxt.phase.value}")
+            self._start(nxt, f"{step.reason}; now {nxt.phase.value}" + _described(nxt))
             return
         self.end(Phase.IDLE, step.reason)
 
@@ -166,9 +171,19 @@ class Sequencer:
         return make
 
     def calibrate_step(self) -> Activity:
+        """The paper's calibration, its legs at ``calibration_speed``: where the plane estimate is
+        the goal itself (a view SPEC predicted from it) or all a task has (``calibrate``, ``track``)."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
-                         task.calibration_speed)
+                         task.calibration_speed, pause=0.0)
+
+    def quick_calibrate_step(self) -> Activity:
+        """The calibration before positioning to a taught template, its legs at
+        ``quick_calibration_speed``: the loop's integral feedback reaches the template with the
+        estimate 40 percent off, and the plane is estimated on line during the approach."""
+        task = self.service.config.task
+        return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
+                         task.quick_calibration_speed)
 
     def position_step(self, settings: PositionSettings) -> StepFactory:
         return lambda: Position(self.service.clock.now(), self.locked_controller(), settings)

@@ -117,7 +117,7 @@ def position(service: "Service", request: m.Position) -> m.Reply:
     phases.check(service.phase, Phase.POSITIONING)
     view = request.view()
     task = service.config.task
-    settings = position_settings(task, request.duration)
+    settings = position_settings(service.config, request.duration)
     seq = service.sequencer
     if view is not None:
         near, far = task.goal_distance
@@ -135,7 +135,7 @@ def position(service: "Service", request: m.Position) -> m.Reply:
         template = _template(service, request.goal)
         steps = [] if seq.template_name == request.goal and seq.locked else [seq.init_step(request.goal, template)]
         if not seq.has_plane:
-            steps.append(seq.calibrate_step)
+            steps.append(seq.quick_calibrate_step)
         steps.append(seq.position_step(settings))
         goal = f"template {request.goal!r}"
     seq.queue(goal, steps)

@@ -14,14 +14,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import expm
 
+from daemon.control.duration import Demands
 from daemon.control.estimator import EstimatorConfig, PlaneEstimate, PlaneEstimator, interval_invariants
+from daemon.control.geometry import motion_matrix_from_twist
 from daemon.control.kinematics import ArmKinematics
 from daemon.control.planner import Plan
-from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController
+from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController, damped_pinv
 from daemon.control.servo import PerspectiveTarget, ServoConfig, ServoLaw
 from daemon.vision.affine import fit_affine
-from daemon.vision.tracker import AffineTracker, TrackerConfig, TrackResult
+from daemon.vision.tracker import AffineTracker, TrackerConfig, TrackResult, state_of
 from drivers.edges import Edges
 from protocol.contour import Contour, Samples
 
@@ -103,6 +106,8 @@ class VisualController:
         self.rate_control = ResolvedRateController(kinematics, self.fTc, config.rates)
         self.servo = ServoLaw(config.servo)
         self.estimator: PlaneEstimator | None = None
+        self.provisional_plane: PlaneEstimate | None = None
+        """What :meth:`commanded_motion` assumes while there is no estimate yet (a calibration's guess)."""
         self._previous: Contour | None = None
         self._q_previous: FloatArray | None = None
         self._t_previous = 0.0
@@ -129,13 +134,35 @@ class VisualController:
         """Start (or restart) the plane estimator from ``estimate``."""
         self.estimator = PlaneEstimator(estimate, config=self.config.estimator)
 
-    def predict_samples(self, t: float) -> Samples:
+    def predict_samples(self, t: float, q: ArrayLike | None = None, qdot: ArrayLike | None = None) -> Samples:
         """Advance the tracker to time ``t`` (s) and return the samples to search edges around.
 
-        This is what crosses the link to a frame-grabber board that searches on board.
+        With the joints ``q`` and their rates ``qdot`` read at ``t`` (the rates the arm held since
+        the last cycle), the image motion they make (:meth:`commanded_motion`) is fed into the
+        prediction. This is what crosses the link to a frame-grabber board that searches on board.
         """
-        self.tracker.predict(max(0.0, t - self._t_previous))
+        dt = max(0.0, t - self._t_previous)
+        known = None if q is None or qdot is None else self.commanded_motion(q, qdot, dt)
+        self.tracker.predict(dt, known)
         return self.tracker.samples()
+
+    def commanded_motion(self, q: ArrayLike, qdot: ArrayLike, dt: float) -> FloatArray | None:
+        """The change of the tracker's shape state over ``dt`` that the camera twist of ``qdot`` at
+        ``q`` makes, to first order of the plane estimate: the contour's linear part moves by
+        ``expm(M dt)`` (:func:`~daemon.control.geometry.motion_matrix_from_twist`) and its centroid at
+        ``f (-Vx/d - Wy, -Vy/d + Wx)`` (``f`` the servo's rough guess; fixation keeps that small).
+        None without a plane estimate (or, before there is one, :attr:`provisional_plane`)."""
+        plane = self.estimator.estimate if self.estimator is not None else self.provisional_plane
+        if plane is None or dt <= 0.0:
+            return None
+        xi = self.kinematics.camera_jacobian(np.asarray(q, dtype=float), self.fTc) @ np.asarray(qdot, dtype=float)
+        V, W = xi[:3], xi[3:]
+        M = motion_matrix_from_twist(V, W, plane.p, plane.q, plane.d)
+        f = self.config.servo.f_guess
+        centroid_rate = f * np.array([-V[0] / plane.d - W[1], -V[1] / plane.d + W[0]])
+        A, t = self.tracker.affine
+        change = state_of(expm(M * dt) @ A, t + centroid_rate * dt) - state_of(A, t)
+        return np.concatenate([change, np.zeros(self.tracker.space.dim - len(change))])
 
     def camera_twist(self, q0: ArrayLike, q1: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
         """The camera twist (camera frame) the arm made between two joint readings ``dt`` apart."""
@@ -266,6 +293,36 @@ class VisualController:
         return PlanPoint(
             Contour(shape.control_points + shift), plan.M(t), (1.0 - beta) * h_initial, -rate * h_initial, weight
         )
+
+    def plan_demands(self, unit: Plan, initial: Contour, h_initial: FloatArray, samples: int = 50) -> Demands:
+        """Peaks of the unit plan ``unit`` (``T = 1``) from the joints last observed, for
+        :func:`daemon.control.duration.shortest_duration`: the fastest control point of the planned
+        contour (finite differences over ``samples`` steps), and the feed-forward twist (the servo's
+        command on a contour exactly on the plan) with the joint rates the damped inverse (14) at the
+        current joints makes of it. The twist is the plan's only: the feedback's share is the
+        headroom the duration leaves. (Carried along the path from a plane estimate 40 percent off,
+        joints and plane drifted to poses no run visits, and asked for plans three times longer.)"""
+        if self.estimator is None or self._q_previous is None:
+            raise RuntimeError("lock_on() and set_plane() first")
+        plane = self.estimator.estimate
+        J = self.kinematics.camera_jacobian(self._q_previous, self.fTc)
+        K, _ = damped_pinv(J, self.config.rates.eps, self.config.rates.lambda_max)
+        rated = self.rate_control.qdot_max
+        taus = np.linspace(0.0, 1.0, samples + 1)
+        points = [self.plan_step(unit, initial, h_initial, tau) for tau in taus]
+        Q = np.array([pt.contour.control_points for pt in points])
+        image = float(np.max(np.linalg.norm(np.diff(Q, axis=0), axis=2))) * samples
+        rho = self._perspective_radius()
+        linear = angular = joints = 0.0
+        for pt in points:
+            perspective = None if self.tracker.perspective is None else \
+                PerspectiveTarget(pt.h, pt.h, pt.dh, rho, pt.perspective_weight)
+            out = self.servo.command(pt.contour, pt.contour, pt.M, (plane.p, plane.q, plane.d), pt.contour.centroid(),
+                                     perspective)
+            xi = np.r_[out.V, out.W] / out.scale
+            linear, angular = max(linear, float(np.linalg.norm(xi[:3]))), max(angular, float(np.linalg.norm(xi[3:])))
+            joints = max(joints, float(np.max(np.abs(K @ xi) / rated)))
+        return Demands(image_px=image, linear=linear, angular=angular, joint_rated=joints)
 
     def hold(self, contour: Contour) -> PlanPoint:
         """What tracking wants: ``contour`` and the tracker's perspective terms now, still."""

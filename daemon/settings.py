@@ -9,8 +9,13 @@ from __future__ import annotations
 from dataclasses import replace
 
 from daemon.activities import PositionSettings
+from daemon.control.duration import DurationLimits
 from daemon.controller import ControllerConfig
-from protocol.config import DaemonConfig, Task
+from protocol.config import DaemonConfig
+
+FOLLOW_FRACTION = 0.5
+"""The share of the edge search's range a contour point may move in one cycle along the plan; the
+rest is the margin for the tracker's prediction error."""
 
 
 def controller_config(config: DaemonConfig) -> ControllerConfig:
@@ -22,11 +27,26 @@ def controller_config(config: DaemonConfig) -> ControllerConfig:
     servo = replace(base.servo, servo_gain=config.servo.gain, centroid_gain=config.servo.centroid_gain,
                     perspective_gain=config.servo.perspective_gain,
                     max_linear_speed=config.limits.max_linear_speed, max_angular_speed=config.limits.max_angular_speed)
-    return replace(base, period=config.period, tracker=tracker, servo=servo)
+    rates = replace(base.rates, period=config.period)
+    return replace(base, period=config.period, tracker=tracker, servo=servo, rates=rates)
 
 
-def position_settings(task: Task, duration: float | None = None) -> PositionSettings:
+def duration_limits(config: DaemonConfig) -> DurationLimits:
+    """What a plan of ``[task] duration = "auto"`` must stay within: the tracker's follow budget
+    (:data:`FOLLOW_FRACTION` of its search range a cycle), the safety gate's camera and joint speeds."""
+    limits = config.limits
+    search = controller_config(config).tracker.edge.search_range
+    return DurationLimits(period=config.period, image_px_per_cycle=FOLLOW_FRACTION * search,
+                          max_linear_speed=limits.max_linear_speed, max_angular_speed=limits.max_angular_speed,
+                          joint_speed_fraction=limits.joint_speed_fraction)
+
+
+def position_settings(config: DaemonConfig, duration: float | None = None) -> PositionSettings:
     """How a positioning is planned and when it is done; ``duration`` (a request's) overrides the
-    plan's T of ``[task]``, and the settling time allowed after the plan stays ``settle_timeout``."""
-    return PositionSettings(plan=task.plan, law=task.law, duration=duration or task.duration,
-                            tolerance_px=task.tolerance_px, settle_timeout=task.settle_timeout)
+    plan's T of ``[task]``, whose ``"auto"`` leaves it to the limits (:func:`duration_limits`); the
+    settling time allowed after the plan stays ``settle_timeout``."""
+    task = config.task
+    T = duration or task.duration
+    return PositionSettings(plan=task.plan, law=task.law, duration=None if T == "auto" else float(T),
+                            limits=duration_limits(config), tolerance_px=task.tolerance_px,
+                            settle_timeout=task.settle_timeout)

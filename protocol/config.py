@@ -18,7 +18,7 @@ from contextvars import ContextVar
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from protocol.messages import RobotId, describe_fields
@@ -86,18 +86,36 @@ class Servo(_Section):
     perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 0.5
 
 
+def _plan_duration(value: Any) -> float | Literal["auto"]:
+    """``"auto"``, or a number of seconds within (0.5, 600]."""
+    if value == "auto":
+        return "auto"
+    try:
+        seconds = float(value) if not isinstance(value, bool) else float("nan")
+    except (TypeError, ValueError):
+        seconds = float("nan")
+    if not 0.5 < seconds <= 600.0:
+        raise ValueError('must be "auto" or a number of seconds greater than 0.5 and at most 600')
+    return seconds
+
+
 class Task(_Section):
-    """How tasks run (reloadable). A positioning plans over ``duration`` s and may take
-    ``settle_timeout`` s more to settle under ``tolerance_px``. ``goal_distance`` and
+    """How tasks run (reloadable). A positioning plans over ``duration`` s (``"auto"``: the shortest
+    plan within the tracker's, the camera's, the joints' and the safety gate's limits) and may take
+    ``settle_timeout`` s more to settle under ``tolerance_px``. Calibration translates 4.5 cm
+    along each axis and back, at ``calibration_speed`` (m/s) where the plane estimate is what a
+    task relies on (view goals, ``calibrate``, ``track``), and at ``quick_calibration_speed`` before
+    positioning to a taught template. ``goal_distance`` and
     ``goal_max_slant_deg`` bound the view SPECs a positioning request may ask for."""
 
     plan: Literal["decomposed", "paper"] = "decomposed"
     law: Literal["quintic", "cubic"] = "quintic"
-    duration: Annotated[float, Field(gt=0.5, le=600.0)] = 20.0
+    duration: Annotated[float | Literal["auto"], PlainValidator(_plan_duration)] = "auto"
     tolerance_px: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
     settle_timeout: Annotated[float, Field(gt=1.0, le=3600.0)] = 40.0
     d_guess: Annotated[float, Field(gt=0.05, le=5.0)] = 0.6
     calibration_speed: Annotated[float, Field(gt=0.0, le=0.2)] = 0.03
+    quick_calibration_speed: Annotated[float, Field(gt=0.0, le=0.2)] = 0.1
     goal_distance: tuple[float, float] = (0.25, 1.5)
     goal_max_slant_deg: Annotated[float, Field(gt=0.0, lt=80.0)] = 60.0
     move_speed_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.3
@@ -112,14 +130,15 @@ class Task(_Section):
 
 class Limits(_Section):
     """Safety limits, enforced in one place before any command reaches the arm (``daemon.safety``;
-    reloadable). Camera speeds (m/s, rad/s) also bound the servo; joint speeds are a fraction of the
+    reloadable). Camera speeds (m/s, rad/s) also bound the servo and the plan's duration (0.25 m/s is
+    ISO 10218-1's reduced speed, for a person at the cell); joint speeds are a fraction of the
     rated ones; ``joint_margin_rad`` keeps every joint that far from its limits; the workspace is a
     box for the camera in the arm's base frame (m; off unless both corners are given);
     ``singular_stop`` is the smallest singular value of the camera Jacobian that may still move;
     ``io_budget`` bounds a cycle's driver I/O."""
 
-    max_linear_speed: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
-    max_angular_speed: Annotated[float, Field(gt=0.0, le=3.0)] = 0.5
+    max_linear_speed: Annotated[float, Field(gt=0.0, le=1.0)] = 0.25
+    max_angular_speed: Annotated[float, Field(gt=0.0, le=3.0)] = 1.0
     joint_speed_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
     joint_margin_rad: Annotated[float, Field(ge=0.0, le=0.5)] = 0.02
     workspace_min: tuple[float, float, float] | None = None

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from daemon.activities import Position
 from daemon.control.estimator import PlaneEstimate
 from protocol import messages as m
 from protocol.config import DaemonConfig, load
@@ -173,8 +174,10 @@ def _failures(rig: ServiceRig, since: int) -> list[str]:
 
 def _chain_cycles(config: DaemonConfig) -> int:
     """Cycles a positioning chain may take before the daemon's own timeout must have ended it:
-    the plan, the settling allowed, and a minute for finding the contour and calibrating."""
-    return int((config.task.duration + config.task.settle_timeout + 60.0) / config.period)
+    the plan (an "auto" one at most the longest a configuration may set), the settling allowed,
+    and a minute for finding the contour and calibrating."""
+    T = 600.0 if config.task.duration == "auto" else config.task.duration
+    return int((T + config.task.settle_timeout + 60.0) / config.period)
 
 
 async def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
@@ -227,6 +230,8 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         oTc_taught = rig.oTc()
         trace = Trace()
 
+        plan: dict[str, Any] = {}
+
         def on_event(e: m.Event) -> None:
             if e.kind == "transition" and e.phase is Phase.POSITIONING and not trace.recording:
                 trace.start(rig)
@@ -234,6 +239,11 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         def on_state(state: m.State) -> None:
             if not trace.recording:
                 return
+            activity = rig.service.activity
+            if not plan and isinstance(activity, Position):  # the plan the daemon chose, and what chose it
+                plan["plan_duration_s"] = activity.plan.duration
+                plan["plan_duration_limit"] = activity.duration.binding if activity.duration else "given"
+                plan["plan_duration_bounds_s"] = activity.duration.bounds if activity.duration else {}
             if state.invariants_planned is not None:
                 trace.record(state, rig.oTc(), oTc_taught)
                 if hook is not None:
@@ -282,6 +292,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         "converged": converged,
         "reason": reason,
         "cycles": len(trace.states),
+        **plan,
         "position_s": t_position,
         "time_to_hold_s": time_to_hold,
         "cycles_to_hold": cycles_to_hold,

@@ -179,6 +179,13 @@ class RateControlConfig:
     eps: float = DEFAULT_EPS
     lambda_max: float = DEFAULT_LAMBDA_MAX
     qdot_max: tuple[float, ...] | None = None
+    max_joint_step: float | None = 0.1
+    """Radians any joint may turn in one cycle (``qdot_max`` capped at it over the period): the
+    twist goes through the Jacobian at the cycle's joints, which holds to first order only. Near
+    a wrist singularity, where two joints turn fast against each other, steps of 0.2 rad a cycle
+    made the camera's real motion leave the commanded one and the contour was lost (sweep pair 3,
+    a plan of 5 s while joint 5 passed zero)."""
+    period: float = 0.1
     limit_margin: float | None = DEFAULT_LIMIT_MARGIN
     """``None`` turns the position-limit guard off."""
 
@@ -195,6 +202,8 @@ class ResolvedRateController:
         qdot_max = kinematics.velocity_limits if config.qdot_max is None else np.asarray(config.qdot_max, dtype=float)
         if qdot_max.shape != (kinematics.n,) or not np.all(qdot_max > 0):
             raise ValueError(f"qdot_max needs {kinematics.n} positive values, got {qdot_max}")
+        if config.max_joint_step is not None:
+            qdot_max = np.minimum(qdot_max, config.max_joint_step / config.period)
         self._qdot_max = qdot_max
         self._guard = (
             None

@@ -73,8 +73,8 @@ class ServoConfig:
     centroid_gain: float = 2.0
     f_guess: float = 500.0
     slant_damping: float = float(DEFAULT_SLANT_DAMPING)
-    max_linear_speed: float = 0.1
-    max_angular_speed: float = 0.5
+    max_linear_speed: float = 0.25
+    max_angular_speed: float = 1.0
     perspective_weight: float = 2.0
     crossing_perspective_weight: float = 10.0
     perspective_gain: float = 0.5

@@ -316,8 +316,11 @@ class AffineTracker:
         self._P = np.diag(sd**2)
         self._low_quality_updates = 0
 
-    def predict(self, dt: float) -> None:
-        """Advance the state by ``dt`` seconds under the damped constant-velocity model."""
+    def predict(self, dt: float, known: ArrayLike | None = None) -> None:
+        """Advance the state by ``dt`` seconds under the damped constant-velocity model, plus ``known``:
+        the change of the shape state ``X`` over ``dt`` that a known camera motion makes (a control
+        input). The velocity state then models only what the known motion does not explain, so a fast
+        commanded motion is not left to the random accelerations of an inert contour to catch."""
         if dt < 0:
             raise ValueError("dt must not be negative")
         cfg = self.config
@@ -331,6 +334,8 @@ class AffineTracker:
         ) * self._unit / cfg.inertia
         G = np.concatenate([0.5 * dt**2 * np.diag(accel), dt * np.diag(accel)])  # (2n, n)
         self._x = F @ self._x
+        if known is not None:
+            self._x[:n] += np.asarray(known, dtype=float)
         self._P = F @ self._P @ F.T + G @ G.T
 
     def samples(self) -> Samples:

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from daemon.controller import ControllerConfig
 from daemon.vision import AffineTracker, TrackerConfig, TrackResult, fit_affine
-from drivers.edges import Edges
+from daemon.vision.tracker import state_of
+from drivers.edges import Edges, search_edges
 from protocol.contour import Contour, fit_control_points
 from tests.synthetic import DARK, LIGHT, apply_affine, arrow_polygon, blob_polygon, motion, render, segment_distance
 
@@ -334,3 +336,43 @@ def test_projective_reset_places_a_projective_image() -> None:
     assert_allclose(tracker.contour.control_points, placed.control_points, atol=1e-9)
     with pytest.raises(ValueError):
         tracker.reset(fit_control_points(blob_polygon() + 128.0, 16))
+
+
+
+@pytest.mark.parametrize("told", [True, False])
+def test_a_fast_motion_told_to_the_prediction_is_followed_at_the_accuracy_of_slow_motion(told: bool) -> None:
+    """10 px and 5 degrees a frame (the daemon's tracker: 80 samples, inertia 5, here affine). Told
+    the motion (``known``: the state change a commanded camera motion makes), the tracker holds it
+    as it holds a still contour; left to its constant-velocity model, its velocity lags, the gate
+    rejects the true edges and the contour is lost. Ground truth: the arrow's outline moved by the
+    known map, drawn with area sampling; the error is that of the tracked control points from the
+    template's under the same map."""
+    config = replace(ControllerConfig().tracker, projective=False)
+    shape = arrow_polygon() + 128.0
+    template = fit_control_points(shape, 20)
+    c0 = template.centroid()
+    step = 2.0 * np.arcsin(10.0 / (2.0 * 40.0))  # a circle of 40 px walked in chords of 10 px
+
+    def pose(k: int) -> tuple[np.ndarray, np.ndarray]:
+        a = np.radians(5.0) * k
+        return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]), \
+            40.0 * np.array([np.cos(k * step) - 1.0, np.sin(k * step)])
+
+    tracker = AffineTracker(template, config)
+    rng = np.random.default_rng(3)
+    errors, lost_at = [], None
+    for k in range(1, 41):
+        A, t = pose(k)
+        image = render([(apply_affine(shape - c0, A, c0 + t), DARK)], rng=rng)
+        tracker.predict(0.1, state_of(A, t) - state_of(*pose(k - 1)) if told else None)
+        s = tracker.samples()
+        if tracker.update(search_edges(image, s.points, s.normals, config.edge)).lost:
+            lost_at = k
+            break
+        truth = tracker.space.control_points(state_of(A, t))
+        errors.append(float(np.sqrt(np.mean(np.sum((tracker.contour.control_points - truth) ** 2, axis=1)))))
+    if told:
+        assert lost_at is None
+        assert max(errors) < 0.3, errors
+    else:
+        assert lost_at is not None

@@ -14,7 +14,7 @@ import pytest
 from daemon.activities import PositionSettings
 from daemon.commands import HANDLERS
 from daemon.controller import ControllerConfig
-from daemon.settings import controller_config, position_settings
+from daemon.settings import controller_config, duration_limits, position_settings
 from protocol.config import load
 from protocol.messages import REQUESTS
 from sim.__main__ import main as sim_main
@@ -27,8 +27,9 @@ SLOW_JOINTS = "[limits]\njoint_speed_fraction = 0.05\n"
 def test_without_a_file_a_scenario_runs_contourds_defaults() -> None:
     config = load(None)
     assert controller_config(config) == ControllerConfig()
-    assert position_settings(config.task) == PositionSettings()
-    assert position_settings(config.task, duration=8.0).duration == 8.0
+    assert position_settings(config) == PositionSettings(limits=duration_limits(config))
+    assert position_settings(config).duration is None  # "auto": chosen within the limits
+    assert position_settings(config, duration=8.0).duration == 8.0
 
 
 def test_every_verb_has_the_handler_of_its_request_model() -> None:

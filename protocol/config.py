@@ -81,9 +81,9 @@ class Servo(_Section):
     ``centroid_gain`` on the centroid's offset (fixation), ``perspective_gain`` on a projective
     tracker's perspective terms (they jitter more than the affine part: half the shape gain)."""
 
-    gain: Annotated[float, Field(ge=0.0, le=20.0)] = 1.0
+    gain: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
     centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
-    perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 0.5
+    perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 1.0
 
 
 def _plan_duration(value: Any) -> float | Literal["auto"]:

@@ -69,7 +69,7 @@ class ServoConfig:
     chases that jitter near far goals, so it runs at half of it by default.
     """
 
-    servo_gain: float = 1.0
+    servo_gain: float = 2.0
     centroid_gain: float = 2.0
     f_guess: float = 500.0
     slant_damping: float = float(DEFAULT_SLANT_DAMPING)
@@ -77,7 +77,7 @@ class ServoConfig:
     max_angular_speed: float = 1.0
     perspective_weight: float = 2.0
     crossing_perspective_weight: float = 10.0
-    perspective_gain: float = 0.5
+    perspective_gain: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight", "crossing_perspective_weight",

@@ -44,12 +44,12 @@ def _stats(values: list[float], scale: float = 1e3) -> dict[str, float]:
             "n": int(len(a))}
 
 
-def run(duration: float, queries: int) -> dict:
+def run(duration: float, queries: int, rate: float = 10.0) -> dict:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as tmp:
         notify = NotifyListener(Path(tmp) / "notify")
-        env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), CONTOUR_SIM__SPEED="1")
+        env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), CONTOUR_SIM__SPEED="1", CONTOUR_RATE_HZ=str(rate))
         proc = subprocess.Popen([str(BIN / "contourd"), "--sim", "--robot-id", "bench", "--listen", endpoint,
                                  "--data-dir", tmp], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
@@ -89,7 +89,7 @@ def run(duration: float, queries: int) -> dict:
     arrivals = [b - a for (a, _), (b, _) in zip(got, got[1:])]
     phases = {st["phase"] for _, st in got}
     return {
-        "duration_s": duration, "cycles": len(got), "phases": sorted(phases),
+        "duration_s": duration, "rate_hz": rate, "cycles": len(got), "phases": sorted(phases),
         "period_ms": _stats([t["period_s"] for t in timing[1:]]),
         "lateness_ms": _stats([t["lateness_s"] for t in timing]),
         "compute_ms": _stats([t["compute_s"] for t in timing]),
@@ -113,13 +113,15 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of tracking to measure")
     parser.add_argument("--queries", type=int, default=300, help="status queries spread over the run")
+    parser.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="the loop's rate_hz")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    report = run(args.duration, args.queries)
+    report = run(args.duration, args.queries, args.rate)
     if args.json:
         print(json.dumps(report))
         return 0
-    print(f"{report['cycles']} cycles in {report['duration_s']:.0f} s of {', '.join(report['phases'])}; "
+    print(f"{report['cycles']} cycles in {report['duration_s']:.0f} s of {', '.join(report['phases'])} at "
+          f"{report['rate_hz']:g} Hz; "
           f"overruns {report['overruns']}, states missing {report['missing_states']}")
     print(f"{'ms':<12}{'median':>9}{'p99':>9}{'max':>9}")
     for key in ("period_ms", "lateness_ms", "compute_ms", "arrival_ms", "round_trip_ms"):

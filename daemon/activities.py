@@ -329,8 +329,14 @@ class Calibrate(Activity):
             self.d = 2.0 * V_made[2] / self.moves[-1].invariants[0]  # (12), for the fixation of the lateral moves
 
 
-BLOCKED_CYCLES = 10
-"""Cycles in a row the joint-limit guard may hold the arm still before a task gives up."""
+BLOCKED_TIME = 1.0
+"""Seconds in a row the joint-limit guard (or the safety gate) may hold the arm still before a task
+gives up: 10 cycles at the paper's 10 Hz."""
+
+
+def blocked_cycles(period: float) -> int:
+    """:data:`BLOCKED_TIME` in cycles of ``period`` (s)."""
+    return max(1, round(BLOCKED_TIME / period))
 
 
 class RunawayWatch:
@@ -391,8 +397,9 @@ class _Servoing(Activity):
 
     def _record(self, out: CycleOutput) -> None:
         self.cycles.append(out)
-        last = self.cycles[-BLOCKED_CYCLES:]
-        if len(last) == BLOCKED_CYCLES and all(c.rates.guarded and c.rates.scale == 0.0 for c in last):
+        n = blocked_cycles(self.controller.config.period)
+        last = self.cycles[-n:]
+        if len(last) == n and all(c.rates.guarded and c.rates.scale == 0.0 for c in last):
             raise TaskError(f"the arm is held at a joint limit (joint {out.rates.limiting_joint}) and cannot go on")
 
 

@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daemon import logs, phases
-from daemon.activities import BLOCKED_CYCLES, Activity, ContourLost, Position, Sensed, TaskError, sense
+from daemon.activities import Activity, ContourLost, Position, Sensed, TaskError, blocked_cycles, sense
 from daemon.chain import Sequencer
 from daemon.commands import HANDLERS, READ_ONLY
 from daemon.control.estimator import PlaneEstimate
@@ -69,10 +69,6 @@ log = logging.getLogger("contourd")
 INBOX_LIMIT = 64
 """Commands that may wait for the next cycle; more are refused as busy (a flood cannot queue up)."""
 
-HELD_CYCLES = BLOCKED_CYCLES
-"""Cycles in a row the safety gate may stop every command of a task before the task ends: a task
-the gate holds still cannot go on (a joint at its limit, a singularity, the workspace's edge), and
-servoing on against a plan that moves on would only time out."""
 
 STALE_CYCLES = 1.5
 """An image older than this many cycle periods means the camera has frozen: a fault two cycles
@@ -111,6 +107,11 @@ class Service:
         self.guard = SafetyGuard(config.limits, kinematics, self.hand_eye, arm.capabilities, config.period)
         self._limits_in_force: dict[str, str] = {}
         self._held = 0
+        self._held_cycles = blocked_cycles(config.period)
+        """Cycles in a row the safety gate may stop every command of a task before the task ends
+        (:data:`~daemon.activities.BLOCKED_TIME`): a task the gate holds still cannot go on (a joint
+        at its limit, a singularity, the workspace's edge), and servoing on against a plan that
+        moves on would only time out."""
         self.phase = Phase.IDLE
         self.sequencer = Sequencer(self)
         self._zero = np.zeros(arm.capabilities.joint_count)
@@ -275,7 +276,7 @@ class Service:
                 for name in verdict.hits.keys() - self._limits_in_force.keys():
                     self.emit("limit", f"safety limit {name}: {verdict.hits[name]}")
                 self._limits_in_force = verdict.hits
-            if self._held >= HELD_CYCLES and self.activity is not None:
+            if self._held >= self._held_cycles and self.activity is not None:
                 limits = "; ".join(f"{name}: {why}" for name, why in verdict.hits.items())
                 self.sequencer.end(Phase.IDLE, f"{self.phase.value} ended: the safety gate has held the arm "
                                    f"still for {self._held} cycles ({limits})", kind="fault")

@@ -149,7 +149,7 @@ class PyBulletFrameGrabber(FrameGrabber):
     ``1 / frame_rate`` after the previous exposure waits (on the clock) until the camera is ready.
     """
 
-    def __init__(self, world: World, clock: VirtualClock, *, frame_rate: float = 25.0, timeout: float = 1.0) -> None:
+    def __init__(self, world: World, clock: VirtualClock, *, frame_rate: float = 60.0, timeout: float = 1.0) -> None:
         super().__init__(clock=clock, timeout=timeout)
         if not (math.isfinite(frame_rate) and frame_rate > 0):
             raise DriverConfigError(f"frame_rate must be positive (Hz), got {frame_rate}")
@@ -296,7 +296,7 @@ class SimRig(Closing):
         self,
         config: WorldConfig = WorldConfig(),
         *,
-        frame_rate: float = 25.0,
+        frame_rate: float = 60.0,
         command_timeout: float | None = 0.5,
         timeout: float = 1.0,
         speed: float | None = None,

@@ -41,12 +41,14 @@ def test_the_papers_plan_backs_away_and_approaches_again() -> None:
     On the way the xArm's wrist passes near alignment (the camera Jacobian's smallest singular value
     between 0.001 and 0.005): at the daemon's default ``singular_stop`` of 0.005 its safety gate
     holds the arm there and the task times out, so this run configures 0.001, as a user would for
-    such a plan (README, "The paper's plan")."""
+    such a plan (README, "The paper's plan"). At the paper's T of 20 s: the duration chosen within
+    the limits ("auto") judges the joints at the start only, and the path backing out to 1.4 times
+    the distance took joint 1 to its limit."""
     scenario = PositionScenario(
         start=ViewSpec.parse("d=0.6,slant=30,tilt=0,roll=90"),
         goal=ViewSpec.parse("d=0.6,slant=30,tilt=0,roll=0"),
         target="ell",
-        config=load(None, log_level="error", task={"plan": "paper", "settle_timeout": 20.0},
+        config=load(None, log_level="error", task={"plan": "paper", "duration": 20.0, "settle_timeout": 20.0},
                     limits={"singular_stop": 0.001}, vision={"tracker": "affine"}),  # the paper's plan and tracker
         guess_error=0.4,
         hand_eye_error_deg=5.0,

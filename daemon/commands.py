@@ -117,7 +117,7 @@ def position(service: "Service", request: m.Position) -> m.Reply:
     phases.check(service.phase, Phase.POSITIONING)
     view = request.view()
     task = service.config.task
-    settings = position_settings(service.config, request.duration)
+    settings = position_settings(service.config, request.duration, service.grabber.capabilities.exposure)
     seq = service.sequencer
     if view is not None:
         near, far = task.goal_distance

@@ -31,22 +31,24 @@ def controller_config(config: DaemonConfig) -> ControllerConfig:
     return replace(base, period=config.period, tracker=tracker, servo=servo, rates=rates)
 
 
-def duration_limits(config: DaemonConfig) -> DurationLimits:
+def duration_limits(config: DaemonConfig, exposure: float | None = None) -> DurationLimits:
     """What a plan of ``[task] duration = "auto"`` must stay within: the tracker's follow budget
-    (:data:`FOLLOW_FRACTION` of its search range a cycle), the safety gate's camera and joint speeds."""
+    (:data:`FOLLOW_FRACTION` of its search range a cycle), the safety gate's camera and joint speeds,
+    and the blur of the camera's ``exposure`` (s, as its grabber declares it; None: not known)."""
     limits = config.limits
     search = controller_config(config).tracker.edge.search_range
     return DurationLimits(period=config.period, image_px_per_cycle=FOLLOW_FRACTION * search,
                           max_linear_speed=limits.max_linear_speed, max_angular_speed=limits.max_angular_speed,
-                          joint_speed_fraction=limits.joint_speed_fraction)
+                          joint_speed_fraction=limits.joint_speed_fraction, exposure=exposure)
 
 
-def position_settings(config: DaemonConfig, duration: float | None = None) -> PositionSettings:
+def position_settings(config: DaemonConfig, duration: float | None = None,
+                      exposure: float | None = None) -> PositionSettings:
     """How a positioning is planned and when it is done; ``duration`` (a request's) overrides the
     plan's T of ``[task]``, whose ``"auto"`` leaves it to the limits (:func:`duration_limits`); the
     settling time allowed after the plan stays ``settle_timeout``."""
     task = config.task
     T = duration or task.duration
     return PositionSettings(plan=task.plan, law=task.law, duration=None if T == "auto" else float(T),
-                            limits=duration_limits(config), tolerance_px=task.tolerance_px,
+                            limits=duration_limits(config, exposure), tolerance_px=task.tolerance_px,
                             settle_timeout=task.settle_timeout)

@@ -103,13 +103,15 @@ def _readonly(a: ArrayLike, dtype: Any = np.float64) -> NDArray:
 class FrameGrabberCapabilities:
     """What a grabber can do. ``full_frames``: it delivers whole images (``read_frame``);
     ``onboard_edge_search``: it searches edges itself, next to the sensor, and only edges cross the
-    link. At least one of the two. ``width``, ``height`` in pixels."""
+    link. At least one of the two. ``width``, ``height`` in pixels. ``exposure``: the sensor's
+    exposure time (s), if known; what moves during it is blurred."""
 
     width: int
     height: int
     full_frames: bool
     onboard_edge_search: bool
     pixel_format: PixelFormat = PixelFormat.MONO8
+    exposure: float | None = None
 
     def __post_init__(self) -> None:
         if self.width < 2 or self.height < 2:

@@ -38,7 +38,7 @@ from sim.scene import PHOTOS, SCENES, SceneError
 from sim.service_rig import ARMS, FRAME_GRABBERS
 from sim.sweep import SWEEP_SEED, run_sweep
 from sim.targets import TARGET_NAMES
-from sim.world import CAMERA, CAMERAS, MAX_SUPERSAMPLE, SUPERSAMPLE, UnreachableError
+from sim.world import CAMERA, CAMERAS, EXPOSURE, MAX_SUPERSAMPLE, SUPERSAMPLE, UnreachableError
 
 EX_REFUSED = 1
 EX_CONFIG = 78
@@ -117,7 +117,16 @@ def _config(parser: argparse.ArgumentParser) -> None:
                         help="the daemon's TOML configuration, as contourd --config reads it (default: its defaults)")
 
 
+def _exposure(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be within [0, 1] s, got {value}")
+    return value
+
+
 def _camera(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--exposure", type=_exposure, default=EXPOSURE, metavar="S",
+                        help=f"the camera's exposure (s, default {EXPOSURE}): what moves during it is blurred; 0: none")
     parser.add_argument("--camera", default=CAMERA, choices=CAMERAS,
                         help="area (default): each pixel integrates the light over its area; rendered: "
                              "TinyRenderer's point samples, S x S a pixel")
@@ -277,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
         return demo(args)  # the file, checked above, read again with the demo's world over it
     if args.command == "sweep":
         return run_sweep(config, quick=args.quick, as_json=args.json, camera=args.camera,
-                         supersample=args.supersample, pairs_seed=args.pairs_seed, scene=args.scene)
+                         supersample=args.supersample, pairs_seed=args.pairs_seed, scene=args.scene,
+                         exposure=args.exposure)
     if args.command == "bandwidth":
         return _bandwidth(args, config)
     try:
@@ -288,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     scene: dict[str, Any] = dict(
         target=args.object, frame_grabber=args.frame_grabber, arm=args.arm, guess_error=args.guess_error,
         hand_eye_error_deg=args.hand_eye_error, seed=args.seed, can_drop_rate=args.can_drop_rate,
-        camera=args.camera, supersample=args.supersample, config=config, **world)
+        camera=args.camera, supersample=args.supersample, exposure=args.exposure, config=config, **world)
     if args.plot is not None:
         try:
             args.plot.mkdir(parents=True, exist_ok=True)

@@ -163,6 +163,7 @@ class PyBulletFrameGrabber(FrameGrabber):
             full_frames=True,
             onboard_edge_search=False,
             pixel_format=PixelFormat.MONO8,
+            exposure=world.config.exposure or None,
         )
 
     @property

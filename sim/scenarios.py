@@ -63,6 +63,7 @@ class Scenario:
     scene: SceneConfig = SceneConfig()  # WorldConfig.scene: printed planes, distractors, the camera's faults
     blur_sigma: float = WorldConfig.blur_sigma
     noise_sigma: float = WorldConfig.noise_sigma
+    exposure: float = WorldConfig.exposure  # s: the camera's; motion blurs over it
     vme: VmeSettings = VmeSettings()
     config: DaemonConfig = field(default_factory=default_config)
 
@@ -137,7 +138,8 @@ class _Run:
         self.rng = np.random.default_rng(scenario.seed)
         self.world = WorldConfig(seed=scenario.seed, target=scenario.target, camera=scenario.camera,
                                  supersample=scenario.supersample, scene=scenario.scene,
-                                 blur_sigma=scenario.blur_sigma, noise_sigma=scenario.noise_sigma)
+                                 blur_sigma=scenario.blur_sigma, noise_sigma=scenario.noise_sigma,
+                                 exposure=scenario.exposure)
         error = scenario.hand_eye_error_deg
         self.hand_eye = perturbed_hand_eye(np.asarray(self.world.fTc), error, self.rng) if error else None
         self.calibration: PlaneEstimate | None = None

@@ -23,7 +23,7 @@ from protocol.config import DaemonConfig
 from protocol.views import ViewSpec
 from sim.scenarios import PositionScenario, run_position
 from sim.scene import SCENES
-from sim.world import CAMERA, SUPERSAMPLE, UnreachableError
+from sim.world import CAMERA, EXPOSURE, SUPERSAMPLE, UnreachableError
 
 SWEEP_SEED = 2024
 N_PAIRS = 30
@@ -51,12 +51,13 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
     return pairs
 
 
-def _run_one(job: tuple[int, str, str, DaemonConfig, str, int, str]) -> dict[str, Any]:
-    index, start, goal, config, camera, supersample, scene = job
+def _run_one(job: tuple[int, str, str, DaemonConfig, str, int, str, float]) -> dict[str, Any]:
+    index, start, goal, config, camera, supersample, scene, exposure = job
     logs.setup("error")  # a worker process: only what goes wrong
     scenario = PositionScenario(
         start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, guess_error=GUESS_ERROR,
-        hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, camera=camera, supersample=supersample, config=config,
+        hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, camera=camera, supersample=supersample, exposure=exposure,
+        config=config,
         **SCENES[scene].scenario_options(index),
     )
     try:
@@ -76,11 +77,13 @@ PROCESSES = 2
 
 
 def run_sweep(config: DaemonConfig, quick: bool = False, as_json: bool = False, camera: str = CAMERA,
-              supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED, scene: str = "plain") -> int:
+              supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED, scene: str = "plain",
+              exposure: float = EXPOSURE) -> int:
     """Run the sweep through the daemon of ``config`` in the scene preset ``scene`` (:data:`sim.scene.SCENES`),
+    the camera exposing for ``exposure`` s,
     print a table (or JSON), and return 0 if every run converged."""
     pairs = sweep_pairs(seed=pairs_seed)[: 6 if quick else None]
-    jobs = [(i, str(s), str(g), config, camera, supersample, scene) for i, (s, g) in enumerate(pairs)]
+    jobs = [(i, str(s), str(g), config, camera, supersample, scene, exposure) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)

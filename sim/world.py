@@ -60,6 +60,9 @@ CAMERA = CAMERAS[0]  # the default of WorldConfig.camera
 SUPERSAMPLE = 2  # the default of WorldConfig.supersample
 MAX_SUPERSAMPLE = 8
 FACE_PROBE_HEIGHT = 0.05  # m above the top face, looking straight down, to measure its grey
+EXPOSURE = 0.01  # s: the default of WorldConfig.exposure
+BLUR_STEP_PX = 0.5  # px the target's image may move between two samples of an exposure
+MAX_EXPOSURE_SAMPLES = 16
 
 IK_POSITION_TOL = 1e-3  # m, camera position
 IK_ANGLE_TOL = np.radians(0.1)  # rad, camera orientation
@@ -120,7 +123,9 @@ class WorldConfig:
     (another body in the scene, the target at the near plane). ``dark_target`` puts a dark target on
     a light table, else a light one on a dark table. ``scene`` prints the table and the target, lays
     distractors about and gives the camera its faults (:mod:`sim.scene`); the default is the plain
-    scene, drawn as above.
+    scene, drawn as above. ``exposure`` (s) is the camera's: each frame is the mean of the images
+    over that time about its timestamp while the camera moves at the joints' rates (motion blur;
+    0: none).
     """
 
     seed: int = 0
@@ -138,6 +143,7 @@ class WorldConfig:
     supersample: int = SUPERSAMPLE
     dark_target: bool = True
     scene: SceneConfig = SceneConfig()
+    exposure: float = EXPOSURE
 
     def __post_init__(self) -> None:
         T = np.asarray(self.fTc, dtype=float)
@@ -151,8 +157,8 @@ class WorldConfig:
             raise ValueError(f"unknown target {self.target!r}; choose one of {', '.join(TARGET_NAMES)}")
         if self.physics_hz <= 0:
             raise ValueError("physics_hz must be positive")
-        if self.noise_sigma < 0 or self.blur_sigma < 0:
-            raise ValueError("noise_sigma and blur_sigma must be >= 0")
+        if self.noise_sigma < 0 or self.blur_sigma < 0 or not 0 <= self.exposure <= 1.0:
+            raise ValueError("noise_sigma and blur_sigma must be >= 0, exposure within 0 to 1 s")
         if self.light_gain <= 0 or self.arm_scale <= 0:
             raise ValueError("light_gain and arm_scale must be positive")
         if self.camera not in CAMERAS:
@@ -490,21 +496,12 @@ class World:
         ``rasterize_table`` renders the whole frame, target and table drawn, for comparison.
         """
         cfg = self.config
-        wTc = self.camera_pose()
-        cTo = inv_transform(wTc) @ self.object_pose()
-        window = self._target_window(cTo)
-        if cfg.scene.textured and not rasterize_table:
-            grey = self._scene_grey(wTc)
-        elif window is None or rasterize_table:
-            grey = self._render_grey(wTc, 0, 0, cfg.image_width, cfg.image_height, rasterize_table)
-        else:
-            grey = np.full((cfg.image_height, cfg.image_width), self._table_grey, dtype=np.float32)
-            x0, y0, x1, y1 = window
-            if x1 > x0 and y1 > y0:
-                if cfg.camera == "area":
-                    grey[y0:y1, x0:x1] = self._area_grey(cTo, x0, y0, x1 - x0, y1 - y0)
-                else:
-                    grey[y0:y1, x0:x1] = self._render_grey(wTc, x0, y0, x1 - x0, y1 - y0, False)
+        poses = self._exposure_poses() if cfg.exposure > 0 and not rasterize_table else [self.camera_pose()]
+        grey = self._grey(poses[0], rasterize_table)
+        for wTc in poses[1:]:
+            grey += self._grey(wTc, rasterize_table)
+        if len(poses) > 1:
+            grey /= np.float32(len(poses))
         grey *= self.light_gain * light_factor(cfg.scene, self.time)
         if self._vignette is not None:
             grey *= self._vignette
@@ -515,6 +512,55 @@ class World:
         if cfg.noise_sigma > 0:
             grey += cfg.noise_sigma * self._rng.standard_normal(grey.shape, dtype=np.float32)
         return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+
+    def _grey(self, wTc: FloatArray, rasterize_table: bool) -> NDArray[np.float32]:
+        """The scene's grey (before gain, lens and noise) seen from the camera at ``wTc``."""
+        cfg = self.config
+        cTo = inv_transform(wTc) @ self.object_pose()
+        window = self._target_window(cTo)
+        if cfg.scene.textured and not rasterize_table:
+            return self._scene_grey(wTc)
+        if window is None or rasterize_table:
+            return self._render_grey(wTc, 0, 0, cfg.image_width, cfg.image_height, rasterize_table)
+        grey = np.full((cfg.image_height, cfg.image_width), self._table_grey, dtype=np.float32)
+        x0, y0, x1, y1 = window
+        if x1 > x0 and y1 > y0:
+            if cfg.camera == "area":
+                grey[y0:y1, x0:x1] = self._area_grey(cTo, x0, y0, x1 - x0, y1 - y0)
+            else:
+                grey[y0:y1, x0:x1] = self._render_grey(wTc, x0, y0, x1 - x0, y1 - y0, False)
+        return grey
+
+    def _exposure_poses(self) -> list[FloatArray]:
+        """Camera poses over the exposure, centred on now, the joints at their current rates: as many
+        as keep the target's image within :data:`BLUR_STEP_PX` from one to the next (at most
+        :data:`MAX_EXPOSURE_SAMPLES`), one when it hardly moves. The frame is their mean image, so
+        an edge that moves is smeared over its path, centred where it is at the frame's time."""
+        q, qdot = self.joint_positions(), self.joint_velocities()
+        half = 0.5 * self.config.exposure
+        if not np.any(qdot):
+            return [self.camera_pose()]
+        with self._joints_restored():
+            ends = []
+            for s in (-half, half):
+                self._set_joints_quietly(q + s * qdot)
+                ends.append(self.camera_pose())
+            outline = [project(_in_camera(self.target.outline_2d, inv_transform(wTc) @ self.object_pose()),
+                               self.intrinsics) for wTc in ends]
+            n = int(min(MAX_EXPOSURE_SAMPLES, max(1, np.ceil(np.max(np.abs(outline[1] - outline[0])) / BLUR_STEP_PX))))
+            if n == 1:
+                return [self.camera_pose_at(q)]
+            poses = []
+            for s in -half + (np.arange(n) + 0.5) * (2.0 * half / n):
+                self._set_joints_quietly(q + s * qdot)
+                poses.append(self.camera_pose())
+        return poses
+
+    def camera_pose_at(self, q: ArrayLike) -> FloatArray:
+        """``wTc`` with the joints at ``q`` (the arm is left as it is)."""
+        with self._joints_restored():
+            self._set_joints_quietly(np.asarray(q, dtype=float))
+            return self.camera_pose()
 
     def _scene_grey(self, wTc: FloatArray) -> NDArray[np.float32]:
         """The printed, cluttered scene (before gain and noise): the table, its distractors, then the

@@ -537,3 +537,39 @@ def test_the_face_grey_follows_the_target_as_it_turns_away_from_the_light() -> N
     assert tipped < flat - 20
     face = np.abs(area - tipped) < 1
     assert face.mean() > 0.02 and np.abs(area - drawn)[face].max() <= 1
+
+
+def test_a_moving_camera_blurs_its_frame_over_the_exposure_and_a_still_one_does_not() -> None:
+    """Ground truth: noiseless sharp frames of the same world at the joints the exposure starts and
+    ends at (``q -+ qdot e / 2``). A straight edge sweeping a pixel covers it more and more, so the
+    blurred frame lies between the two, pixel by pixel (corners aside), and differs from the sharp
+    frame at its timestamp along the moving edges; at rest the frame is the sharp one."""
+    view = ViewSpec.parse("d=0.5,slant=20,tilt=30").oTc()
+    exposure = 0.02
+    with World(WorldConfig(target="ell", noise_sigma=0.0, exposure=exposure)) as blurred, \
+            World(WorldConfig(target="ell", noise_sigma=0.0, exposure=0.0)) as sharp:
+        blurred.place_object_for([view])
+        sharp.set_object_pose(blurred.object_pose())
+        sharp.set_table_height(blurred.table_height())
+        q = blurred.placement_joints[0]
+        blurred.reset_joints(q)
+        sharp.reset_joints(q)
+        assert np.array_equal(blurred.render(), sharp.render())  # still: no blur
+        qdot = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.5])  # the camera turns about the flange axis
+        blurred.command_joint_velocities(qdot)
+        blurred.step(1.0 / 240.0)
+        q = blurred.joint_positions()
+        qdot = blurred.joint_velocities()
+        frame = blurred.render().astype(float)
+        ends = []
+        for s in (-0.5 * exposure, 0.5 * exposure):
+            sharp.reset_joints(q + s * qdot)
+            ends.append(sharp.render().astype(float))
+        sharp.reset_joints(q)
+        now = sharp.render().astype(float)
+    low, high = np.minimum(*ends) - 1.0, np.maximum(*ends) + 1.0
+    between = (frame >= low) & (frame <= high)
+    moving = np.abs(ends[1] - ends[0]) > 8.0
+    assert moving.sum() > 100  # the edges moved over a few pixels
+    assert between[moving].mean() > 0.98
+    assert np.abs(frame - now)[moving].mean() > 4.0  # smeared, not the sharp frame at its timestamp

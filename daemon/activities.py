@@ -249,16 +249,15 @@ class Calibrate(Activity):
 
     Each leg translates ``length`` (m) at ``speed`` (m/s) with the fixation rotations (5) for the
     current depth estimate plus centroid feedback, then holds still for ``pause`` s before it is
-    measured; meanwhile the tracker predicts the image motion from a fronto-parallel plane at that
-    depth (:attr:`~daemon.controller.VisualController.provisional_plane`). The tracked contour lags
-    a moving image (its filter's inertia): legs of 0.45 s measured on the move, predicted by the
-    filter alone, made ``d`` up to 60 percent too far (sweep pairs 20, 21, 26); with both, ``d``
-    comes within 4 percent on six sweep pairs, as legs of 1.5 s at 0.03 m/s did. The six legs, with the invariants measured over each,
-    go to :func:`daemon.control.estimator.calibrate`, which fits the plane through the exact model of
-    the moves; the result is the plane at the end, which is where the positioning starts. That fit
-    integrates every move many times (about 0.16 s), so it goes to ``executor`` while the arm holds
-    still, like the other slow work: in the loop it made a cycle late, and with the cycle's I/O
-    budget around it, a loaded machine took it for a driver that did not answer.
+    measured, while the tracker predicts the image motion from a fronto-parallel plane at that depth
+    (:attr:`~daemon.controller.VisualController.provisional_plane`): a tracked contour lags a moving
+    image (its filter's inertia), and a short leg measured on the move is biased by that lag. The
+    six legs, with the invariants measured over each, go to :func:`daemon.control.estimator.calibrate`,
+    which fits the plane through the exact model of the moves; the result is the plane at the end,
+    which is where the positioning starts. That fit integrates every move many times (about 0.16 s),
+    so it goes to ``executor`` while the arm holds still, like the other slow work: in the loop it
+    made a cycle late, and with the cycle's I/O budget around it, a loaded machine took it for a
+    driver that did not answer.
     """
 
     phase = Phase.CALIBRATING
@@ -466,12 +465,9 @@ class Position(_Servoing):
 
 
 def _settled(errors: deque[float], n: int, tolerance_px: float) -> bool:
-    """Whether the mean of the last ``n`` shape errors is under ``tolerance_px``.
-
-    Until 2026-12-17 it also waited for the error to stop falling (the last window's mean above
-    0.8 times the one before, the noise floor): on ten sweep pairs that took 2.2 s longer to hold,
-    with the same final accuracy; holding goes on servoing on the template either way.
-    """
+    """Whether the mean of the last ``n`` shape errors is under ``tolerance_px``. Not whether it has
+    stopped falling as well: holding goes on servoing on the template, and waiting for the noise
+    floor only delays the hold."""
     if len(errors) < n:
         return False
     return sum(list(errors)[-n:]) / n < tolerance_px

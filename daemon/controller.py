@@ -300,8 +300,8 @@ class VisualController:
         contour (finite differences over ``samples`` steps), and the feed-forward twist (the servo's
         command on a contour exactly on the plan) with the joint rates the damped inverse (14) at the
         current joints makes of it. The twist is the plan's only: the feedback's share is the
-        headroom the duration leaves. (Carried along the path from a plane estimate 40 percent off,
-        joints and plane drifted to poses no run visits, and asked for plans three times longer.)"""
+        headroom the duration leaves. The joints are judged at the start only: carried along the
+        plan from a poor plane estimate, they drift to poses no run visits."""
         if self.estimator is None or self._q_previous is None:
             raise RuntimeError("lock_on() and set_plane() first")
         plane = self.estimator.estimate

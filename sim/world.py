@@ -61,7 +61,7 @@ SUPERSAMPLE = 2  # the default of WorldConfig.supersample
 MAX_SUPERSAMPLE = 8
 FACE_PROBE_HEIGHT = 0.05  # m above the top face, looking straight down, to measure its grey
 EXPOSURE = 0.01  # s: the default of WorldConfig.exposure
-BLUR_STEP_PX = 0.5  # px the target's image may move between two samples of an exposure
+BLUR_STEP_PX = 0.1  # px the target's image may move between two samples of an exposure
 MAX_EXPOSURE_SAMPLES = 16
 
 IK_POSITION_TOL = 1e-3  # m, camera position

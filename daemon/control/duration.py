@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+
 @dataclass(frozen=True, slots=True)
 class Demands:
     """Peaks of the unit plan (``T = 1``): image speed of the fastest control point (px per unit

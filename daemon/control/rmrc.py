@@ -180,11 +180,9 @@ class RateControlConfig:
     lambda_max: float = DEFAULT_LAMBDA_MAX
     qdot_max: tuple[float, ...] | None = None
     max_joint_step: float | None = 0.1
-    """Radians any joint may turn in one cycle (``qdot_max`` capped at it over the period): the
-    twist goes through the Jacobian at the cycle's joints, which holds to first order only. Near
-    a wrist singularity, where two joints turn fast against each other, steps of 0.2 rad a cycle
-    made the camera's real motion leave the commanded one and the contour was lost (sweep pair 3,
-    a plan of 5 s while joint 5 passed zero)."""
+    """Radians any joint may turn in one cycle (``qdot_max`` capped at it over ``period``): the
+    twist goes through the Jacobian at the cycle's joints, which holds to first order only, and
+    near a wrist singularity two joints turn fast against each other."""
     period: float = 0.1
     limit_margin: float | None = DEFAULT_LIMIT_MARGIN
     """``None`` turns the position-limit guard off."""

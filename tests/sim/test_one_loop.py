@@ -21,7 +21,7 @@ from sim.__main__ import main as sim_main
 from tests.daemonproc import contourd
 
 SLOW_JOINTS = "[limits]\njoint_speed_fraction = 0.05\n"
-"""Joints at 0.157 rad/s: a third of the 0.49 rad/s the README's example reaches at the defaults."""
+"""Joints at 0.157 rad/s: a sixth of the 0.94 rad/s the README's example reaches at the defaults."""
 
 
 def test_without_a_file_a_scenario_runs_contourds_defaults() -> None:

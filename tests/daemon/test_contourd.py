@@ -67,7 +67,9 @@ def test_teach_move_away_and_position_with_wait_reaches_holding(tmp_path: Path) 
         assert daemon.ctl("templates").stdout.split() == ["goal"]
         moved = daemon.ctl("move", "view1", "--wait")
         assert moved.returncode == 0, moved.stderr
-        result = daemon.ctl("--json", "position", "goal", "--duration", "10", "--wait")
+        # a plan of 30 s: contourctl prints progress once a wall second, and free-running, a plan of
+        # 10 s with the short calibration ends within one
+        result = daemon.ctl("--json", "position", "goal", "--duration", "30", "--wait")
         assert result.returncode == 0, result.stderr
         assert "progress" in result.stderr  # it said how it went on the way
         assert "[holding]" in result.stderr

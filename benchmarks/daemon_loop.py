@@ -58,14 +58,14 @@ VIEWERS = ("reading", "stalled")
 """The live view's viewers ``--live`` measures the loop with."""
 
 
-def run(duration: float, queries: int, viewer: str | None = None) -> dict:
+def run(duration: float, queries: int, viewer: str | None = None, rate: float = 10.0) -> dict:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     live_port = free_port()
     received: dict[str, int] = {}
     with tempfile.TemporaryDirectory() as tmp:
         notify = NotifyListener(Path(tmp) / "notify")
-        env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), CONTOUR_SIM__SPEED="1")
+        env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), CONTOUR_SIM__SPEED="1", CONTOUR_RATE_HZ=str(rate))
         live = ["--live", f"127.0.0.1:{live_port}"] if viewer else []
         with open(Path(tmp) / "contourd.log", "w") as log:  # the child has its own copy of the descriptor
             proc = subprocess.Popen([str(BIN / "contourd"), "--sim", "--robot-id", "bench", "--listen", endpoint,
@@ -113,7 +113,8 @@ def run(duration: float, queries: int, viewer: str | None = None) -> dict:
     arrivals = [b - a for (a, _), (b, _) in zip(got, got[1:])]
     phases = {st["phase"] for _, st in got}
     return {
-        "viewer": viewer or "none", "duration_s": duration, "cycles": len(got), "phases": sorted(phases),
+        "viewer": viewer or "none", "duration_s": duration, "rate_hz": rate, "cycles": len(got),
+        "phases": sorted(phases),
         "period_ms": _stats([t["period_s"] for t in timing[1:]]),
         "lateness_ms": _stats([t["lateness_s"] for t in timing]),
         "compute_ms": _stats([t["compute_s"] for t in timing]),
@@ -184,16 +185,18 @@ def main() -> int:
     parser.add_argument("--queries", type=int, default=300, help="status queries spread over the run")
     parser.add_argument("--live", action="store_true", help="also with the live view and a reading, then a "
                         "stalled viewer")
+    parser.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="the loop's rate_hz")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    reports = [run(args.duration, args.queries, viewer) for viewer in ((None, *VIEWERS) if args.live else (None,))]
+    reports = [run(args.duration, args.queries, viewer, args.rate)
+               for viewer in ((None, *VIEWERS) if args.live else (None,))]
     if args.json:
         print(json.dumps(reports if args.live else reports[0]))
         return 0
     for report in reports:
         print(f"viewer {report['viewer']}: {report['cycles']} cycles in {report['duration_s']:.0f} s of "
-              f"{', '.join(report['phases'])}; overruns {report['overruns']}, states missing "
-              f"{report['missing_states']}")
+              f"{', '.join(report['phases'])} at {report['rate_hz']:g} Hz; overruns {report['overruns']}, "
+              f"states missing {report['missing_states']}")
         if report["viewer"] != "none":
             got = report["viewer_received"]
             print(f"  the viewer received {got.get('/contour/state', 0)} states and {got.get('/contour/camera', 0)} "

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from daemon.activities import Position
 from daemon.control.estimator import PlaneEstimate
 from protocol import messages as m
 from protocol.config import DaemonConfig, load
@@ -62,6 +63,7 @@ class Scenario:
     scene: SceneConfig = SceneConfig()  # WorldConfig.scene: printed planes, distractors, the camera's faults
     blur_sigma: float = WorldConfig.blur_sigma
     noise_sigma: float = WorldConfig.noise_sigma
+    exposure: float = WorldConfig.exposure  # s: the camera's; motion blurs over it
     vme: VmeSettings = VmeSettings()
     teach_box: bool = False  # teach and init get a box around the object, as a person draws it (person_box)
     teach_plain: bool = False  # taught on a plain table, then its texture and clutter laid around (World.set_scene)
@@ -155,7 +157,8 @@ class _Run:
                                  supersample=scenario.supersample,
                                  scene=replace(scenario.scene, table_texture=None, clutter=0)
                                  if scenario.teach_plain else scenario.scene,
-                                 blur_sigma=scenario.blur_sigma, noise_sigma=scenario.noise_sigma)
+                                 blur_sigma=scenario.blur_sigma, noise_sigma=scenario.noise_sigma,
+                                 exposure=scenario.exposure)
         error = scenario.hand_eye_error_deg
         self.hand_eye = perturbed_hand_eye(np.asarray(self.world.fTc), error, self.rng) if error else None
         self.calibration: PlaneEstimate | None = None
@@ -192,8 +195,10 @@ def _failures(rig: ServiceRig, since: int) -> list[str]:
 
 def _chain_cycles(config: DaemonConfig) -> int:
     """Cycles a positioning chain may take before the daemon's own timeout must have ended it:
-    the plan, the settling allowed, and a minute for finding the contour and calibrating."""
-    return int((config.task.duration + config.task.settle_timeout + 60.0) / config.period)
+    the plan (an "auto" one at most the longest a configuration may set), the settling allowed,
+    and a minute for finding the contour and calibrating."""
+    T = 600.0 if config.task.duration == "auto" else config.task.duration
+    return int((T + config.task.settle_timeout + 60.0) / config.period)
 
 
 async def daemon_report(rig: ServiceRig, virtual0: float) -> dict[str, Any]:
@@ -246,6 +251,8 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         oTc_taught = rig.oTc()
         trace = Trace()
 
+        plan: dict[str, Any] = {}
+
         def on_event(e: m.Event) -> None:
             if e.kind == "transition" and e.phase is Phase.POSITIONING and not trace.recording:
                 trace.start(rig)
@@ -253,6 +260,11 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         def on_state(state: m.State) -> None:
             if not trace.recording:
                 return
+            activity = rig.service.activity
+            if not plan and isinstance(activity, Position):  # the plan the daemon chose, and what chose it
+                plan["plan_duration_s"] = activity.plan.duration
+                plan["plan_duration_limit"] = activity.duration.binding if activity.duration else "given"
+                plan["plan_duration_bounds_s"] = activity.duration.bounds if activity.duration else {}
             if state.invariants_planned is not None:
                 trace.record(state, rig.oTc(), oTc_taught)
                 if hook is not None:
@@ -260,6 +272,8 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
             if state.phase is not Phase.POSITIONING:
                 trace.finish(rig)
 
+        cycle_of: dict[int, int] = {}  # the cycle each event was published in, by its index in rig.events
+        rig.on_event.append(lambda e: cycle_of.setdefault(len(rig.events) - 1, rig.service.cycle_index))
         rig.on_event.append(on_event)
         rig.on_state.append(on_state)
         boxes = np.random.default_rng(scenario.seed + 1) if scenario.teach_box else None
@@ -275,8 +289,13 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         failure = failure or await _step(rig, "position", {"goal": "goal"}, _chain_cycles(config))
         if trace.recording:
             trace.finish(rig)
-        held = [e.t for e in rig.events[since:] if e.kind == "transition" and e.phase is Phase.HOLDING]
-        started = [e.t for e in rig.events[since:] if e.kind == "transition"]
+        held = [i for i in range(since, len(rig.events))
+                if rig.events[i].kind == "transition" and rig.events[i].phase is Phase.HOLDING]
+        started = [i for i in range(since, len(rig.events)) if rig.events[i].kind == "transition"]
+        time_to_hold = rig.events[held[0]].t - rig.events[started[0]].t if held and started else None
+        cycles_to_hold = cycle_of[held[0]] - cycle_of[started[0]] if held and started else None
+        bound = joint_move_bound_s(rig.world.placement_joints[0], rig.world.placement_joints[1],
+                                   rig.world.joint_limits()[2])
         oTc_final = rig.oTc()
         ctl = rig.service.controller
         plane = ctl.estimator.estimate if ctl is not None and ctl.estimator is not None else None
@@ -299,8 +318,11 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         "converged": converged,
         "reason": reason,
         "cycles": len(trace.states),
+        **plan,
         "position_s": t_position,
-        "time_to_hold_s": held[0] - started[0] if held and started else None,
+        "time_to_hold_s": time_to_hold,
+        "cycles_to_hold": cycles_to_hold,
+        "joint_move_bound_s": bound,
         "setup_s": setup_s,
         "virtual_s": virtual_s,
         "wall_s": wall_s,
@@ -315,6 +337,13 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         **backend,
         "_trace": trace,
     }
+
+
+def joint_move_bound_s(q_start: FloatArray, q_goal: FloatArray, velocity_limits: FloatArray) -> float:
+    """A lower bound on any positioning's time (s): the slowest joint's travel from the start's to the
+    goal's configuration at its rated speed, every joint at full speed from the first instant."""
+    travel = np.abs(np.asarray(q_goal, dtype=float) - np.asarray(q_start, dtype=float))
+    return float(np.max(travel / np.asarray(velocity_limits, dtype=float)))
 
 
 def _true_plane(oTc: FloatArray) -> PlaneEstimate:

@@ -350,6 +350,24 @@ def _interrupted(s: zenoh.Session, args: argparse.Namespace) -> int:
     return INTERRUPTED
 
 
+EVENT_GRACE_S = 1.0
+"""How long ``--wait`` waits, once a state says the task is done, for the transition event that
+says how (state and event travel on two keys, and either can arrive first)."""
+
+
+def _transition_into(inbox: queue.Queue[bytes], phase: str, within: float) -> dict[str, Any] | None:
+    """The next transition event into ``phase`` from ``inbox`` within ``within`` s, or None."""
+    until = time.monotonic() + within
+    while (left := until - time.monotonic()) > 0:
+        try:
+            data = json.loads(inbox.get(timeout=left))
+        except queue.Empty:
+            return None
+        if data.get("kind") == "transition" and data["phase"] == phase:
+            return data
+    return None
+
+
 def _follow_task(args: argparse.Namespace, inbox: queue.Queue[bytes], reply: m.Reply, success: tuple[str, ...],
                  deadline_s: float, is_alive: Callable[[], bool]) -> int:
     """Follow state and events after the command, until the task ends (see :func:`_wait`). A daemon
@@ -378,6 +396,11 @@ def _follow_task(args: argparse.Namespace, inbox: queue.Queue[bytes], reply: m.R
         if phase in working and phase not in success:
             armed = True
         elif armed and phase in success:
+            if not is_event:  # the state came first: the transition saying why is on its way
+                event = _transition_into(inbox, phase, min(EVENT_GRACE_S, args.timeout))
+                if event is not None:
+                    print(f"[{phase}] {event['message']}", file=sys.stderr)
+                    data, is_event = event, True
             _print(args, {"reply": reply.model_dump(), ("event" if is_event else "state"): data},
                    data["message"] if is_event else _summary(data))
             return OK

@@ -4,7 +4,9 @@ and Ctrl-C during ``--wait`` stopping the task it started (exit 130)."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import queue
 import signal
 import subprocess
 import time
@@ -12,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from daemon.contourctl import VERBS
+from daemon.contourctl import VERBS, _follow_task
+from protocol import messages as m
 from protocol.messages import REQUESTS
 from tests.daemonproc import BIN, contourctl, contourd, free_port
 
@@ -146,6 +149,19 @@ def test_wait_outlasts_a_busy_daemon_and_says_when_one_is_gone(tmp_path: Path) -
         out, err = waiting.communicate(timeout=30)
         assert waiting.returncode == 3, err
         assert "went silent" in one_line(err.splitlines()[-1]) and "Traceback" not in err
+
+
+def test_wait_says_how_the_task_ended_when_the_state_comes_before_the_event(capsys: pytest.CaptureFixture[str]) -> None:
+    """State and events travel on two zenoh keys: the state that says "holding" can arrive before
+    the transition that says "reached: shape error ...". --wait still prints that line."""
+    inbox: queue.Queue[bytes] = queue.Queue()
+    state = {"phase": "positioning", "timing": {"index": 1, "compute_s": 0.01, "overruns": 0}}
+    for sample in (state, {**state, "phase": "holding"},
+                   {"kind": "transition", "phase": "holding", "message": "template 'goal' reached: shape error 0.05 px"}):
+        inbox.put(json.dumps(sample).encode())
+    args = argparse.Namespace(timeout=2.0, json=False, robot="r1")
+    assert _follow_task(args, inbox, m.Reply(ok=True), ("holding",), 10.0, lambda: True) == 0
+    assert "[holding] template 'goal' reached: shape error 0.05 px" in capsys.readouterr().err
 
 
 def sim(*args: str) -> subprocess.CompletedProcess[str]:

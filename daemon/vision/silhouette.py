@@ -44,6 +44,7 @@ BACKGROUND_OUTSIDE = 0.8
 of part of a printed cover has more of the cover outside it."""
 
 OUTSIDE_PX = 3.0
+"""How far outside the outline the background's greys are looked for: past the edge's blur."""
 
 ON_EDGE_PX = 1.0
 
@@ -235,12 +236,12 @@ def background_outside(contour: Contour, image: NDArray, n_samples: int, box: Bo
 
 
 def check_outline(contour: Contour, image: NDArray, n_samples: int, edge: EdgeSearch = REFINE_EDGES,
-                  box: Box | None = None) -> float:
+                  box: Box | None = None) -> None:
     """Raise ``ValueError`` saying why, unless ``contour`` can be taught as a template: wholly inside
-    the image (and near ``box``, if one was drawn), a simple closed curve (it does not cross
-    itself), and on the image's edges along most of its length (:data:`EDGE_SUPPORT`). A template
-    that fails any of these is not the object's outline, and every goal reached with it later would
-    be wrong. Returns the edge support (:func:`outline_support`)."""
+    the image, spanning ``box`` if one was drawn (:data:`BOX_FIT`), a simple closed curve (it does
+    not cross itself), with the background's greys just outside it (:data:`BACKGROUND_OUTSIDE`),
+    and on the image's edges along most of its length (:data:`EDGE_SUPPORT`). A template that fails
+    any of these is not the object's outline, and every goal reached with it later would be wrong."""
     img = np.asarray(image)
     h, w = img.shape
     p = contour.sample(n_samples).points
@@ -266,7 +267,6 @@ def check_outline(contour: Contour, image: NDArray, n_samples: int, edge: EdgeSe
         raise ValueError(f"only {100 * on_edge:.0f} % of the outline found lies on an edge (at least "
                          f"{100 * EDGE_SUPPORT:.0f} % needed): it is not the object's outline; give the object "
                          "a background it stands out from")
-    return on_edge
 
 
 def _box_text(box: Box) -> str:

@@ -40,6 +40,7 @@ RATIO = 0.8
 REPROJECTION_PX = 2.0
 """A match is an inlier of the homography if it maps within this many pixels."""
 
+
 def _detector() -> cv2.SIFT:
     # A lower contrast threshold than SIFT's 0.04: a cover seen at 256 x 256 has few strong corners.
     # No cap on their number: on a table of stones the strongest would all be the table's.

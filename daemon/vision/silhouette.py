@@ -11,6 +11,8 @@ the two means what it should.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -356,8 +358,8 @@ def init_contour(
 
     The numbering starts wherever the outline did: see :func:`register_template` for a homologous one.
     """
-    return init_contours(image, n_control, centre=centre, box=box, iterations=iterations, edge=edge,
-                         background_model=False)[0]
+    return next(init_contours(image, n_control, centre=centre, box=box, iterations=iterations, edge=edge,
+                              background_model=False))
 
 
 def init_contours(
@@ -369,15 +371,15 @@ def init_contours(
     iterations: int = 5,
     edge: EdgeSearch = REFINE_EDGES,
     background_model: bool = True,
-) -> list[Contour]:
-    """:func:`init_contour` on every outline :func:`silhouettes` finds, best first."""
-    contours = []
+) -> Iterator[Contour]:
+    """:func:`init_contour` on each outline :func:`silhouettes` finds, best first, one at a time: a
+    caller that takes the first that works locks no other on. ``ValueError`` (at the first) if
+    there is none."""
     for outline in silhouettes(image, centre=centre, box=box, background_model=background_model):
         contour = fit_control_points(outline, n_control)
         if contour.orientation() < 0:
             contour = contour.reversed()
-        contours.append(lock_on(contour, image, iterations=iterations, edge=edge))
-    return contours
+        yield lock_on(contour, image, iterations=iterations, edge=edge)
 
 
 def fit_template(

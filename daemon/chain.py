@@ -266,9 +266,8 @@ class Sequencer:
         its print, if it has one."""
         plane = self.controller.estimator.estimate if self.has_plane else None  # type: ignore[union-attr]
         s = self.service
-        self.controller = VisualController(template.contour, s.kinematics, s.hand_eye, controller_config(s.config))
-        self.controller.taught_profiles = template.profiles
-        self.controller.appearance = template.appearance
+        self.controller = VisualController(template.contour, s.kinematics, s.hand_eye, controller_config(s.config),
+                                           template.appearance, template.profiles)
         self.template_name = name
         self.symmetric = half_turn_symmetric(template.contour) and template.appearance is None
         if plane is not None:

@@ -103,7 +103,8 @@ class VisualController:
     """
 
     def __init__(
-        self, template: Contour, kinematics: ArmKinematics, fTc: ArrayLike, config: ControllerConfig = ControllerConfig()
+        self, template: Contour, kinematics: ArmKinematics, fTc: ArrayLike, config: ControllerConfig = ControllerConfig(),
+        appearance: Appearance | None = None, taught_profiles: FloatArray | None = None,
     ) -> None:
         self.config = config
         self.template = template
@@ -121,9 +122,9 @@ class VisualController:
         self._q_previous: FloatArray | None = None
         self._t_previous = 0.0
         self._appearance_edges: AppearanceEdges | None = None
-        self.taught_profiles: FloatArray | None = None
+        self.taught_profiles = taught_profiles
         """The template's profiles across the outline, as taught (:class:`daemon.templates.Template`)."""
-        self.appearance: Appearance | None = None
+        self.appearance = appearance
         """The template's print, if it has one: found in every frame, it anchors the edges."""
         self._crossing = False
 

@@ -6,9 +6,12 @@ the daemon's clock (images are most of a recording's size). Log times are the wa
 time, ns) when the cycle handed the message over, so Foxglove shows the day it was recorded; the
 daemon's own clock, simulated or monotonic, stays in the messages (``timing.t``, ``t``).
 
-The control loop only enqueues (:class:`~daemon.view_sink.ViewSink`: a full queue drops the oldest
-message and counts it in :attr:`Recorder.dropped`); a writer thread encodes and writes, so a slow
-disk never delays a cycle.
+The control loop only enqueues (:class:`~daemon.view_sink.ViewSink`); a writer thread encodes and
+writes, so a slow disk never delays a cycle. A recording keeps every state and event: when its
+queue is full, the oldest queued cycle that still carries a frame sheds it (counted in
+:attr:`Recorder.frames_shed`), and only a queue :data:`HARD_LIMIT` times as long drops the oldest
+cycles (:attr:`Recorder.dropped`). A free-running simulation outpaced the writer on a loaded
+machine and lost 29 states in a row before this.
 """
 
 from __future__ import annotations
@@ -20,9 +23,14 @@ from pathlib import Path
 import foxglove
 
 from daemon.foxglove_view import ViewOptions
+from daemon.service import CycleView
 from daemon.view_sink import ViewSink
 
 log = logging.getLogger(__name__)
+
+
+HARD_LIMIT = 16
+"""Times the queue's size that a recording's queue may grow to, frames shed, before it drops cycles."""
 
 
 class Recorder(ViewSink):
@@ -37,8 +45,21 @@ class Recorder(ViewSink):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self.context)
+        self.frames_shed = 0
+        """Frames left out of queued cycles to keep their states (see the module docstring)."""
         self.start()
+
+    def _make_room(self) -> None:
+        if len(self._items) >= HARD_LIMIT * self.capacity:
+            super()._make_room()
+            return
+        for i, item in enumerate(self._items):  # the oldest queued cycle that still has a frame
+            if isinstance(item, CycleView) and item.image is not None:
+                self._items[i] = replace(item, image=None)
+                self.frames_shed += 1
+                return
 
     def _close_sink(self) -> None:
         self._writer.close()
-        log.info("recorded %d cycles and events to %s (%d dropped)", self.written, self.path, self.dropped)
+        log.info("recorded %d cycles and events to %s (%d dropped, %d frames shed)", self.written, self.path,
+                 self.dropped, self.frames_shed)

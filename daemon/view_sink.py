@@ -59,10 +59,14 @@ class ViewSink(abc.ABC):
             if self._closing:
                 return
             if len(self._items) >= self.capacity:
-                self._items.popleft()
-                self.dropped += 1
+                self._make_room()
             self._items.append(item)
             self._ready.notify()
+
+    def _make_room(self) -> None:
+        """The queue is full (the lock is held): drop the oldest item, for a viewer wants the newest."""
+        self._items.popleft()
+        self.dropped += 1
 
     def _run(self) -> None:
         while True:

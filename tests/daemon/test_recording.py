@@ -76,3 +76,27 @@ def test_log_times_are_the_wall_clock_and_images_are_thinned_to_their_interval(t
     assert all(before <= message.log_time <= after for _, message in messages)
     assert [t["timing"]["t"] for _, t in read(path)["/contour/state"]] == [0.1 * i for i in range(20)]
     assert sum(topic == "/contour/camera" for topic, _ in messages) == 4  # at 0, 0.5, 1.0, 1.5 s
+
+
+def test_a_writer_that_falls_behind_sheds_frames_and_keeps_every_state(tmp_path: Path) -> None:
+    """The writer held back (its lock taken) while 40 cycles with frames arrive in a queue of 8: the
+    oldest queued frames are shed, no state is lost; only past 16 times the queue are cycles dropped."""
+    path = tmp_path / "run.mcap"
+    recorder = Recorder(path, image_interval=0.0, queue_size=8)
+    image = np.full((64, 80), 90, dtype=np.uint8)
+    with recorder._ready:  # the writer thread waits for this lock: it takes nothing meanwhile
+        for i in range(40):
+            recorder.cycle(CycleView(time.time_ns(), state(i, 0.1 * i), image, None, None, None))
+        held = len(recorder._items)
+    recorder.close()
+    topics = read(path)
+    assert [m["timing"]["index"] for _, m in topics["/contour/state"]] == list(range(40))
+    assert held == 40 and recorder.dropped == 0 and recorder.frames_shed == 32
+    assert len(topics["/contour/camera"]) == 8  # the newest frames, written
+
+    recorder = Recorder(tmp_path / "long.mcap", image_interval=0.0, queue_size=2)
+    with recorder._ready:
+        for i in range(40):
+            recorder.cycle(CycleView(time.time_ns(), state(i, 0.1 * i), None, None, None, None))
+    recorder.close()
+    assert recorder.dropped == 40 - 16 * 2

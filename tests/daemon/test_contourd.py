@@ -157,6 +157,9 @@ def test_sighup_applies_what_can_change_live_and_says_what_needs_a_restart(tmp_p
         session = client(daemon.endpoint)
         log = StateLog(session, daemon.robot)
         try:
+            # the reload event is published once: the subscription must reach the daemon first (on a
+            # loaded machine that took longer than the 5 s the event was then waited for)
+            log.wait(lambda s: bool(s.states), 30.0)
             path.write_text("rate_hz = 20\n[task]\nduration = 12\n")
             daemon.proc.send_signal(signal.SIGHUP)
             log.wait(lambda s: any(e["kind"] == "reload" for e in s.events), 5.0)

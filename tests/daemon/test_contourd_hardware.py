@@ -32,6 +32,11 @@ from tests.daemonproc import contourd
 
 BAUD = 1_000_000
 REPLY_MARGIN = 0.05
+LOADED_HEARTBEAT_TIMEOUT = 2.0
+"""The daemon's CAN heartbeat consumer for the drive tests (0.25 s by default): beside a sweep, the
+emulated drives (another Python process) missed it and the daemon went to fault before the first
+move. These tests measure the drives' own stop when the daemon dies, not the consumer."""
+
 LOADED_IO_BUDGET = 2.0
 LOADED_GRABBER_TIMEOUT = 26.5
 LOADED_ARM_TIMEOUT = 5.0
@@ -190,7 +195,8 @@ def on_drives(tmp_path: Path) -> Iterator[tuple[Emulator, Any]]:
             "frame_grabber": {"backend": "vme"},
             "frame_grabber.options": _line(drives.ready["frame_grabber"]),
             "arm": {"backend": "can"},
-            "arm.options": {"interface": "socketcand", "channel": drives.ready["channel"]},
+            "arm.options": {"interface": "socketcand", "channel": drives.ready["channel"],
+                            "heartbeat_timeout": LOADED_HEARTBEAT_TIMEOUT},
             "vision": {"samples": 40}, "task": {"duration": 8.0}})
         with contourd(tmp_path, "--config", str(path), sim=False) as daemon:
             yield drives, daemon

@@ -2,9 +2,10 @@
 
 A printed object carries texture inside its outline. SIFT keypoints there, learnt when the template
 is taught, are matched in a new view (Lowe's ratio test) and a homography is fitted to the matches
-by robust estimation (MAGSAC++): the template's contour mapped through it is the object's contour
-in the new view, however cluttered the table around it, and with the control points numbered as the
-template's. A centrally symmetric outline (a book) that a silhouette cannot number, since its half
+by robust estimation (MAGSAC++), then refined by aligning the taught print itself, pixel by pixel,
+with the view (Evangelidis and Psarakis' ECC, which a change of light does not disturb): the
+template's contour mapped through it is the object's contour in the new view to a tenth of a pixel,
+however cluttered the table around it, and with the control points numbered as the template's. A centrally symmetric outline (a book) that a silhouette cannot number, since its half
 turn looks the same, is numbered by its print. An object with too little texture has no
 :class:`Appearance`; the silhouette is used then.
 """
@@ -34,11 +35,32 @@ INSIDE_MARGIN_PX = 3.0
 """Keypoints closer than this to the outline are dropped: their neighbourhoods hold the table, which
 differs from view to view."""
 
-RATIO = 0.8
-"""Lowe's ratio test: a match must be this much closer than the second-best."""
+RATIO = 0.9
+"""Lowe's ratio test: a match must be this much closer than the second-best. Looser than Lowe's
+0.8: what the matches' homography finds is checked by aligning the print (:data:`MIN_CORRELATION`),
+and on the printed sweep's start views 0.9 found the print in 27 of 29 against 26 at 0.8, none wrong."""
 
 REPROJECTION_PX = 2.0
 """A match is an inlier of the homography if it maps within this many pixels."""
+
+SIMULATED_TILTS = (2.0 ** 0.5, 2.0)
+"""Tilts of the teach image simulated when learning (ASIFT's first two, besides the image itself):
+a plane seen at slant ``s`` is foreshortened by ``1 / cos s``, and two views 50 degrees each side of
+the normal differ by tilts of 2 and more. Each tilt is simulated at longitudes ``72 / t`` degrees
+apart, as ASIFT does. On the printed sweep's 29 start views, the print taught at the goal was
+found in 18 from the teach image alone and in 26 with these (every one within 4.3 px of the true
+homography at the outline's corners)."""
+
+
+MIN_CORRELATION = 0.8
+"""The print aligned with the view must correlate this well with it (ECC's coefficient, 1 for a
+perfect match whatever the light's gain and offset), else the alignment is not taken."""
+
+ALIGN_ITERATIONS = 30
+ALIGN_EPS = 1e-4
+
+PATCH_MARGIN_PX = 2
+"""Pixels of the teach image kept around the outline's box with the print, for the alignment."""
 
 
 def _detector() -> cv2.SIFT:
@@ -53,12 +75,13 @@ def _grey8(image: NDArray) -> NDArray[np.uint8]:
 
 @dataclass(frozen=True)
 class Located:
-    """The taught object found in a view: the homography from the teach image to it, and how many
-    of ``matches`` ratio-tested matches agree with it."""
+    """The taught object found in a view: the homography from the teach image to it, how many of
+    ``matches`` ratio-tested matches agree with it, and how well the print, aligned, correlates."""
 
     H: FloatArray
     inliers: int
     matches: int
+    correlation: float | None = None  # of the print aligned with the view (None: by the keypoints alone)
 
     def contour(self, template: Contour) -> Contour:
         """The template's control points mapped through the homography (numbered as the template's)."""
@@ -67,27 +90,37 @@ class Located:
 
 @dataclass(frozen=True)
 class Appearance:
-    """SIFT keypoints (pixels of the teach image) and their descriptors inside the taught outline."""
+    """SIFT keypoints (pixels of the teach image) and their descriptors inside the taught outline,
+    and the print itself: the teach image's ``patch`` from pixel ``origin`` (x, y), with the
+    ``mask`` of its pixels inside the outline by :data:`INSIDE_MARGIN_PX` (None in a template taught
+    before the print was kept: then found by its keypoints alone)."""
 
     points: FloatArray  # (M, 2)
     descriptors: NDArray[np.float32]  # (M, 128)
+    patch: NDArray[np.uint8] | None = None
+    mask: NDArray[np.uint8] | None = None
+    origin: tuple[int, int] = (0, 0)
 
     @classmethod
     def learn(cls, image: NDArray, contour: Contour) -> Appearance | None:
-        """The appearance inside ``contour`` in the teach ``image``, or None if it has too little texture."""
+        """The appearance inside ``contour`` in the teach ``image``, or None if it has too little texture.
+
+        Keypoints are detected in the teach image and in views of it simulated as seen tilted
+        (:data:`SIMULATED_TILTS`, Morel and Yu's ASIFT), each mapped back to the teach image: SIFT
+        follows a change of scale and rotation, not the foreshortening of a plane seen from 50
+        degrees on the other side, and the keypoints of the simulated views are the ones found then.
+        """
         grey = _grey8(image)
         outline = contour.points(16 * contour.n).astype(np.float32)
-        mask = np.zeros(grey.shape, np.uint8)
-        cv2.fillPoly(mask, [np.round(outline * 16).astype(np.int32)], 255, shift=4)
-        keypoints, descriptors = _detector().detectAndCompute(grey, mask)
-        if descriptors is None:
-            return None
-        points = np.array([k.pt for k in keypoints], dtype=float).reshape(-1, 2)
-        inside = np.array([cv2.pointPolygonTest(outline, (float(x), float(y)), True) >= INSIDE_MARGIN_PX
-                           for x, y in points], dtype=bool)
-        if np.count_nonzero(inside) < MIN_KEYPOINTS:
-            return None
-        return cls(points[inside], descriptors[inside].astype(np.float32))
+        points, descriptors = [], []
+        for A in _simulated_views():
+            found = _keypoints_seen_through(A, grey, outline)
+            if not points and len(found[0]) < MIN_KEYPOINTS:
+                return None  # a uniform cover: the teach image itself, the first view, shows too little
+            points.append(found[0])
+            descriptors.append(found[1])
+        patch, mask, origin = _print_patch(grey, outline)
+        return cls(np.vstack(points), np.vstack(descriptors).astype(np.float32), patch, mask, origin)
 
     def locate(self, image: NDArray, box: tuple[float, float, float, float] | None = None) -> Located | None:
         """The homography that brings the taught cover onto ``image`` (keypoints within ``box``, if
@@ -104,6 +137,11 @@ class Appearance:
             return None
         pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(self.descriptors, descriptors.astype(np.float32), k=2)
         good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < RATIO * p[1].distance]
+        best: dict[int, cv2.DMatch] = {}
+        for g in good:  # a view keypoint matched from several of the taught views counts once
+            if g.trainIdx not in best or g.distance < best[g.trainIdx].distance:
+                best[g.trainIdx] = g
+        good = list(best.values())
         if len(good) < MIN_INLIERS:
             return None
         src = self.points[[g.queryIdx for g in good]]
@@ -115,12 +153,52 @@ class Appearance:
         inliers = int(np.count_nonzero(inlier_mask))
         if inliers < MIN_INLIERS or not _is_a_view_of_a_plane(H, src[inlier_mask.ravel() > 0]):
             return None
-        return Located(H / H[2, 2], inliers, len(good))
+        found = Located(H / H[2, 2], inliers, len(good))
+        return self.align(found.H, image, found) or found
+
+    def align(self, H: FloatArray, image: NDArray, keypoints: Located | None = None) -> Located | None:
+        """The homography ``H`` (teach image to ``image``, a few pixels off at most) refined by
+        aligning the taught print with ``image`` (ECC), or None if the print has no pixels kept or
+        does not correlate to :data:`MIN_CORRELATION` once aligned. ``keypoints``: what found ``H``."""
+        if self.patch is None or self.mask is None:
+            return None
+        view = np.asarray(image, dtype=np.float32)
+        h, w = view.shape
+        corners = _apply(H, _box_corners(self.origin, self.patch.shape))
+        if not np.all(np.isfinite(corners)):
+            return None
+        x0, y0 = (int(v) for v in np.clip(np.floor(corners.min(axis=0)) - PATCH_MARGIN_PX, 0, [w, h]))
+        x1, y1 = (int(v) for v in np.clip(np.ceil(corners.max(axis=0)) + PATCH_MARGIN_PX, 0, [w, h]))
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        to_view = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+        to_patch = np.array([[1.0, 0.0, -self.origin[0]], [0.0, 1.0, -self.origin[1]], [0.0, 0.0, 1.0]])
+        W = to_patch @ np.linalg.inv(H) @ to_view  # view crop pixel -> patch pixel
+        try:
+            rho, W = cv2.findTransformECC(np.ascontiguousarray(view[y0:y1, x0:x1]), self.patch.astype(np.float32),
+                                          (W / W[2, 2]).astype(np.float32), cv2.MOTION_HOMOGRAPHY,
+                                          (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ALIGN_ITERATIONS,
+                                           ALIGN_EPS), self.mask, 3)
+        except cv2.error:  # did not converge, or the warp degenerated
+            return None
+        if not rho >= MIN_CORRELATION:
+            return None
+        aligned = to_view @ np.linalg.inv(W.astype(np.float64)) @ to_patch
+        if not _is_a_view_of_a_plane(aligned, self.points):
+            return None
+        inliers, matches = (keypoints.inliers, keypoints.matches) if keypoints is not None else (0, 0)
+        return Located(aligned / aligned[2, 2], inliers, matches, float(rho))
 
     def to_json(self) -> dict[str, Any]:
         """For the template's file: points as numbers, descriptors as base64 bytes (SIFT's are 0 to 255)."""
         raw = np.clip(np.rint(self.descriptors), 0, 255).astype(np.uint8)
-        return {"points": self.points.tolist(), "descriptors": base64.b64encode(raw.tobytes()).decode("ascii")}
+        record: dict[str, Any] = {"points": self.points.tolist(),
+                                  "descriptors": base64.b64encode(raw.tobytes()).decode("ascii")}
+        if self.patch is not None and self.mask is not None:
+            record["print"] = {"origin": list(self.origin), "shape": list(self.patch.shape),
+                               "grey": base64.b64encode(self.patch.tobytes()).decode("ascii"),
+                               "mask": base64.b64encode(np.packbits(self.mask > 0).tobytes()).decode("ascii")}
+        return record
 
     @classmethod
     def from_json(cls, record: dict[str, Any]) -> Appearance:
@@ -132,33 +210,113 @@ class Appearance:
             raise ValueError(f"appearance unreadable: {err}") from None
         if points.ndim != 2 or points.shape[1] != 2 or raw.size != 128 * len(points) or not np.all(np.isfinite(points)):
             raise ValueError("appearance damaged: its points and descriptors do not agree")
-        return cls(points, raw.reshape(len(points), 128).astype(np.float32))
+        patch, mask, origin = _patch_from_json(record.get("print"))
+        return cls(points, raw.reshape(len(points), 128).astype(np.float32), patch, mask, origin)
+
+
+def _patch_from_json(record: Any) -> tuple[NDArray[np.uint8] | None, NDArray[np.uint8] | None, tuple[int, int]]:
+    if record is None:
+        return None, None, (0, 0)
+    try:
+        h, w = (int(v) for v in record["shape"])
+        x0, y0 = (int(v) for v in record["origin"])
+        grey = np.frombuffer(base64.b64decode(record["grey"], validate=True), dtype=np.uint8)
+        bits = np.unpackbits(np.frombuffer(base64.b64decode(record["mask"], validate=True), dtype=np.uint8))
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"appearance's print unreadable: {err}") from None
+    if h <= 0 or w <= 0 or grey.size != h * w or bits.size < h * w:
+        raise ValueError("appearance's print damaged: its size and its pixels do not agree")
+    return grey.reshape(h, w).copy(), (bits[: h * w].reshape(h, w) * 255).astype(np.uint8), (x0, y0)
+
+
+def _print_patch(grey: NDArray[np.uint8], outline: NDArray[np.float32]
+                 ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], tuple[int, int]]:
+    """The teach image's pixels around ``outline`` (its box and :data:`PATCH_MARGIN_PX`), the mask
+    of those inside it by :data:`INSIDE_MARGIN_PX` (the rest hold the table), and the box's origin."""
+    h, w = grey.shape
+    x0, y0 = (int(v) for v in np.clip(np.floor(outline.min(axis=0)) - PATCH_MARGIN_PX, 0, [w, h]))
+    x1, y1 = (int(v) for v in np.clip(np.ceil(outline.max(axis=0)) + PATCH_MARGIN_PX + 1, 0, [w, h]))
+    mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillPoly(mask, [np.round((outline - [x0, y0]) * 16).astype(np.int32)], 255, shift=4)
+    r = int(np.ceil(INSIDE_MARGIN_PX))
+    mask = cv2.erode(mask, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+    return np.ascontiguousarray(grey[y0:y1, x0:x1]), mask, (x0, y0)
+
+
+def _box_corners(origin: tuple[int, int], shape: tuple[int, ...]) -> FloatArray:
+    x0, y0 = origin
+    return np.array([[x0, y0], [x0 + shape[1], y0], [x0 + shape[1], y0 + shape[0]], [x0, y0 + shape[0]]], dtype=float)
 
 
 AGREE_PX = 1.0
-"""An edge within this distance of where the print puts the outline is taken for it: it is sharper."""
+"""An edge within this distance of where the keypoints' homography puts the outline is taken for
+it: it is sharper."""
+
+AGREE_ALIGNED_PX = 0.25
+"""The same for a homography refined by aligning the print, itself within about a tenth of a pixel."""
 
 PRINT_CONFIDENCE = 0.5
-"""Confidence of a sample placed by the print alone, against 1 for a strong edge."""
+"""Confidence of a sample placed by the keypoints' homography alone, against 1 for a strong edge
+(and for one placed by the aligned print)."""
 
 
 def anchored(located: Located, template: Contour, samples: Samples, edges: Edges, reach: float) -> Edges:
     """``edges`` (found along the normals of ``samples``, the tracked contour's), anchored by the
     print: each sample's edge is where the template mapped through the homography found from the
-    print crosses its normal, or the edge found there if one lies within :data:`AGREE_PX` of it. A
-    stone of the table or a line of the print near the outline cannot pull the contour then, while
-    the edges keep what they measure best, the outline to a tenth of a pixel. A homography that
-    puts the outline further than ``reach`` px (the edge search's range) from the tracked one, in
-    the median, is no view the tracker could have come to: ``edges`` stand as they are."""
+    print crosses its normal, or the edge found there if one lies within :data:`AGREE_PX` of it
+    (:data:`AGREE_ALIGNED_PX` once the print is aligned). A stone of the table or a line of the
+    print near the outline cannot pull the contour then, while the edges keep what they measure
+    well. A homography that puts the outline further than ``reach`` px (the edge search's range)
+    from the tracked one, in the median, is no view the tracker could have come to: ``edges``
+    stand as they are."""
     placed = located.contour(template).sample(len(samples.points)).points
     offsets = np.sum((placed - samples.points) * samples.normals, axis=1)
     if float(np.median(np.abs(offsets))) > reach:
         return edges
-    agree = edges.found & (np.abs(np.nan_to_num(edges.offsets, nan=np.inf) - offsets) <= AGREE_PX)
+    aligned = located.correlation is not None
+    agree_px, confidence = (AGREE_ALIGNED_PX, 1.0) if aligned else (AGREE_PX, PRINT_CONFIDENCE)
+    agree = edges.found & (np.abs(np.nan_to_num(edges.offsets, nan=np.inf) - offsets) <= agree_px)
     return Edges(offsets=np.where(agree, edges.offsets, offsets),
                  strength=np.where(agree, edges.strength, 0.0),
-                 confidence=np.where(agree, edges.confidence, PRINT_CONFIDENCE),
+                 confidence=np.where(agree, edges.confidence, confidence),
                  found=np.ones(len(offsets), dtype=bool))
+
+
+def _simulated_views() -> list[FloatArray]:
+    """The 2 x 2 maps of the teach image to the views :meth:`Appearance.learn` simulates: the
+    identity, and each tilt of :data:`SIMULATED_TILTS` (a compression by ``1 / t`` across) at
+    longitudes ``72 / t`` degrees apart."""
+    views = [np.eye(2)]
+    for t in SIMULATED_TILTS:
+        for phi in np.radians(np.arange(0.0, 180.0, 72.0 / t)):
+            c, s = np.cos(phi), np.sin(phi)
+            views.append(np.diag([1.0 / t, 1.0]) @ np.array([[c, -s], [s, c]]))
+    return views
+
+
+def _keypoints_seen_through(A: FloatArray, grey: NDArray[np.uint8], outline: NDArray[np.float32]
+                            ) -> tuple[FloatArray, NDArray[np.float32]]:
+    """SIFT keypoints inside ``outline`` (by :data:`INSIDE_MARGIN_PX` there) in the image mapped by
+    ``A`` (anti-aliased along the compression, as ASIFT does), their positions mapped back into
+    ``grey``'s pixels."""
+    h, w = grey.shape
+    corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]) @ A.T
+    offset = -corners.min(axis=0)
+    size = tuple(int(v) for v in np.ceil(corners.max(axis=0) + offset))
+    M = np.hstack([A, offset[:, None]])
+    tilt = 1.0 / float(np.linalg.svd(A, compute_uv=False).min())
+    source = grey if tilt == 1.0 else cv2.GaussianBlur(grey, (0, 0), 0.8 * np.sqrt(tilt * tilt - 1.0))
+    view = cv2.warpAffine(source, M, size, flags=cv2.INTER_LINEAR)
+    seen = (outline @ A.T + offset).astype(np.float32)
+    mask = np.zeros(view.shape, np.uint8)
+    cv2.fillPoly(mask, [np.round(seen * 16).astype(np.int32)], 255, shift=4)
+    keypoints, descriptors = _detector().detectAndCompute(view, mask)
+    if descriptors is None:
+        return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
+    found = np.array([k.pt for k in keypoints], dtype=float).reshape(-1, 2)
+    inside = np.array([cv2.pointPolygonTest(seen, (float(x), float(y)), True) >= INSIDE_MARGIN_PX
+                       for x, y in found], dtype=bool)
+    return (found[inside] - offset) @ np.linalg.inv(A).T, descriptors[inside]
 
 
 def _apply(H: FloatArray, points: FloatArray) -> FloatArray:

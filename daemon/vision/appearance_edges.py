@@ -3,16 +3,18 @@
 One object per lock-on, so that the daemon's controller and the tracking benchmark run the same
 thing: each cycle, the gradient search's edges are re-chosen by each sample's profile across the
 outline (:mod:`daemon.vision.profiles`) and anchored by the template's print where it is found
-(:func:`daemon.vision.appearance.anchored`); after the update, the profiles are learnt (the first
+(:func:`daemon.vision.appearance.anchored`: the print aligned from where the tracker predicts it,
+or found again by its keypoints); after the update, the profiles are learnt (the first
 frame) or adapted.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from daemon.vision.appearance import Appearance, anchored
+from daemon.vision.appearance import Appearance, Located, anchored
 from daemon.vision.profiles import ProfileCorrespondence
 from drivers.edges import EdgeSearch, Edges
 from protocol.contour import Contour, Samples
@@ -40,12 +42,24 @@ class AppearanceEdges:
         if self._profiles is not None:
             edges = self._profiles.search(image, samples, self.edge, edges)
         if self.appearance is not None:
-            (x0, y0), (x1, y1) = samples.points.min(axis=0), samples.points.max(axis=0)
-            margin = PRINT_MARGIN * max(x1 - x0, y1 - y0) + self.edge.search_range
-            located = self.appearance.locate(image, (x0 - margin, y0 - margin, x1 + margin, y1 + margin))
+            located = self._locate(image, samples)
             if located is not None:
                 edges = anchored(located, self.template, samples, edges, self.edge.search_range)
         return edges
+
+    def _locate(self, image: NDArray, samples: Samples) -> Located | None:
+        """The print in ``image``: aligned from where the predicted contour puts it (a few
+        milliseconds), or else looked for by its keypoints around it (tens of milliseconds)."""
+        assert self.appearance is not None
+        taught = self.template.sample(len(samples.points)).points
+        predicted, _ = cv2.findHomography(taught, samples.points, 0)
+        if predicted is not None:
+            aligned = self.appearance.align(predicted, image)
+            if aligned is not None:
+                return aligned
+        (x0, y0), (x1, y1) = samples.points.min(axis=0), samples.points.max(axis=0)
+        margin = PRINT_MARGIN * max(x1 - x0, y1 - y0) + self.edge.search_range
+        return self.appearance.locate(image, (x0 - margin, y0 - margin, x1 + margin, y1 + margin))
 
     def learn(self, image: NDArray, updated: Samples, searched: Samples, edges: Edges) -> None:
         """After the update: learn the profiles at the ``updated`` contour's samples (the first

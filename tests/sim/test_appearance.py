@@ -114,6 +114,54 @@ def test_the_print_finds_the_object_in_a_new_view_among_distractors(tracker) -> 
     assert np.median(off) < 1.0 and np.max(off) < 2.0, off
 
 
+def test_the_aligned_print_puts_the_outline_within_a_fifth_of_a_pixel_on_gravel() -> None:
+    """Taught on a plain table, found on gravel: the keypoints' homography (MAGSAC++) puts the true
+    polygon's corners a pixel or so off; aligning the print itself (ECC) brings them within a
+    fifth of a pixel of where the rendered view has them. The truth is the polygon projected with
+    the world's camera pose, computed apart from the images. Measured 2026-12-17: corners 1.31 px
+    off at worst by the keypoints, 0.10 px aligned."""
+    teach, = views("ell", SceneConfig(cover_texture="astronaut"), [TEACH])
+    start, = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [START])
+    appearance = Appearance.learn(teach.taught, true_contour(teach.outline))
+    assert appearance is not None and appearance.patch is not None
+    located = appearance.locate(start.image)
+    assert located is not None and located.correlation is not None and located.correlation >= 0.8
+
+    def corners_off(H: np.ndarray) -> float:
+        return float(np.max(np.linalg.norm(cv2.perspectiveTransform(teach.outline[None], H)[0] - start.outline, axis=1)))
+
+    assert corners_off(located.H) < 0.2, corners_off(located.H)
+    # started from a homography 3 px off, the alignment comes back to the same place
+    nudged = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, -2.0], [0.0, 0.0, 1.0]]) @ located.H
+    again = appearance.align(nudged, start.image)
+    assert again is not None and corners_off(again.H) < 0.2, corners_off(again.H)
+    # and a print that is not there does not align: the same view with the cover blanked out
+    blank = start.image.copy()
+    cv2.fillPoly(blank, [np.round(start.outline).astype(np.int32)], 128)
+    assert appearance.align(located.H, blank) is None
+
+
+def test_the_print_is_found_across_a_large_change_of_view(monkeypatch) -> None:
+    """Taught at slant 42 and seen at slant 45 from 83 degrees of tilt away, on gravel (the sweep's
+    pair 3): SIFT on the teach image alone finds too few matches; with the tilted views simulated
+    when learning (ASIFT) the print is found, and aligned, its corners are within 0.3 px of the
+    truth (0.24 measured 2026-12-17: foreshortened by half across, the print has less to align)."""
+    goal, start_view = ViewSpec.parse("d=0.56,slant=42.3,tilt=76,roll=0"), ViewSpec.parse("d=0.57,slant=45,tilt=159.4,roll=-34.4")
+    teach, = views("ell", SceneConfig(cover_texture="astronaut"), [goal])
+    start, = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [start_view])
+    template = true_contour(teach.outline)
+    appearance = Appearance.learn(teach.taught, template)
+    assert appearance is not None
+    located = appearance.locate(start.image)
+    assert located is not None and located.correlation is not None
+    off = np.linalg.norm(cv2.perspectiveTransform(teach.outline[None], located.H)[0] - start.outline, axis=1)
+    assert np.max(off) < 0.3, off
+    monkeypatch.setattr("daemon.vision.appearance.SIMULATED_TILTS", ())
+    alone = Appearance.learn(teach.taught, template)
+    assert alone is not None and len(alone.points) < len(appearance.points) / 3
+    assert alone.locate(start.image) is None
+
+
 def test_a_uniform_cover_has_no_appearance_and_the_silhouette_is_used() -> None:
     teach, = views("ell", SceneConfig(), [TEACH])
     assert Appearance.learn(teach.taught, true_contour(teach.outline)) is None

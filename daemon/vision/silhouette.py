@@ -439,9 +439,12 @@ def register_template(
 
     With the taught ``appearance``, the object is first looked for by its print
     (:meth:`~daemon.vision.appearance.Appearance.locate`, within ``box`` if given): the template
-    mapped through the homography found, refined on the edges, is the result. Otherwise, or if the
+    mapped through the homography found is the result, refined on the edges unless the print
+    itself was aligned with the view (that is closer than the edges on a textured table). Otherwise, or if the
     print is not found, each silhouette near ``centre`` (or in ``box``; :func:`silhouettes`) in
-    turn gives a contour with the template's ``N``. Its ``n_candidates`` best numberings (:func:`~daemon.vision.correspondence.ranked_matches`) each give a first affine
+    turn gives a contour with the template's ``N``; for a template with a print, that contour must
+    pass :func:`check_outline` too (on a textured table the silhouette is not the object's, and a
+    contour on it would be calibrated and servoed into a runaway). Its ``n_candidates`` best numberings (:func:`~daemon.vision.correspondence.ranked_matches`) each give a first affine
     guess, refined by a fit to the edges in the template's shape space (:func:`fit_template`, ``K``
     samples, default ``8 N``): a lumpy, nearly symmetric shape can match its silhouette's control
     points best at a wrong shift, but not its edges. The lowest cost wins; fits within
@@ -465,14 +468,21 @@ def register_template(
     final = space if perspective is None else perspective
     if appearance is not None:
         located = appearance.locate(image, None if box is None else _grown(box, BOX_SLACK))
+        if located is not None and located.correlation is not None:  # aligned: closer than any edge fit
+            return final.contour(final.state_of_contour(located.contour(template), np.inf))
         if located is not None:
             return _refined(final, located.contour(template), image, edge)
     reasons = []
     for silhouette in init_contours(image, template.n, centre=centre, box=box):
         try:
-            return _register_on(silhouette, template, image, space, perspective, n_candidates, edge, tie_tolerance)
+            found = _register_on(silhouette, template, image, space, perspective, n_candidates, edge, tie_tolerance)
+            if appearance is not None:  # a printed object whose print is not in view: a textured scene, maybe
+                check_outline(found, image, space.n_samples, box=box)
+            return found
         except ValueError as err:
             reasons.append(str(err))
+    if appearance is not None:
+        raise ValueError(f"the template's print is not found in the view, and {reasons[0]}")
     raise ValueError(reasons[0])
 
 

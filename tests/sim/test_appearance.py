@@ -162,6 +162,20 @@ def test_the_print_is_found_across_a_large_change_of_view(monkeypatch) -> None:
     assert alone.locate(start.image) is None
 
 
+def test_a_printed_object_not_found_by_its_print_is_not_taken_from_a_silhouette_on_gravel() -> None:
+    """Its print blanked out, the object on gravel is no longer found by it, and the silhouettes a
+    table of stones gives are refused with the reason, where one used to be calibrated and servoed
+    into a runaway (the sweep's pair 0 held at a singularity 700 mm from the goal)."""
+    teach, = views("ell", SceneConfig(cover_texture="astronaut"), [TEACH])
+    start, = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [START])
+    template = true_contour(teach.outline)
+    appearance = Appearance.learn(teach.taught, template)
+    blank = start.image.copy()
+    cv2.fillPoly(blank, [np.round(start.outline).astype(np.int32)], 128)
+    with pytest.raises(ValueError, match="print is not found in the view, and"):
+        register_template(template, blank.astype(float), appearance=appearance, projective=True)
+
+
 def test_a_uniform_cover_has_no_appearance_and_the_silhouette_is_used() -> None:
     teach, = views("ell", SceneConfig(), [TEACH])
     assert Appearance.learn(teach.taught, true_contour(teach.outline)) is None

@@ -3,7 +3,7 @@
 A printed object carries texture inside its outline. SIFT keypoints there, learnt when the template
 is taught, are matched in a new view (Lowe's ratio test) and a homography is fitted to the matches
 by robust estimation (MAGSAC++), then refined by aligning the taught print itself, pixel by pixel,
-with the view (Evangelidis and Psarakis' ECC, which a change of light does not disturb): the
+with the view (:mod:`daemon.vision.alignment`, which a change of light does not disturb): the
 template's contour mapped through it is the object's contour in the new view to a tenth of a pixel,
 however cluttered the table around it, and with the control points numbered as the template's. A centrally symmetric outline (a book) that a silhouette cannot number, since its half
 turn looks the same, is numbered by its print. An object with too little texture has no
@@ -13,6 +13,7 @@ turn looks the same, is numbered by its print. An object with too little texture
 from __future__ import annotations
 
 import base64
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,6 +23,8 @@ from numpy.typing import NDArray
 
 from drivers.edges import Edges
 from protocol.contour import Contour, Samples
+
+from .alignment import PatchAligner
 
 FloatArray = NDArray[np.float64]
 
@@ -53,11 +56,9 @@ homography at the outline's corners)."""
 
 
 MIN_CORRELATION = 0.8
-"""The print aligned with the view must correlate this well with it (ECC's coefficient, 1 for a
-perfect match whatever the light's gain and offset), else the alignment is not taken."""
-
-ALIGN_ITERATIONS = 30
-ALIGN_EPS = 1e-4
+"""The print aligned with the view must correlate this well with it (zero-mean normalised
+correlation, 1 for a perfect match whatever the light's gain and offset), else the alignment is
+not taken."""
 
 PATCH_MARGIN_PX = 2
 """Pixels of the teach image kept around the outline's box with the print, for the alignment."""
@@ -158,36 +159,25 @@ class Appearance:
 
     def align(self, H: FloatArray, image: NDArray, keypoints: Located | None = None) -> Located | None:
         """The homography ``H`` (teach image to ``image``, a few pixels off at most) refined by
-        aligning the taught print with ``image`` (ECC), or None if the print has no pixels kept or
-        does not correlate to :data:`MIN_CORRELATION` once aligned. ``keypoints``: what found ``H``."""
-        if self.patch is None or self.mask is None:
+        aligning the taught print with ``image`` (:mod:`daemon.vision.alignment`), or None if the
+        print has no pixels kept or does not correlate to :data:`MIN_CORRELATION` once aligned.
+        ``keypoints``: what found ``H``."""
+        if self._aligner is None:
             return None
-        view = np.asarray(image, dtype=np.float32)
-        h, w = view.shape
-        corners = _apply(H, _box_corners(self.origin, self.patch.shape))
-        if not np.all(np.isfinite(corners)):
+        to_teach = np.array([[1.0, 0.0, self.origin[0]], [0.0, 1.0, self.origin[1]], [0.0, 0.0, 1.0]])
+        found = self._aligner.align(image, np.asarray(H, dtype=float) @ to_teach)
+        if found is None or not found[1] >= MIN_CORRELATION:
             return None
-        x0, y0 = (int(v) for v in np.clip(np.floor(corners.min(axis=0)) - PATCH_MARGIN_PX, 0, [w, h]))
-        x1, y1 = (int(v) for v in np.clip(np.ceil(corners.max(axis=0)) + PATCH_MARGIN_PX, 0, [w, h]))
-        if x1 - x0 < 8 or y1 - y0 < 8:
-            return None
-        to_view = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
-        to_patch = np.array([[1.0, 0.0, -self.origin[0]], [0.0, 1.0, -self.origin[1]], [0.0, 0.0, 1.0]])
-        W = to_patch @ np.linalg.inv(H) @ to_view  # view crop pixel -> patch pixel
-        try:
-            rho, W = cv2.findTransformECC(np.ascontiguousarray(view[y0:y1, x0:x1]), self.patch.astype(np.float32),
-                                          (W / W[2, 2]).astype(np.float32), cv2.MOTION_HOMOGRAPHY,
-                                          (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ALIGN_ITERATIONS,
-                                           ALIGN_EPS), self.mask, 3)
-        except cv2.error:  # did not converge, or the warp degenerated
-            return None
-        if not rho >= MIN_CORRELATION:
-            return None
-        aligned = to_view @ np.linalg.inv(W.astype(np.float64)) @ to_patch
+        aligned = found[0] @ np.linalg.inv(to_teach)
         if not _is_a_view_of_a_plane(aligned, self.points):
             return None
         inliers, matches = (keypoints.inliers, keypoints.matches) if keypoints is not None else (0, 0)
-        return Located(aligned / aligned[2, 2], inliers, matches, float(rho))
+        return Located(aligned / aligned[2, 2], inliers, matches, found[1])
+
+    @functools.cached_property
+    def _aligner(self) -> PatchAligner | None:
+        """The print ready to be aligned (its gradients computed once), None without one."""
+        return None if self.patch is None or self.mask is None else PatchAligner(self.patch, self.mask)
 
     def to_json(self) -> dict[str, Any]:
         """For the template's file: points as numbers, descriptors as base64 bytes (SIFT's are 0 to 255)."""
@@ -241,11 +231,6 @@ def _print_patch(grey: NDArray[np.uint8], outline: NDArray[np.float32]
     r = int(np.ceil(INSIDE_MARGIN_PX))
     mask = cv2.erode(mask, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
     return np.ascontiguousarray(grey[y0:y1, x0:x1]), mask, (x0, y0)
-
-
-def _box_corners(origin: tuple[int, int], shape: tuple[int, ...]) -> FloatArray:
-    x0, y0 = origin
-    return np.array([[x0, y0], [x0 + shape[1], y0], [x0 + shape[1], y0 + shape[0]], [x0, y0 + shape[0]]], dtype=float)
 
 
 AGREE_PX = 1.0

@@ -116,10 +116,10 @@ def test_the_print_finds_the_object_in_a_new_view_among_distractors(tracker) -> 
 
 def test_the_aligned_print_puts_the_outline_within_a_fifth_of_a_pixel_on_gravel() -> None:
     """Taught on a plain table, found on gravel: the keypoints' homography (MAGSAC++) puts the true
-    polygon's corners a pixel or so off; aligning the print itself (ECC) brings them within a
-    fifth of a pixel of where the rendered view has them. The truth is the polygon projected with
-    the world's camera pose, computed apart from the images. Measured 2026-12-17: corners 1.31 px
-    off at worst by the keypoints, 0.10 px aligned."""
+    polygon's corners a pixel or so off; aligning the print itself (daemon.vision.alignment) brings
+    them within a fifth of a pixel of where the rendered view has them. The truth is the polygon
+    projected with the world's camera pose, computed apart from the images. Measured 2026-12-17:
+    corners 0.90 px off at worst by the keypoints, 0.18 px aligned (from 2 px off, the same)."""
     teach, = views("ell", SceneConfig(cover_texture="astronaut"), [TEACH])
     start, = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [START])
     appearance = Appearance.learn(teach.taught, true_contour(teach.outline))
@@ -131,7 +131,7 @@ def test_the_aligned_print_puts_the_outline_within_a_fifth_of_a_pixel_on_gravel(
         return float(np.max(np.linalg.norm(cv2.perspectiveTransform(teach.outline[None], H)[0] - start.outline, axis=1)))
 
     assert corners_off(located.H) < 0.2, corners_off(located.H)
-    # started from a homography 3 px off, the alignment comes back to the same place
+    # started from a homography 2 px off each way, the alignment comes back to the same place
     nudged = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, -2.0], [0.0, 0.0, 1.0]]) @ located.H
     again = appearance.align(nudged, start.image)
     assert again is not None and corners_off(again.H) < 0.2, corners_off(again.H)
@@ -144,8 +144,8 @@ def test_the_aligned_print_puts_the_outline_within_a_fifth_of_a_pixel_on_gravel(
 def test_the_print_is_found_across_a_large_change_of_view(monkeypatch) -> None:
     """Taught at slant 42 and seen at slant 45 from 83 degrees of tilt away, on gravel (the sweep's
     pair 3): SIFT on the teach image alone finds too few matches; with the tilted views simulated
-    when learning (ASIFT) the print is found, and aligned, its corners are within 0.3 px of the
-    truth (0.24 measured 2026-12-17: foreshortened by half across, the print has less to align)."""
+    when learning (ASIFT) the print is found, and aligned, its corners are within a fifth of a pixel
+    of the truth (0.07 px measured 2026-12-17, 1.5 px by the keypoints alone)."""
     goal, start_view = ViewSpec.parse("d=0.56,slant=42.3,tilt=76,roll=0"), ViewSpec.parse("d=0.57,slant=45,tilt=159.4,roll=-34.4")
     teach, = views("ell", SceneConfig(cover_texture="astronaut"), [goal])
     start, = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [start_view])
@@ -155,7 +155,7 @@ def test_the_print_is_found_across_a_large_change_of_view(monkeypatch) -> None:
     located = appearance.locate(start.image)
     assert located is not None and located.correlation is not None
     off = np.linalg.norm(cv2.perspectiveTransform(teach.outline[None], located.H)[0] - start.outline, axis=1)
-    assert np.max(off) < 0.3, off
+    assert np.max(off) < 0.2, off
     monkeypatch.setattr("daemon.vision.appearance.SIMULATED_TILTS", ())
     alone = Appearance.learn(teach.taught, template)
     assert alone is not None and len(alone.points) < len(appearance.points) / 3

@@ -1,0 +1,49 @@
+"""The patch alignment against a homography known by construction, independently of the code under test."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from daemon.vision.alignment import PatchAligner
+
+
+def _texture(seed: int, size: int = 256) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur(rng.uniform(0, 255, (size, size)).astype(np.float32), (0, 0), 2.0) * 3.0 - 255.0
+
+
+def test_it_recovers_a_known_homography_and_light_to_a_hundredth_of_a_pixel() -> None:
+    """A view made by warping a textured image through a known homography (cv2.warpPerspective,
+    not the aligner's sampler), with its light scaled by 0.7 and offset by 20 greys; started 2 px
+    and a degree off, the aligned corners land within 0.02 px of the true ones."""
+    scene = _texture(1)
+    H_true = np.array([[0.9, 0.12, 30.0], [-0.08, 1.05, 22.0], [2e-4, -1e-4, 1.0]])
+    view = 0.7 * cv2.warpPerspective(scene, H_true, (256, 256), flags=cv2.INTER_CUBIC) + 20.0
+    x0, y0, size = 60, 50, 90
+    patch = scene[y0:y0 + size, x0:x0 + size]
+    mask = np.zeros(patch.shape, np.uint8)
+    cv2.circle(mask, (45, 45), 40, 255, -1)
+    to_scene = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+    c, s = np.cos(np.radians(1.0)), np.sin(np.radians(1.0))
+    nudge = np.array([[c, -s, 2.0], [s, c, -2.0], [0.0, 0.0, 1.0]])
+    found = PatchAligner(patch, mask).align(view, nudge @ H_true @ to_scene)
+    assert found is not None
+    H, correlation = found
+    corners = np.array([[[0.0, 0.0], [size, 0.0], [size, size], [0.0, size]]])
+    off = cv2.perspectiveTransform(corners, H) - cv2.perspectiveTransform(corners, H_true @ to_scene)
+    assert np.max(np.linalg.norm(off, axis=2)) < 0.02, off
+    assert correlation > 0.99
+
+
+def test_another_texture_does_not_correlate() -> None:
+    patch = _texture(2)[50:140, 60:150]
+    mask = np.full(patch.shape, 255, np.uint8)
+    found = PatchAligner(patch, mask).align(_texture(3), np.array([[1.0, 0.0, 60.0], [0.0, 1.0, 50.0], [0.0, 0.0, 1.0]]))
+    assert found is None or found[1] < 0.5
+
+
+def test_a_warp_that_leaves_the_view_is_refused() -> None:
+    patch = _texture(2)[50:140, 60:150]
+    mask = np.full(patch.shape, 255, np.uint8)
+    assert PatchAligner(patch, mask).align(_texture(2), np.array([[1.0, 0.0, 200.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])) is None

@@ -380,6 +380,7 @@ def trackers(visp_binary: Path | None) -> dict[str, Runner]:
         f"cs-appearance-{n}": contourservo(cfg, n, by_appearance=True),
         f"cs-affine-{n}": contourservo(replace(cfg, projective=False), n),
         f"cs-projective-{n40}": contourservo(cfg, n40),
+        f"cs-appearance-{n40}": contourservo(cfg, n40, by_appearance=True),
         "orb": features("orb"),
         "sift": features("sift"),
         "ecc": ecc,

@@ -11,6 +11,7 @@ activities of :mod:`daemon.activities`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -53,10 +54,11 @@ class ControllerConfig:
     servo: ServoConfig = field(default_factory=ServoConfig)
     rates: RateControlConfig = field(default_factory=RateControlConfig)
     estimator: EstimatorConfig = field(default_factory=lambda: EstimatorConfig(min_translation_rate=0.03))
-    appearance_edges: bool = False
-    """Where the host has the frame: edges chosen by each sample's profile across the outline
-    (:mod:`daemon.vision.profiles`) and anchored by the template's print if it has one
-    (:func:`daemon.vision.appearance.anchored`); else the nearest strong gradient, as the boards search."""
+    edges: Literal["auto", "gradient", "appearance"] = "auto"
+    """``appearance``: where the host has the frame, edges chosen by each sample's profile across
+    the outline (:mod:`daemon.vision.profiles`) and anchored by the template's print if it has one
+    (:func:`daemon.vision.appearance.anchored`); ``gradient``: the nearest strong gradient, as the
+    boards search; ``auto``: appearance for a template with a print, else the gradient."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,8 +133,9 @@ class VisualController:
     def lock_on(self, contour: Contour, q: ArrayLike, t: float) -> None:
         """Start tracking from ``contour`` (an affine image of the template) at joints ``q``, time ``t`` (s)."""
         self.tracker.reset(contour)
+        by_appearance = self.config.edges == "appearance" or (self.config.edges == "auto" and self.appearance is not None)
         self._appearance_edges = (AppearanceEdges(self.template, self.appearance, self.taught_profiles,
-                                                  self.config.tracker.edge) if self.config.appearance_edges else None)
+                                                  self.config.tracker.edge) if by_appearance else None)
         self._previous = self.tracker.contour
         self._q_previous = np.asarray(q, dtype=float).copy()
         self._t_previous = float(t)
@@ -191,7 +194,7 @@ class VisualController:
 
     def correspond(self, report: EdgeReport, samples: Samples) -> Edges:
         """The edges to track with: the report's, or, where the host searched a frame and
-        :attr:`ControllerConfig.appearance_edges` is on, those of :class:`AppearanceEdges`."""
+        :attr:`ControllerConfig.edges` asks for appearance, those of :class:`AppearanceEdges`."""
         if report.frame is None or self._appearance_edges is None:
             return report.edges
         return self._appearance_edges.edges(report.frame.image, samples, report.edges)

@@ -29,7 +29,7 @@ def controller_config(config: DaemonConfig) -> ControllerConfig:
                     max_linear_speed=config.limits.max_linear_speed, max_angular_speed=config.limits.max_angular_speed)
     rates = replace(base.rates, period=config.period)
     return replace(base, period=config.period, tracker=tracker, servo=servo, rates=rates,
-                   appearance_edges=config.vision.edges == "appearance")
+                   edges=config.vision.edges)
 
 
 def duration_limits(config: DaemonConfig, exposure: float | None = None) -> DurationLimits:

@@ -74,15 +74,16 @@ class Vision(_Section):
     (a homography: it tells a goal from its mirror image across the object's normal, and steers
     near the normal) or ``affine`` (the paper's; goals given as view SPECs need it). ``edges``:
     where along each normal the outline is, ``gradient`` (the nearest strong gradient, the paper's;
-    what a board that searches on board always does) or ``appearance`` (anchored by the object's
-    print and chosen by the grey profile across the outline, where the host has the frame: it
-    holds a printed object on a textured table where the gradient loses it, but rests less
-    exactly on a plain one, and costs a keypoint search a cycle)."""
+    what a board that searches on board always does), ``appearance`` (anchored by the object's
+    print, aligned with each frame, and chosen by the grey profile across the outline, where the
+    host has the frame: it holds a printed object on a textured table where the gradient loses
+    it, for about 3 ms a cycle), or ``auto``: appearance for a template with a print, the
+    gradient for a uniform one."""
 
     control_points: Annotated[int, Field(ge=6, le=40)] = 20
     samples: Annotated[int, Field(ge=6, le=255)] = 80
     tracker: Literal["affine", "projective"] = "projective"
-    edges: Literal["gradient", "appearance"] = "gradient"
+    edges: Literal["auto", "gradient", "appearance"] = "auto"
 
 
 class Servo(_Section):

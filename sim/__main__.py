@@ -90,9 +90,9 @@ def _tracker(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracker", default=None, choices=("affine", "projective"),
                         help="shape space of the contour tracker, [vision] tracker (default projective); projective "
                              "also steers by perspective")
-    parser.add_argument("--edges", default=None, choices=("gradient", "appearance"),
-                        help="[vision] edges (default gradient): appearance anchors them by the object's print and "
-                             "chooses them by their profiles, for a textured table")
+    parser.add_argument("--edges", default=None, choices=("auto", "gradient", "appearance"),
+                        help="[vision] edges (default auto: appearance for a printed template, else gradient): "
+                             "appearance anchors them by the object's print and chooses them by their profiles")
 
 
 def _scene(parser: argparse.ArgumentParser) -> None:

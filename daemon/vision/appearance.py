@@ -125,7 +125,9 @@ class Appearance:
 
     def locate(self, image: NDArray, box: tuple[float, float, float, float] | None = None) -> Located | None:
         """The homography that brings the taught cover onto ``image`` (keypoints within ``box``, if
-        given), or None if too few matches agree on one."""
+        given), aligned (:meth:`align`); None if too few matches agree on one, or if the print does
+        not align there (with 6 inliers, two of the printed sweep's start views were "found" 53 px
+        and further off by the keypoints alone)."""
         grey = _grey8(image)
         h, w = grey.shape
         x0, y0, x1, y1 = (0, 0, w, h) if box is None else (int(np.clip(np.floor(v), 0, limit)) for v, limit in
@@ -155,7 +157,9 @@ class Appearance:
         if inliers < MIN_INLIERS or not _is_a_view_of_a_plane(H, src[inlier_mask.ravel() > 0]):
             return None
         found = Located(H / H[2, 2], inliers, len(good))
-        return self.align(found.H, image, found) or found
+        if self._aligner is None:  # taught before the print was kept: the keypoints alone say
+            return found
+        return self.align(found.H, image, found)  # a print that does not align is not there
 
     def align(self, H: FloatArray, image: NDArray, keypoints: Located | None = None) -> Located | None:
         """The homography ``H`` (teach image to ``image``, a few pixels off at most) refined by

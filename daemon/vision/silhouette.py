@@ -45,8 +45,10 @@ BACKGROUND_OUTSIDE = 0.8
 """Share of an outline's samples just outside which the background's greys must be seen: an outline
 of part of a printed cover has more of the cover outside it."""
 
-OUTSIDE_PX = 3.0
-"""How far outside the outline the background's greys are looked for: past the edge's blur."""
+OUTSIDE_PX = (3.0, 4.0, 5.0)
+"""How far outside the outline the background's greys are looked for, past the edge's blur: a
+sample has them outside if any of these has them. A camera that blurs by 1 px leaves a dark print's
+halo 3 px out on a third of the L's true outline, none 5 px out."""
 
 ON_EDGE_PX = 1.0
 
@@ -177,9 +179,14 @@ def _otsu_object(smooth: NDArray[np.uint8], region: NDArray[np.bool_], min_contr
     return ~bright if border.mean() > 0.5 else bright
 
 
-def background_greys(smooth: NDArray[np.uint8], box: Box | None) -> tuple[float, float]:
-    """The range of greys the background has (with a margin): in the band along the image's border,
-    or around ``box``."""
+def background_greys(smooth: NDArray[np.uint8], box: Box | None) -> tuple[NDArray[np.float32], float, float]:
+    """The image with the background's slow shading taken out, and the range of greys the
+    background has there (with a margin): in the band along the image's border, or around ``box``.
+
+    The shading is a quadratic surface fitted to the band's greys (by least squares, twice, the
+    second time without the band's pixels furthest from the first fit): a lens's vignetting or a
+    lamp's falloff darkens a plain table by tens of grey levels towards the corners, as much as a
+    print's grey differs from it."""
     h, w = smooth.shape
     border = np.zeros((h, w), dtype=bool)
     border[:RING_PX], border[-RING_PX:], border[:, :RING_PX], border[:, -RING_PX:] = True, True, True, True
@@ -190,18 +197,35 @@ def background_greys(smooth: NDArray[np.uint8], box: Box | None) -> tuple[float,
         around = grown & ~region
         if np.count_nonzero(around) >= 4 * RING_PX * RING_PX:  # else the box fills the image: its border then
             band = around
-    low, high = np.percentile(smooth[band], BACKGROUND_PERCENTILES)
+    flat = _without_shading(smooth, band)
+    low, high = np.percentile(flat[band], BACKGROUND_PERCENTILES)
     margin = 0.1 * (high - low) + 3.0
-    return float(low - margin), float(high + margin)
+    return flat, float(low - margin), float(high + margin)
+
+
+def _without_shading(smooth: NDArray[np.uint8], band: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """``smooth`` minus the quadratic surface fitted to its greys in ``band`` (their mean added back)."""
+    h, w = smooth.shape
+    v, u = np.mgrid[0:h, 0:w]
+    x, y = (u - w / 2.0) / w, (v - h / 2.0) / h
+    terms = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1)
+    A, b = terms[band], smooth[band].astype(np.float64)
+    keep = np.ones(len(b), dtype=bool)
+    for _ in range(2):
+        coefficients = np.linalg.lstsq(A[keep], b[keep], rcond=None)[0]
+        residual = np.abs(b - A @ coefficients)
+        keep = residual <= np.percentile(residual, 90)
+    return (smooth - terms @ coefficients + b.mean()).astype(np.float32)
 
 
 def _unlike_background(smooth: NDArray[np.uint8], region: NDArray[np.bool_], box: Box | None) -> NDArray[np.bool_]:
-    """Pixels whose grey the background band does not have, closed over the print's small gaps."""
-    low, high = background_greys(smooth, box)
+    """Pixels whose grey the background band does not have (its shading taken out), closed over the
+    print's small gaps."""
+    flat, low, high = background_greys(smooth, box)
     if high - low > MAX_BACKGROUND_SPREAD:
         raise ValueError(f"no silhouette: the background spans {high - low:.0f} grey levels (more than "
                          f"{MAX_BACKGROUND_SPREAD:.0f}), too textured to tell the object by its greys")
-    unlike = (smooth < low) | (smooth > high)
+    unlike = (flat < low) | (flat > high)
     if not unlike[region].any():
         raise ValueError(f"no silhouette: nothing in view differs from the background's greys ({low:.0f} to "
                          f"{high:.0f})")
@@ -228,13 +252,13 @@ def outline_support(contour: Contour, image: NDArray, n_samples: int, edge: Edge
 
 
 def background_outside(contour: Contour, image: NDArray, n_samples: int, box: Box | None = None) -> float:
-    """Share of the outline's samples whose grey :data:`OUTSIDE_PX` outside it is one the background
-    has (:func:`background_greys`)."""
+    """Share of the outline's samples outside which (:data:`OUTSIDE_PX`) a grey the background has
+    is seen (:func:`background_greys`, its shading taken out)."""
     smooth = cv2.GaussianBlur(np.clip(np.asarray(image), 0, 255).astype(np.uint8), (0, 0), 1.0)
-    low, high = background_greys(smooth, box)
+    flat, low, high = background_greys(smooth, box)
     s = contour.sample(n_samples)
-    greys = bilinear(smooth, s.points + OUTSIDE_PX * s.normals)
-    return float(np.mean((greys >= low) & (greys <= high)))
+    greys = np.stack([bilinear(flat, s.points + d * s.normals) for d in OUTSIDE_PX])
+    return float(np.mean(np.any((greys >= low) & (greys <= high), axis=0)))
 
 
 def check_outline(contour: Contour, image: NDArray, n_samples: int, edge: EdgeSearch = REFINE_EDGES,

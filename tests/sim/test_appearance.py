@@ -38,9 +38,10 @@ class View:
     outline: np.ndarray  # the true outline (M, 2) px: the polygon projected with the true pose
 
 
-def views(target: str, scene: SceneConfig, specs: list[ViewSpec], seed: int = 3) -> list[View]:
+def views(target: str, scene: SceneConfig, specs: list[ViewSpec], seed: int = 3, **camera: float) -> list[View]:
+    """The views ``specs`` of ``target`` in ``scene``; ``camera``: the world's blur and noise."""
     out = []
-    with World(WorldConfig(seed=seed, target=target, scene=scene)) as world:
+    with World(WorldConfig(seed=seed, target=target, scene=scene, **camera)) as world:
         world.place_object_for([s.oTc() for s in specs])
         for q in world.placement_joints:
             world.reset_joints(q)
@@ -95,6 +96,21 @@ def test_a_printed_cover_on_a_plain_table_is_taught_whole(printed_ell: list[View
     assert iou(taught.contour.points(400), teach.outline, shape) > 0.95
     assert np.median(off) < 0.3 and np.percentile(off, 90) < 1.5, np.percentile(off, [50, 90, 100])
     assert taught.appearance is not None and len(taught.appearance.points) >= 12
+
+
+def test_a_printed_cover_is_taught_through_a_camera_that_vignettes_and_blurs(tracker) -> None:
+    """The `camera` preset's faults on a plain table (20 % vignetting, blur 1 px, noise 4, k1 =
+    -0.12): the table darkens by 40 grey levels towards the corners, as much as the print's light
+    parts differ from it, and a dark print's blur leaves a halo 3 px out. With the shading fitted
+    out of the background band and the background looked for 3 to 5 px out, the cover is taught
+    whole; with one fixed range of greys 3 px out it was refused ("the outline found crosses
+    itself")."""
+    scene = SceneConfig(cover_texture="astronaut", vignetting=0.2, distortion=(-0.12, 0.0))
+    teach, = views("ell", scene, [TEACH], blur_sigma=1.0, noise_sigma=4.0)
+    taught = template_from_image(teach.taught, 20, tracker)
+    off = distance_to_outline(taught.contour.points(400), teach.outline)
+    assert iou(taught.contour.points(400), teach.outline, teach.image.shape) > 0.93
+    assert np.median(off) < 0.5, np.percentile(off, [50, 90, 100])
 
 
 def test_the_print_finds_the_object_in_a_new_view_among_distractors(tracker) -> None:

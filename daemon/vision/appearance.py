@@ -55,10 +55,11 @@ found in 18 from the teach image alone and in 26 with these (every one within 4.
 homography at the outline's corners)."""
 
 
-MIN_CORRELATION = 0.8
+MIN_CORRELATION = 0.9
 """The print aligned with the view must correlate this well with it (zero-mean normalised
 correlation, 1 for a perfect match whatever the light's gain and offset), else the alignment is
-not taken."""
+not taken. On the printed and camera sweeps' start views the print aligned where it is correlates
+at 0.97 to 1.0; a homography from 8 matches, 53 px off, aligned onto gravel at 0.80."""
 
 PATCH_MARGIN_PX = 2
 """Pixels of the teach image kept around the outline's box with the print, for the alignment."""

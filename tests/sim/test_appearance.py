@@ -141,7 +141,7 @@ def test_the_aligned_print_puts_the_outline_within_a_fifth_of_a_pixel_on_gravel(
     appearance = Appearance.learn(teach.taught, true_contour(teach.outline))
     assert appearance is not None and appearance.patch is not None
     located = appearance.locate(start.image)
-    assert located is not None and located.correlation is not None and located.correlation >= 0.8
+    assert located is not None and located.correlation is not None and located.correlation >= 0.9
 
     def corners_off(H: np.ndarray) -> float:
         return float(np.max(np.linalg.norm(cv2.perspectiveTransform(teach.outline[None], H)[0] - start.outline, axis=1)))

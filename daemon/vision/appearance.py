@@ -40,19 +40,26 @@ differs from view to view."""
 
 RATIO = 0.9
 """Lowe's ratio test: a match must be this much closer than the second-best. Looser than Lowe's
-0.8: what the matches' homography finds is checked by aligning the print (:data:`MIN_CORRELATION`),
-and on the printed sweep's start views 0.9 found the print in 27 of 29 against 26 at 0.8, none wrong."""
+0.8: what the matches' homography finds is checked by aligning the print (:data:`MIN_CORRELATION`);
+with the tilted views alone, 0.9 found the print in 27 of the printed sweep's 29 start views
+against 26 at 0.8, none wrong."""
 
 REPROJECTION_PX = 2.0
 """A match is an inlier of the homography if it maps within this many pixels."""
+
+LEARN_SCALES = (1, 2)
+"""The teach image's keypoints are learnt as it is and enlarged twice (SIFT doubles it once
+itself): a print taught a metre away spans 40 px, and on the printed sweep's start views the
+enlarged image gave 3 to 4 times the keypoints and found the print in the two where none was
+found; the image as it is finds it where the view is further than the teach view."""
 
 SIMULATED_TILTS = (2.0 ** 0.5, 2.0)
 """Tilts of the teach image simulated when learning (ASIFT's first two, besides the image itself):
 a plane seen at slant ``s`` is foreshortened by ``1 / cos s``, and two views 50 degrees each side of
 the normal differ by tilts of 2 and more. Each tilt is simulated at longitudes ``72 / t`` degrees
-apart, as ASIFT does. On the printed sweep's 29 start views, the print taught at the goal was
-found in 18 from the teach image alone and in 26 with these (every one within 4.3 px of the true
-homography at the outline's corners)."""
+apart, as ASIFT does. On the printed sweep's 29 start views (the print taught at the goal on a
+plain table, seen on gravel), the print is found in 20 from the teach image alone, in 27 with
+these, and in all 29 with :data:`LEARN_SCALES` too."""
 
 
 MIN_CORRELATION = 0.9
@@ -107,20 +114,24 @@ class Appearance:
     def learn(cls, image: NDArray, contour: Contour) -> Appearance | None:
         """The appearance inside ``contour`` in the teach ``image``, or None if it has too little texture.
 
-        Keypoints are detected in the teach image and in views of it simulated as seen tilted
-        (:data:`SIMULATED_TILTS`, Morel and Yu's ASIFT), each mapped back to the teach image: SIFT
-        follows a change of scale and rotation, not the foreshortening of a plane seen from 50
-        degrees on the other side, and the keypoints of the simulated views are the ones found then.
+        Keypoints are detected in the teach image at :data:`LEARN_SCALES`, and in views
+        of it simulated as seen tilted (:data:`SIMULATED_TILTS`, Morel and Yu's ASIFT), each mapped
+        back to the teach image: SIFT follows a change of scale and rotation, not the
+        foreshortening of a plane seen from 50 degrees on the other side, and the keypoints of the
+        simulated views are the ones found then.
         """
         grey = _grey8(image)
         outline = contour.points(16 * contour.n).astype(np.float32)
+        if len(_keypoints_seen_through(np.eye(2), grey, outline, INSIDE_MARGIN_PX)[0]) < MIN_KEYPOINTS:
+            return None  # a uniform cover: the teach image itself shows too little
         points, descriptors = [], []
-        for A in _simulated_views():
-            found = _keypoints_seen_through(A, grey, outline)
-            if not points and len(found[0]) < MIN_KEYPOINTS:
-                return None  # a uniform cover: the teach image itself, the first view, shows too little
-            points.append(found[0])
-            descriptors.append(found[1])
+        for k in LEARN_SCALES:
+            large = grey if k == 1 else cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
+            large_outline = ((outline + 0.5) * k - 0.5).astype(np.float32)  # pixel centres stay centres
+            for A in _simulated_views():
+                found, described = _keypoints_seen_through(A, large, large_outline, k * INSIDE_MARGIN_PX)
+                points.append((found + 0.5) / k - 0.5)
+                descriptors.append(described)
         patch, mask, origin = _print_patch(grey, outline)
         return cls(np.vstack(points), np.vstack(descriptors).astype(np.float32), patch, mask, origin)
 
@@ -284,10 +295,10 @@ def _simulated_views() -> list[FloatArray]:
     return views
 
 
-def _keypoints_seen_through(A: FloatArray, grey: NDArray[np.uint8], outline: NDArray[np.float32]
+def _keypoints_seen_through(A: FloatArray, grey: NDArray[np.uint8], outline: NDArray[np.float32], margin: float
                             ) -> tuple[FloatArray, NDArray[np.float32]]:
-    """SIFT keypoints inside ``outline`` (by :data:`INSIDE_MARGIN_PX` there) in the image mapped by
-    ``A`` (anti-aliased along the compression, as ASIFT does), their positions mapped back into
+    """SIFT keypoints inside ``outline`` (by ``margin`` px there) in the image mapped by ``A``
+    (anti-aliased along the compression, as ASIFT does), their positions mapped back into
     ``grey``'s pixels."""
     h, w = grey.shape
     corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]) @ A.T
@@ -304,8 +315,7 @@ def _keypoints_seen_through(A: FloatArray, grey: NDArray[np.uint8], outline: NDA
     if descriptors is None:
         return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
     found = np.array([k.pt for k in keypoints], dtype=float).reshape(-1, 2)
-    inside = np.array([cv2.pointPolygonTest(seen, (float(x), float(y)), True) >= INSIDE_MARGIN_PX
-                       for x, y in found], dtype=bool)
+    inside = np.array([cv2.pointPolygonTest(seen, (float(x), float(y)), True) >= margin for x, y in found], dtype=bool)
     return (found[inside] - offset) @ np.linalg.inv(A).T, descriptors[inside]
 
 

@@ -109,7 +109,8 @@ def test_ctrl_c_during_wait_stops_the_task_it_started(tmp_path: Path) -> None:
         while daemon.ctl_json("status")["data"]["state"]["phase"] != "moving":
             assert time.monotonic() < deadline, "the move never started"
             time.sleep(0.2)
-        time.sleep(1.0)
+        # at once: each status poll is a contourctl process, and on a loaded machine the polls alone
+        # took long enough for the move to end before the signal came (exit 0, not 130)
         waiting.send_signal(signal.SIGINT)
         out, err = waiting.communicate(timeout=30)
         assert waiting.returncode == 130, err

@@ -105,12 +105,10 @@ def test_ctrl_c_during_wait_stops_the_task_it_started(tmp_path: Path) -> None:
         waiting = subprocess.Popen([str(BIN / "contourctl"), "--connect", daemon.endpoint, "--robot", daemon.robot,
                                     "move", "view1", "--wait"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                    text=True)
-        deadline = time.monotonic() + 30
-        while daemon.ctl_json("status")["data"]["state"]["phase"] != "moving":
-            assert time.monotonic() < deadline, "the move never started"
-            time.sleep(0.2)
-        # at once: each status poll is a contourctl process, and on a loaded machine the polls alone
-        # took long enough for the move to end before the signal came (exit 0, not 130)
+        # the waiting client's own "[moving]" line (on stderr) says the move has started: polling
+        # the status instead (a contourctl process a poll) let the move end first on a loaded machine
+        first = waiting.stderr.readline()
+        assert first.startswith("[moving]"), first
         waiting.send_signal(signal.SIGINT)
         out, err = waiting.communicate(timeout=30)
         assert waiting.returncode == 130, err

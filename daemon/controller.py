@@ -18,7 +18,7 @@ from scipy.linalg import expm
 
 from daemon.control.duration import Demands
 from daemon.control.estimator import EstimatorConfig, PlaneEstimate, PlaneEstimator, interval_invariants
-from daemon.control.geometry import motion_matrix_from_twist
+from daemon.control.geometry import motion_matrix_from_twist, plane_rates
 from daemon.control.kinematics import ArmKinematics
 from daemon.control.planner import Plan
 from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController, damped_pinv
@@ -330,11 +330,23 @@ class VisualController:
         contour (finite differences over ``samples`` steps), and the feed-forward twist (the servo's
         command on a contour exactly on the plan) with the joint rates the damped inverse (14) at the
         current joints makes of it. The twist is the plan's only: the feedback's share is the
-        headroom the duration leaves. The joints are judged at the start only: carried along the
-        plan from a poor plane estimate, they drift to poses no run visits."""
+        headroom the duration leaves.
+
+        The twist at each step is inverted through (6) to (8) from the plane as the plan carries it
+        there (:func:`~daemon.control.geometry.plane_rates` under the twist of the steps before,
+        from the current estimate), as the servo will invert it from an estimator that follows the
+        camera: judged from the start's plane throughout, a plan from a small slant to a large one
+        asks at its end for the lateral speed the start's small slant would need (pair 13 of the
+        sweep: 16.6 s of plan bound by a speed the run never reached). Each sample counts the smaller
+        of the two judgements, the start's plane and the carried one: carried alone, from an estimate
+        40 percent off, a path passing near the object's normal (pairs 2 and 5: from slant 49 to 23)
+        has a small slant mid-plan and asks there for lateral speeds that doubled the plan (6.0 to
+        13.5 s) while the runs made the shorter plan within the limits. The joints are judged at the
+        start only: carried along the plan from a poor plane estimate, they drift to poses no run
+        visits."""
         if self.estimator is None or self._q_previous is None:
             raise RuntimeError("lock_on() and set_plane() first")
-        plane = self.estimator.estimate
+        plane = self.estimator.estimate.as_array()
         J = self.kinematics.camera_jacobian(self._q_previous, self.fTc)
         K, _ = damped_pinv(J, self.config.rates.eps, self.config.rates.lambda_max)
         rated = self.rate_control.qdot_max
@@ -343,16 +355,48 @@ class VisualController:
         Q = np.array([pt.contour.control_points for pt in points])
         image = float(np.max(np.linalg.norm(np.diff(Q, axis=0), axis=2))) * samples
         rho = self._perspective_radius()
+        start = plane.copy()
         linear = angular = joints = 0.0
-        for pt in points:
+        for tau, pt in zip(taus, points):
             perspective = None if self.tracker.perspective is None else \
                 PerspectiveTarget(pt.h, pt.h, pt.dh, rho, pt.perspective_weight)
-            out = self.servo.command(pt.contour, pt.contour, pt.M, (plane.p, plane.q, plane.d), pt.contour.centroid(),
-                                     perspective)
-            xi = np.r_[out.V, out.W] / out.scale
-            linear, angular = max(linear, float(np.linalg.norm(xi[:3]))), max(angular, float(np.linalg.norm(xi[3:])))
-            joints = max(joints, float(np.max(np.abs(K @ xi) / rated)))
+            judged = []
+            for p, q, d in (start, plane):
+                out = self.servo.command(pt.contour, pt.contour, pt.M, (p, q, d), pt.contour.centroid(),
+                                         perspective)
+                xi = np.r_[out.V, out.W] / out.scale
+                judged.append((xi, float(np.linalg.norm(xi[:3])), float(np.linalg.norm(xi[3:])),
+                               float(np.max(np.abs(K @ xi) / rated))))
+            linear = max(linear, min(j[1] for j in judged))
+            angular = max(angular, min(j[2] for j in judged))
+            joints = max(joints, min(j[3] for j in judged))
+            if tau < 1.0:
+                mid = self.plan_step(unit, initial, h_initial, tau + 0.5 / samples)
+                plane = self._carried(plane, judged[1][0], mid, rho, 1.0 / samples)
         return Demands(image_px=image, linear=linear, angular=angular, joint_rated=joints)
+
+    def _carried(self, plane: FloatArray, xi: FloatArray, mid_pt: PlanPoint, rho: float, dt: float) -> FloatArray:
+        """``plane`` (p, q, d) after ``dt`` under the plan's feed-forward twist (``xi`` at the step's
+        start and ``plane``): a midpoint step of :func:`~daemon.control.geometry.plane_rates`, the
+        twist judged again at the plan's midpoint ``mid_pt`` and the midpoint's plane, kept within
+        the estimator's bounds on ``d`` and the slant."""
+        limits = self.config.estimator
+
+        def bounded(x: FloatArray) -> FloatArray:
+            x = x.copy()
+            x[2] = float(np.clip(x[2], limits.d_min, limits.d_max))
+            g, g_max = float(np.hypot(x[0], x[1])), float(np.tan(np.radians(limits.max_slant_deg)))
+            if g > g_max:
+                x[:2] *= g_max / g
+            return x
+
+        mid = bounded(plane + 0.5 * dt * plane_rates(xi[:3], xi[3:], *plane))
+        perspective = None if self.tracker.perspective is None else \
+            PerspectiveTarget(mid_pt.h, mid_pt.h, mid_pt.dh, rho, mid_pt.perspective_weight)
+        out = self.servo.command(mid_pt.contour, mid_pt.contour, mid_pt.M, tuple(mid), mid_pt.contour.centroid(),
+                                 perspective)
+        xi_mid = np.r_[out.V, out.W] / out.scale
+        return bounded(plane + dt * plane_rates(xi_mid[:3], xi_mid[3:], *mid))
 
     def hold(self, contour: Contour) -> PlanPoint:
         """What tracking wants: ``contour`` and the tracker's perspective terms now, still."""

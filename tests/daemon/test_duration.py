@@ -24,7 +24,9 @@ def limits(**override: float) -> DurationLimits:
 def test_a_zooms_demands_are_the_closed_forms_of_its_time_law() -> None:
     """Scaling by ``s`` with the decomposed law puts a point at radius ``r`` on ``r s^beta``: its
     speed per unit tau peaks at ``r ln(s) s^beta alpha``; the divergence ``2 ln(s) alpha`` asks for
-    ``Vz = d ln(s) alpha`` and nothing else (no deformation, no rotation)."""
+    ``Vz = d ln(s) alpha`` and nothing else (no deformation, no rotation), with ``d`` the distance
+    the plan has carried the camera to: ``dd/dtau = -Vz`` makes it ``d0 s^-beta`` (the image grows
+    as the camera approaches), so the approach's speed peaks at ``d0 ln(s) s^-beta alpha``."""
     controller = controller_at_slant_25()
     controller.set_plane(PlaneEstimate(0.0, 0.0, 0.6))  # fronto-parallel: a zoom needs no lateral motion
     template = controller.template
@@ -37,7 +39,7 @@ def test_a_zooms_demands_are_the_closed_forms_of_its_time_law() -> None:
     beta, alpha = np.vectorize(law.beta)(tau), np.vectorize(law.alpha)(tau)
     r = float(np.max(np.linalg.norm(template.control_points - template.centroid(), axis=1)))
     assert demands.image_px == pytest.approx(float(np.max(r * np.log(ZOOM) * ZOOM**beta * alpha)), rel=0.01)
-    assert demands.linear == pytest.approx(0.6 * np.log(ZOOM) * float(np.max(alpha)), rel=1e-3)
+    assert demands.linear == pytest.approx(0.6 * np.log(ZOOM) * float(np.max(ZOOM**-beta * alpha)), rel=1e-3)
     assert demands.angular == pytest.approx(0.0, abs=1e-9)
 
 
@@ -62,8 +64,10 @@ def test_the_plan_of_the_chosen_duration_meets_the_limit_that_set_it(binding: st
     times = np.arange(0.0, chosen.T + 0.1, 0.1)
     Q = np.array([controller.plan_step(plan, template, np.zeros(2), t).contour.control_points for t in times])
     per_cycle = float(np.max(np.linalg.norm(np.diff(Q, axis=0), axis=2)))
-    speeds = [controller.servo.command(p.contour, p.contour, p.M, (0.0, 0.0, 0.6), p.contour.centroid())
-              for p in (controller.plan_step(plan, template, np.zeros(2), t) for t in times)]
+    # the camera as far as the plan has carried it: d = 0.6 ZOOM^-beta (see the test above)
+    speeds = [controller.servo.command(p.contour, p.contour, p.M, (0.0, 0.0, 0.6 * ZOOM ** -plan.progress(t)[0]),
+                                       p.contour.centroid())
+              for p, t in ((controller.plan_step(plan, template, np.zeros(2), t), t) for t in times)]
     linear = max(float(np.linalg.norm(s.V)) / s.scale for s in speeds)
     assert per_cycle <= BUDGET["tracker"] * 1.001 if binding == "tracker" else linear <= 0.7 * 0.25 * 1.001
     if binding == "tracker":

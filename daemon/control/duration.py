@@ -45,7 +45,7 @@ class DurationLimits:
     joint_speed_fraction: float
     exposure: float | None = None
     blur_px: float = 1.0
-    headroom: float = 0.7
+    headroom: float = 0.85
     shortest: float = 1.0
 
 

@@ -91,7 +91,7 @@ class Servo(_Section):
     tracker's perspective terms (they jitter more than the affine part: half the shape gain)."""
 
     gain: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
-    centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
+    centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 6.0
     perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 1.0
 
 

@@ -70,7 +70,7 @@ class ServoConfig:
     """
 
     servo_gain: float = 2.0
-    centroid_gain: float = 2.0
+    centroid_gain: float = 6.0
     f_guess: float = 500.0
     slant_damping: float = float(DEFAULT_SLANT_DAMPING)
     max_linear_speed: float = 0.25

@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from daemon.control.duration import Duration, DurationLimits, shortest_duration
 from daemon.control.estimator import CalibrationMove, PlaneEstimate
 from daemon.control.estimator import calibrate as calibrate_plane
+from daemon.control.estimator import calibrate_linear
 from daemon.control.geometry import fixation_rates
 from daemon.control.planner import affine_in_the_large, make_plan
 from daemon.control.servo import centroid_rates
@@ -268,29 +269,44 @@ class MoveJoints(Activity):
         return Step(qdot=qdot / scale if scale > 1.0 else qdot)
 
 
+AXIS_LEGS = ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0))
+"""The paper's calibration (12): along the camera's z, x and y axes, each out and back."""
+
+_DIAGONAL = (1.0 / np.sqrt(3.0),) * 3
+DIAGONAL_LEGS = (_DIAGONAL, tuple(-v for v in _DIAGONAL))
+"""One fixating translation along the camera's diagonal ``(1, 1, 1) / sqrt(3)``, out and back. It
+spans the three axes at once: by (6) to (8) a translation ``V`` with ``Vx, Vy, Vz`` all non-zero
+gives ``div = (2 Vz + p Vx + q Vy) / d`` and ``def1, def2, curl`` in ``(p/d, q/d)`` through
+``Vx, Vy``, three unknowns in four equations (:func:`~daemon.control.estimator.calibrate_linear`),
+so two legs tell what the six of (12) do, with each axis moved ``1 / sqrt(3)`` as far."""
+
+
 class Calibrate(Activity):
-    """The three fixating translations of (12): along the camera's z, x and y axes, each out and back.
+    """Fixating translations along ``legs`` (unit directions in the camera frame), each followed by a pause:
+    by default the three of (12), along the camera's z, x and y axes, each out and back (:data:`AXIS_LEGS`).
 
     Each leg translates ``length`` (m) at ``speed`` (m/s) with the fixation rotations (5) for the
     current depth estimate plus centroid feedback, then holds still for ``pause`` s before it is
     measured, while the tracker predicts the image motion from a fronto-parallel plane at that depth
     (:attr:`~daemon.controller.VisualController.provisional_plane`): a tracked contour lags a moving
     image (its filter's inertia), and a short leg measured on the move is biased by that lag. The
-    six legs, with the invariants measured over each, go to :func:`daemon.control.estimator.calibrate`,
+    legs, with the invariants measured over each, go to :func:`daemon.control.estimator.calibrate`,
     which fits the plane through the exact model of the moves; the result is the plane at the end,
     which is where the positioning starts. That fit integrates every move many times (about 0.16 s),
     so it goes to ``executor`` while the arm holds still, like the other slow work: in the loop it
     made a cycle late, and with the cycle's I/O budget around it, a loaded machine took it for a
-    driver that did not answer.
+    driver that did not answer. Once the legs so far span the three axes, the depth used for
+    fixation is the one they imply (:func:`~daemon.control.estimator.calibrate_linear`).
     """
 
     phase = Phase.CALIBRATING
-    LEGS = ((2, 1.0), (2, -1.0), (0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))
 
     def __init__(self, t0: float, controller: VisualController, executor: Executor, d_guess: float,
-                 speed: float = 0.03, length: float = 0.045, pause: float = 0.2) -> None:
+                 speed: float = 0.03, length: float = 0.045, pause: float = 0.2,
+                 legs: tuple[tuple[float, float, float], ...] = AXIS_LEGS) -> None:
         super().__init__(t0)
         self.controller, self.executor, self.d, self.speed = controller, executor, d_guess, speed
+        self.legs = tuple(np.asarray(leg, dtype=float) for leg in legs)
         period = controller.config.period
         self.moving_cycles = max(2, int(round(length / speed / period)))
         self.cycles_per_leg = self.moving_cycles + int(round(pause / period))
@@ -321,7 +337,7 @@ class Calibrate(Activity):
         if self._leg < 0 or self._count == self.cycles_per_leg:
             self._leg += 1
             self._count, self._before = 0, sensed
-            if self._leg == len(self.LEGS):
+            if self._leg == len(self.legs):
                 limits = self.controller.config.estimator
                 self._fit = self.executor.submit(calibrate_plane, self.moves, d_range=(limits.d_min, limits.d_max),
                                                  max_slant_deg=limits.max_slant_deg)
@@ -329,10 +345,8 @@ class Calibrate(Activity):
         self._count += 1
         if self._count > self.moving_cycles:
             return Step(qdot=np.zeros_like(sensed.joints.position))  # still: the tracked contour catches up
-        axis, sign = self.LEGS[self._leg]
         self.controller.provisional_plane = PlaneEstimate(0.0, 0.0, self.d)  # the tracker's prediction, for now
-        V = np.zeros(3)
-        V[axis] = sign * self.speed
+        V = self.speed * self.legs[self._leg]
         servo = self.controller.config.servo
         W = np.r_[fixation_rates(V, self.d), 0.0] + centroid_rates(
             sensed.track.contour.centroid() - self.centre, servo.centroid_gain, servo.f_guess
@@ -348,8 +362,17 @@ class Calibrate(Activity):
         A = fit_affine(before.track.contour.control_points, sensed.track.contour.control_points).A
         invariants = invariants_of((A - np.eye(2)) / elapsed)
         self.moves.append(CalibrationMove(V=V_made, duration=elapsed, invariants=invariants))
-        if self.LEGS[self._leg] == (2, 1.0) and self.moves[-1].invariants[0] > 0:
-            self.d = 2.0 * V_made[2] / self.moves[-1].invariants[0]  # (12), for the fixation of the lateral moves
+        leg = self.legs[self._leg]
+        if np.allclose(leg, (0.0, 0.0, 1.0)) and invariants[0] > 0:
+            self.d = 2.0 * V_made[2] / invariants[0]  # (12), for the fixation of the lateral moves
+        elif np.all(leg != 0.0):
+            limits = self.controller.config.estimator
+            try:
+                d = calibrate_linear(self.moves).d
+            except ValueError:  # a divergence that says nothing sensible: keep the guess
+                return
+            if limits.d_min <= d <= limits.d_max:
+                self.d = d
 
 
 BLOCKED_TIME = 1.0
@@ -392,9 +415,10 @@ class PositionSettings:
 
     ``duration`` is the plan's T (s); None makes it the shortest within ``limits``
     (:func:`daemon.control.duration.shortest_duration`). Once the plan has ended the task is done
-    as soon as the RMS control-point error, averaged over ``settle_window`` s (the tracker jitters
-    by a few hundredths of a pixel), is under ``tolerance_px``: no fixed wait, the loop is as fast
-    as its error; it gives up ``settle_timeout`` s after
+    as soon as the last ``settle_window`` s of the RMS control-point error say it has arrived
+    (:func:`settle_verdict`: the part of the error the contour's jitter does not explain is under
+    ``tolerance_px``, and the error no longer falls): no fixed wait, the loop is as fast as its
+    error; it gives up ``settle_timeout`` s after
     the plan's end. ``plan`` names the law of :func:`daemon.control.planner.make_plan`: the
     decomposed law keeps large rolls from making the camera retreat (the paper's law stays
     available as ``"paper"``). The daemon's come from its configuration
@@ -406,7 +430,7 @@ class PositionSettings:
     duration: float | None = None
     limits: DurationLimits | None = None
     tolerance_px: float = 0.1
-    settle_window: float = 1.0
+    settle_window: float = 0.5
     settle_timeout: float = 40.0
 
 
@@ -459,10 +483,13 @@ class Position(_Servoing):
         self.settle_cycles = max(3, round(settings.settle_window / controller.config.period))
         """The settling window in cycles of the loop's period."""
         self._recent: deque[float] = deque(maxlen=self.settle_cycles)
+        self._points: deque[FloatArray] = deque(maxlen=self.settle_cycles)
         self.runaway = RunawayWatch()
         self.progress = 0.0
         self.settled_px: float | None = None
-        """The shape error's mean over the last window once converged (px): the criterion met."""
+        """The shape error's systematic part over the last window once converged (px): the criterion met."""
+        self.settle: Settle | None = None
+        """The settle criterion's verdict on the last window, once the plan has ended."""
 
     def describe(self) -> str:
         T = self.plan.duration
@@ -478,23 +505,83 @@ class Position(_Servoing):
         T = self.plan.duration
         self.progress = min(1.0, t / T)
         self._recent.append(out.shape_error_px)
-        if t >= T and _settled(self._recent, self.settle_cycles, self.settings.tolerance_px):
-            window = list(self._recent)[-self.settle_cycles:]
-            self.settled_px = sum(window) / len(window)
-            return Step(qdot=out.qdot, out=out, done=True, reason="converged")
+        self._points.append(sensed.track.contour.control_points)
+        if t >= T and len(self._recent) == self.settle_cycles:
+            self.settle = settle_verdict(list(self._recent), list(self._points), self.settings.tolerance_px,
+                                         self.controller.config.period)
+            if self.settle.arrived:
+                self.settled_px = self.settle.systematic
+                return Step(qdot=out.qdot, out=out, done=True, reason="converged")
         if t >= T + self.settings.settle_timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
                         reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s")
         return Step(qdot=out.qdot, out=out)
 
 
-def _settled(errors: deque[float], n: int, tolerance_px: float) -> bool:
-    """Whether the mean of the last ``n`` shape errors is under ``tolerance_px``. Not whether it has
-    stopped falling as well: holding goes on servoing on the template, and waiting for the noise
-    floor only delays the hold."""
-    if len(errors) < n:
-        return False
-    return sum(list(errors)[-n:]) / n < tolerance_px
+SETTLE_CAP = 3.0
+"""However much of it the jitter explains, a window whose mean shape error is above this many
+tolerances has not arrived."""
+
+SETTLE_FALL_RATE = 0.3
+"""A fall of the shape error slower than this many tolerances a second is no fall."""
+
+
+@dataclass(frozen=True, slots=True)
+class Settle:
+    """What a window of cycles says of the shape error (px): its ``mean``, the ``jitter`` the tracked
+    contour's own cycle-to-cycle scatter accounts for, the ``systematic`` part left (the offset from
+    the goal the jitter does not explain), and the ``fall`` of its trend over the window with the
+    fall's standard error ``fall_se``; ``arrived`` is the verdict (:func:`settle_verdict`)."""
+
+    mean: float
+    jitter: float
+    systematic: float
+    fall: float
+    fall_se: float
+    arrived: bool
+
+
+def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: float, period: float) -> Settle:
+    """Whether a positioning has arrived, judged on the last window's shape errors ``errors`` (px, the
+    RMS control-point distance to the goal, cycle by cycle) and the tracked control points ``points``
+    ((N, 2) px each, the same cycles), ``period`` (s) apart.
+
+    The RMS error of a contour that jitters about the goal by ``sigma`` per coordinate is
+    ``sqrt(offset^2 + 2 sigma^2)``, not its offset: a textured edge, which jitters more than a
+    clean one, sits above a fixed tolerance at the goal itself. ``sigma`` comes from the
+    contour's cycle-to-cycle scatter: the second differences of each control point (a steady
+    approach, linear over three cycles, drops out of them) have the variance ``6 sigma^2`` of white
+    noise. The tracker's filter smooths its jitter over cycles, so this reads ``sigma`` low, and
+    the offset high: on the side of waiting. Arrived means all of:
+
+    - the systematic part ``sqrt(mean e^2 - 2 sigma^2)`` is under ``tolerance_px``;
+    - the mean error is under :data:`SETTLE_CAP` tolerances, however jittery the contour;
+    - the error no longer falls: the least-squares trend over the window falls by less than twice
+      its own standard error (from the scatter about it), or at less than :data:`SETTLE_FALL_RATE`
+      tolerances a second. A shape error under the tolerance that still falls is a loop still moving: at
+      a far goal near the object's normal, 1 degree of orientation shows as 0.06 px, and the
+      error falls as the orientation comes in.
+
+    A pose whose contour sits still off the goal has a systematic part the jitter does not explain,
+    so it is never taken for the goal.
+    """
+    e = np.asarray(errors, dtype=float)
+    n = len(e)
+    if n < 3 or len(points) != n:
+        raise ValueError(f"need at least 3 cycles of errors and as many contours, got {n} and {len(points)}")
+    X = np.asarray(points, dtype=float)
+    second = X[2:] - 2.0 * X[1:-1] + X[:-2]
+    jitter2 = float(np.mean(np.sum(second**2, axis=2))) / 6.0  # 2 sigma^2: both coordinates of a point
+    mean = float(np.mean(e))
+    systematic = float(np.sqrt(max(0.0, float(np.mean(e**2)) - jitter2)))
+    k = np.arange(n, dtype=float) - 0.5 * (n - 1)
+    slope = float(k @ e / (k @ k))
+    residual = e - mean - slope * k
+    scatter = float(np.sqrt(residual @ residual / max(1, n - 2)))
+    fall, fall_se = -slope * (n - 1), scatter / float(np.sqrt(k @ k)) * (n - 1)
+    falling = fall > max(2.0 * fall_se, SETTLE_FALL_RATE * tolerance_px * (n - 1) * period)
+    arrived = systematic < tolerance_px and mean < SETTLE_CAP * tolerance_px and not falling
+    return Settle(mean, float(np.sqrt(jitter2)), systematic, fall, fall_se, arrived)
 
 
 class Track(_Servoing):

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from daemon import phases
 from daemon.activities import (
+    DIAGONAL_LEGS,
     Activity,
     Calibrate,
     Initialize,
@@ -145,7 +146,7 @@ class Sequencer:
             assert self.controller is not None
             error = activity.settled_px if activity.settled_px is not None else float("nan")
             self.service.transition(Phase.HOLDING, f"{self.goal or 'the goal'} reached: shape error {error:.3f} px "
-                                    f"(mean of the last {activity.settle_cycles} cycles)"
+                                    f"(beyond its jitter, over the last {activity.settle_cycles} cycles)"
                                     + ("; " + HALF_TURN_NOTE if self.symmetric else ""))
             self.activity = Track(self.service.clock.now(), self.controller, self.controller.goal, phase=Phase.HOLDING)
             return
@@ -182,12 +183,13 @@ class Sequencer:
                          task.calibration_speed, pause=0.0)
 
     def quick_calibrate_step(self) -> Activity:
-        """The calibration before positioning to a taught template, its legs at
+        """The calibration before positioning to a taught template: one fixating translation along
+        the camera's diagonal, out and back (:data:`~daemon.activities.DIAGONAL_LEGS`), at
         ``quick_calibration_speed``: the loop's integral feedback reaches the template with the
         estimate 40 percent off, and the plane is estimated on line during the approach."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
-                         task.quick_calibration_speed, pause=0.2)
+                         task.quick_calibration_speed, pause=0.2, legs=DIAGONAL_LEGS)
 
     def position_step(self, settings: PositionSettings) -> StepFactory:
         return lambda: Position(self.service.clock.now(), self.locked_controller(), settings)

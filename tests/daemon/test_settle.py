@@ -1,0 +1,59 @@
+"""The settle criterion against contours whose offset from the goal and jitter are known by construction."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from daemon.activities import settle_verdict
+
+GOAL = np.array([[np.cos(a) * 40.0 + 128.0, np.sin(a) * 25.0 + 128.0] for a in np.linspace(0, 2 * np.pi, 20, endpoint=False)])
+N = 15
+TOLERANCE = 0.1
+
+
+def window(offset: float, sigma: float, fall_per_cycle: float = 0.0, seed: int = 0) -> tuple[list[float], list]:
+    """``N`` cycles of the goal moved by ``offset`` px (plus a fall of ``fall_per_cycle`` px each
+    cycle towards it) with white jitter ``sigma`` px per coordinate; their RMS errors to the goal."""
+    rng = np.random.default_rng(seed)
+    points, errors = [], []
+    for k in range(N):
+        shift = offset + fall_per_cycle * (N - 1 - k)
+        X = GOAL + np.array([shift, 0.0]) + rng.normal(0.0, sigma, GOAL.shape)
+        points.append(X)
+        errors.append(float(np.sqrt(np.mean(np.sum((X - GOAL) ** 2, axis=1)))))
+    return errors, points
+
+
+def test_a_jittery_contour_on_the_goal_has_arrived_though_its_rms_error_is_above_the_tolerance() -> None:
+    """At the goal with 0.1 px of jitter per coordinate the RMS error is about 0.14 px, above a fixed
+    0.1 px; its systematic part, the jitter taken out, is near zero."""
+    for seed in range(20):
+        errors, points = window(0.0, 0.1, seed=seed)
+        verdict = settle_verdict(errors, points, TOLERANCE, 1 / 30)
+        assert verdict.mean > TOLERANCE
+        assert verdict.arrived, verdict
+
+
+def test_a_contour_resting_off_the_goal_has_not_arrived_however_it_jitters() -> None:
+    """0.15 px off the goal, still, with the same jitter: the offset is not jitter."""
+    for seed in range(20):
+        errors, points = window(0.15, 0.1, seed=seed)
+        verdict = settle_verdict(errors, points, TOLERANCE, 1 / 30)
+        assert not verdict.arrived, verdict
+        assert 0.1 < verdict.systematic < 0.2
+
+
+def test_a_contour_far_off_and_very_jittery_has_not_arrived() -> None:
+    """Jitter explaining most of a large error (0.5 px per coordinate) is beyond the cap."""
+    errors, points = window(0.05, 0.5)
+    assert not settle_verdict(errors, points, TOLERANCE, 1 / 30).arrived
+
+
+def test_an_error_under_the_tolerance_that_still_falls_has_not_arrived() -> None:
+    """Falling by 0.006 px a cycle (0.18 px/s at 30 Hz) to 0.01 px off: the loop is still moving."""
+    errors, points = window(0.01, 0.005, fall_per_cycle=0.006)
+    verdict = settle_verdict(errors, points, TOLERANCE, 1 / 30)
+    assert verdict.mean < TOLERANCE and verdict.fall > 0.07
+    assert not verdict.arrived
+    errors, points = window(0.01, 0.005)
+    assert settle_verdict(errors, points, TOLERANCE, 1 / 30).arrived

@@ -303,10 +303,15 @@ class Calibrate(Activity):
 
     def __init__(self, t0: float, controller: VisualController, executor: Executor, d_guess: float,
                  speed: float = 0.03, length: float = 0.045, pause: float = 0.2,
-                 legs: tuple[tuple[float, float, float], ...] = AXIS_LEGS) -> None:
+                 legs: tuple[tuple[float, float, float], ...] = AXIS_LEGS,
+                 fallback: tuple[tuple[float, float, float], ...] = ()) -> None:
         super().__init__(t0)
         self.controller, self.executor, self.d, self.speed = controller, executor, d_guess, speed
         self.legs = tuple(np.asarray(leg, dtype=float) for leg in legs)
+        self.fallback = tuple(np.asarray(leg, dtype=float) for leg in fallback)
+        self.fell_back: str | None = None
+        """Why the ``legs`` alone did not do and the ``fallback`` legs were added, if they were."""
+        self._restart = False
         period = controller.config.period
         self.moving_cycles = max(2, int(round(length / speed / period)))
         self.cycles_per_leg = self.moving_cycles + int(round(pause / period))
@@ -328,11 +333,25 @@ class Calibrate(Activity):
         if self._fit is not None:
             if not self._fit.done():
                 return Step(qdot=np.zeros_like(sensed.joints.position))
-            estimate = _outcome(self._fit, "calibration")
+            try:
+                estimate = self._fit.result()
+                if self.fallback:
+                    self._check(estimate)
+            except (ValueError, RuntimeError) as err:
+                if not self.fallback:
+                    raise TaskError(f"calibration: {err}") from err
+                self.fell_back = str(err)
+                self.legs, self.fallback = self.legs + self.fallback, ()
+                self._fit, self._restart = None, True
+                return Step(qdot=np.zeros_like(sensed.joints.position))  # the next cycle tracks again
             self.controller.set_plane(estimate)
-            return Step(done=True, reason="calibrated", result=estimate)
+            reason = "calibrated" if self.fell_back is None else f"calibrated with the axes' legs ({self.fell_back})"
+            return Step(done=True, reason=reason, result=estimate)
         assert sensed.track is not None, "calibration tracks the contour"
-        if self._leg >= 0 and self._count == self.cycles_per_leg:
+        if self._restart:  # the fallback legs go on from here
+            self._restart = False
+            self._count, self._before = 0, sensed
+        elif self._leg >= 0 and self._count == self.cycles_per_leg:
             self._close_leg(sensed)
         if self._leg < 0 or self._count == self.cycles_per_leg:
             self._leg += 1
@@ -353,6 +372,13 @@ class Calibrate(Activity):
         )
         qdot, _ = self.controller.rate_control.joint_velocities(sensed.joints.position, V, W)
         return Step(qdot=qdot)
+
+    def _check(self, estimate: PlaneEstimate) -> None:
+        """Raise ``ValueError`` for a fit pinned at the estimator's bounds: the moves did not tell
+        the plane (the fit stops at a bound it was not allowed past)."""
+        limits = self.controller.config.estimator
+        if not 1.05 * limits.d_min < estimate.d < 0.95 * limits.d_max or estimate.slant_deg > limits.max_slant_deg - 1.0:
+            raise ValueError(f"the fit is pinned at a bound: d {estimate.d:.3f} m, slant {estimate.slant_deg:.1f} deg")
 
     def _close_leg(self, sensed: Sensed) -> None:
         before = self._before

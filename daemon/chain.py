@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from daemon import phases
 from daemon.activities import (
+    AXIS_LEGS,
     DIAGONAL_LEGS,
     Activity,
     Calibrate,
@@ -185,11 +186,12 @@ class Sequencer:
     def quick_calibrate_step(self) -> Activity:
         """The calibration before positioning to a taught template: one fixating translation along
         the camera's diagonal, out and back (:data:`~daemon.activities.DIAGONAL_LEGS`), at
-        ``quick_calibration_speed``: the loop's integral feedback reaches the template with the
+        ``quick_calibration_speed``; the paper's three axes follow only when those two legs do not
+        tell the plane (a divergence that implies no depth, a fit pinned at a bound): the loop's integral feedback reaches the template with the
         estimate 40 percent off, and the plane is estimated on line during the approach."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
-                         task.quick_calibration_speed, pause=0.2, legs=DIAGONAL_LEGS)
+                         task.quick_calibration_speed, pause=0.2, legs=DIAGONAL_LEGS, fallback=AXIS_LEGS)
 
     def position_step(self, settings: PositionSettings) -> StepFactory:
         return lambda: Position(self.service.clock.now(), self.locked_controller(), settings)

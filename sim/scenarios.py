@@ -265,6 +265,11 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
                 plan["plan_duration_s"] = activity.plan.duration
                 plan["plan_duration_limit"] = activity.duration.binding if activity.duration else "given"
                 plan["plan_duration_bounds_s"] = activity.duration.bounds if activity.duration else {}
+            if isinstance(activity, Position) and activity.settle is not None:  # the last window judged
+                verdict = activity.settle
+                plan["settle"] = {"mean_px": verdict.mean, "jitter_px": verdict.jitter,
+                                  "systematic_px": verdict.systematic, "fall_px": verdict.fall,
+                                  "fall_se_px": verdict.fall_se, "arrived": verdict.arrived}
             if state.invariants_planned is not None:
                 trace.record(state, rig.oTc(), oTc_taught)
                 if hook is not None:

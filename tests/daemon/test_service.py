@@ -369,3 +369,41 @@ def test_a_reloaded_log_level_reaches_the_chatty_libraries_too(tmp_path: Path) -
     finally:
         root.setLevel(levels[0])
         chatty.setLevel(levels[1])
+
+
+def test_positioning_calibrates_with_two_diagonal_legs_and_falls_back_to_the_axes(tmp_path: Path,
+                                                                                   monkeypatch: Any) -> None:
+    """Before positioning to a template the daemon calibrates with one fixating translation along the
+    camera's diagonal, out and back (two moves, 1.2 s at 10 Hz); when those do not tell the plane it
+    adds the paper's three axes, out and back, and fits all eight. Forced here: the first fit fails
+    as a textured table made it fail (a divergence implying no depth). Judged by the world's poses."""
+    import daemon.activities as activities
+
+    fits: list[int] = []
+    real = activities.calibrate_plane
+
+    def failing_first(moves: Any, **kwargs: Any) -> Any:
+        fits.append(len(moves))
+        if len(fits) == 1:
+            raise ValueError("measured divergence gives a non-positive inverse depth -0.1 1/m")
+        return real(moves, **kwargs)
+
+    async def scenario(fail: bool) -> float:
+        async with running(tmp_path / str(fail)) as rig:
+            assert (await rig.send("teach", {"name": "goal"})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
+            assert (await rig.send("move", {"to": "view1"})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE)
+            assert (await rig.send("position", {"goal": "goal"})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
+            error = view_error(rig, GOAL)
+            assert error["orientation_deg"] < 1.0 and error["distance_mm"] < 1.0, error
+            times = {e.phase: e.t for e in rig.events if e.kind == "transition"}
+            now_positioning = [e.message for e in rig.events if e.phase is Phase.POSITIONING]
+            assert ("calibrated with the axes' legs" in now_positioning[0]) is fail, now_positioning
+            return times[Phase.POSITIONING] - times[Phase.CALIBRATING]
+
+    assert asyncio.run(scenario(False)) < 1.5
+    monkeypatch.setattr(activities, "calibrate_plane", failing_first)
+    assert asyncio.run(scenario(True)) > 1.2 + 3.6
+    assert fits == [2, 8]

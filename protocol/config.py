@@ -87,7 +87,8 @@ class Vision(_Section):
 
 class Servo(_Section):
     """Feedback gains of the servo law (1/s): ``gain`` on the shape error against the plan,
-    ``centroid_gain`` on the centroid's offset (fixation), ``perspective_gain`` on a projective
+    ``centroid_gain`` on the centroid's offset (fixation: most of what a fast plan leaves to
+    settle), ``perspective_gain`` on a projective
     tracker's perspective terms (they jitter more than the affine part: half the shape gain)."""
 
     gain: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
@@ -111,10 +112,11 @@ def _plan_duration(value: Any) -> float | Literal["auto"]:
 class Task(_Section):
     """How tasks run (reloadable). A positioning plans over ``duration`` s (``"auto"``: the shortest
     plan within the tracker's, the camera's, the joints' and the safety gate's limits) and may take
-    ``settle_timeout`` s more to settle under ``tolerance_px``. Calibration translates 4.5 cm
-    along each axis and back, at ``calibration_speed`` (m/s) where the plane estimate is what a
-    task relies on (view goals, ``calibrate``, ``track``), and at ``quick_calibration_speed`` before
-    positioning to a taught template. ``goal_distance`` and
+    ``settle_timeout`` s more to settle under ``tolerance_px`` (the part of the shape error the
+    contour's jitter does not explain). Calibration translates 4.5 cm along each axis and back at
+    ``calibration_speed`` (m/s) where the plane estimate is what a task relies on (view goals,
+    ``calibrate``, ``track``); before positioning to a taught template, 4.5 cm along the camera's
+    diagonal and back at ``quick_calibration_speed``, the axes following only if that does not tell. ``goal_distance`` and
     ``goal_max_slant_deg`` bound the view SPECs a positioning request may ask for."""
 
     plan: Literal["decomposed", "paper"] = "decomposed"

@@ -1,7 +1,8 @@
 """The chaining of the paper's steps: a command queues activities, each started as the one before ends.
 
 ``position goal`` from a fresh start is *initialize* (find the template's shape in the view),
-*calibrate* (the plane by the three fixating translations of (12)), *position* (plan and servo),
+*calibrate* (the plane by fixating translations, (12): along the camera's diagonal before a
+positioning, the three axes otherwise), *position* (plan and servo),
 then *holding*. Each step is built when it starts, from what the steps before it left (the locked
 contour, the plane estimate), never when it is queued. What a finished step leaves is applied here
 too: a taught template saved and locked on, a contour found locked on, a calibrated plane handed to

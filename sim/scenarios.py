@@ -3,7 +3,7 @@
 Each builds the daemon's service on the world (:mod:`sim.service_rig`, from the same configuration
 ``contourd`` reads) and commands it as ``contourctl`` would. ``run_position`` is the paper's whole
 sequence (3.1): ``teach goal`` at the goal, ``move view0`` to the start without vision, then
-``position goal``, which the daemon chains as lock-on, calibration by three fixating translations,
+``position goal``, which the daemon chains as lock-on, calibration by fixating translations,
 plan and servo, until it holds the taught view. ``run_track`` teaches a view and ``track``s it
 while a scripted disturbance moves the object on the table. Both return a JSON-able report whose
 errors come from PyBullet's poses, never from the image, with the daemon's phases, the events it

@@ -1,7 +1,8 @@
 """The chaining of the paper's steps: a command queues activities, each started as the one before ends.
 
 ``position goal`` from a fresh start is *initialize* (find the template's shape in the view),
-*calibrate* (the plane by the three fixating translations of (12)), *position* (plan and servo),
+*calibrate* (the plane by fixating translations, (12): along the camera's diagonal before a
+positioning, the three axes otherwise), *position* (plan and servo),
 then *holding*. Each step is built when it starts, from what the steps before it left (the locked
 contour, the plane estimate), never when it is queued. What a finished step leaves is applied here
 too: a taught template saved and locked on, a contour found locked on, a calibrated plane handed to
@@ -19,6 +20,8 @@ from numpy.typing import NDArray
 
 from daemon import phases
 from daemon.activities import (
+    AXIS_LEGS,
+    DIAGONAL_LEGS,
     Activity,
     Calibrate,
     Initialize,
@@ -145,7 +148,7 @@ class Sequencer:
             assert self.controller is not None
             error = activity.settled_px if activity.settled_px is not None else float("nan")
             self.service.transition(Phase.HOLDING, f"{self.goal or 'the goal'} reached: shape error {error:.3f} px "
-                                    f"(mean of the last {activity.settle_cycles} cycles)"
+                                    f"(beyond its jitter, over the last {activity.settle_cycles} cycles)"
                                     + ("; " + HALF_TURN_NOTE if self.symmetric else ""))
             self.activity = Track(self.service.clock.now(), self.controller, self.controller.goal, phase=Phase.HOLDING)
             return
@@ -182,12 +185,14 @@ class Sequencer:
                          task.calibration_speed, pause=0.0)
 
     def quick_calibrate_step(self) -> Activity:
-        """The calibration before positioning to a taught template, its legs at
-        ``quick_calibration_speed``: the loop's integral feedback reaches the template with the
+        """The calibration before positioning to a taught template: one fixating translation along
+        the camera's diagonal, out and back (:data:`~daemon.activities.DIAGONAL_LEGS`), at
+        ``quick_calibration_speed``; the paper's three axes follow only when those two legs do not
+        tell the plane (a divergence that implies no depth, a fit pinned at a bound): the loop's integral feedback reaches the template with the
         estimate 40 percent off, and the plane is estimated on line during the approach."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
-                         task.quick_calibration_speed, pause=0.2)
+                         task.quick_calibration_speed, pause=0.2, legs=DIAGONAL_LEGS, fallback=AXIS_LEGS)
 
     def position_step(self, settings: PositionSettings) -> StepFactory:
         return lambda: Position(self.service.clock.now(), self.locked_controller(), settings)

@@ -4,8 +4,9 @@ A printed object carries texture inside its outline. SIFT keypoints there, learn
 is taught, are matched in a new view (Lowe's ratio test) and a homography is fitted to the matches
 by robust estimation (MAGSAC++), then refined by aligning the taught print itself, pixel by pixel,
 with the view (:mod:`daemon.vision.alignment`, which a change of light does not disturb): the
-template's contour mapped through it is the object's contour in the new view to a tenth of a pixel,
-however cluttered the table around it, and with the control points numbered as the template's. A centrally symmetric outline (a book) that a silhouette cannot number, since its half
+template's contour mapped through it is the object's contour in the new view to a few tenths of a
+pixel, however cluttered the table around it, and with the control points numbered as the
+template's. A centrally symmetric outline (a book) that a silhouette cannot number, since its half
 turn looks the same, is numbered by its print. An object with too little texture has no
 :class:`Appearance`; the silhouette is used then.
 """

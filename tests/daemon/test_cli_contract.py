@@ -102,12 +102,12 @@ def test_json_prints_refusals_on_stdout_and_watch_writes_plain_lines_into_a_pipe
 def test_ctrl_c_during_wait_stops_the_task_it_started(tmp_path: Path) -> None:
     with contourd(tmp_path, speed=1) as daemon:
         assert daemon.ctl("teach", "goal", "--wait").returncode == 0
+        # Ctrl-C as a terminal delivers it: a test run started in the background (nohup ... &)
+        # passes SIGINT on ignored, and Python then never raises KeyboardInterrupt in the child
         waiting = subprocess.Popen([str(BIN / "contourctl"), "--connect", daemon.endpoint, "--robot", daemon.robot,
                                     "move", "view1", "--wait"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                   text=True)
-        # the waiting client's own "[moving]" line (on stderr) says the move has started: polling
-        # the status instead (a contourctl process a poll) let the move end first on a loaded machine
-        first = waiting.stderr.readline()
+                                   text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        first = waiting.stderr.readline()  # the client's own "[moving]" line: the move has started
         assert first.startswith("[moving]"), first
         waiting.send_signal(signal.SIGINT)
         out, err = waiting.communicate(timeout=30)

@@ -254,9 +254,6 @@ AGREE_PX = 1.0
 """An edge within this distance of where the keypoints' homography puts the outline is taken for
 it: it is sharper."""
 
-AGREE_ALIGNED_PX = 0.25
-"""The same for a homography refined by aligning the print, itself within about a tenth of a pixel."""
-
 PRINT_CONFIDENCE = 0.5
 """Confidence of a sample placed by the keypoints' homography alone, against 1 for a strong edge
 (and for one placed by the aligned print)."""
@@ -265,23 +262,28 @@ PRINT_CONFIDENCE = 0.5
 def anchored(located: Located, template: Contour, samples: Samples, edges: Edges, reach: float) -> Edges:
     """``edges`` (found along the normals of ``samples``, the tracked contour's), anchored by the
     print: each sample's edge is where the template mapped through the homography found from the
-    print crosses its normal, or the edge found there if one lies within :data:`AGREE_PX` of it
-    (:data:`AGREE_ALIGNED_PX` once the print is aligned). A stone of the table or a line of the
-    print near the outline cannot pull the contour then, while the edges keep what they measure
-    well. A homography that puts the outline further than ``reach`` px (the edge search's range)
-    from the tracked one, in the median, is no view the tracker could have come to: ``edges``
-    stand as they are."""
+    print crosses its normal. Once the print is aligned that is every sample's edge, with full
+    confidence: the tracked contour is then the template's image under that homography, and the
+    servo compares like with like (letting edges within a quarter of a pixel stand instead left 2
+    runs a scene held 1 to 2.3 mm off, with a shape error under the tolerance: the two disagree by
+    that much on a print). From the keypoints alone, an edge found within :data:`AGREE_PX` stands
+    (it is sharper), and the others get :data:`PRINT_CONFIDENCE`. A stone of the table or a line of
+    the print near the outline cannot pull the contour either way. A homography that puts the
+    outline further than ``reach`` px (the edge search's range) from the tracked one, in the
+    median, is no view the tracker could have come to: ``edges`` stand as they are."""
     placed = located.contour(template).sample(len(samples.points)).points
     offsets = np.sum((placed - samples.points) * samples.normals, axis=1)
     if float(np.median(np.abs(offsets))) > reach:
         return edges
-    aligned = located.correlation is not None
-    agree_px, confidence = (AGREE_ALIGNED_PX, 1.0) if aligned else (AGREE_PX, PRINT_CONFIDENCE)
-    agree = edges.found & (np.abs(np.nan_to_num(edges.offsets, nan=np.inf) - offsets) <= agree_px)
+    everywhere = np.ones(len(offsets), dtype=bool)
+    if located.correlation is not None:  # aligned
+        return Edges(offsets=offsets, strength=np.zeros(len(offsets)), confidence=np.ones(len(offsets)),
+                     found=everywhere)
+    agree = edges.found & (np.abs(np.nan_to_num(edges.offsets, nan=np.inf) - offsets) <= AGREE_PX)
     return Edges(offsets=np.where(agree, edges.offsets, offsets),
                  strength=np.where(agree, edges.strength, 0.0),
-                 confidence=np.where(agree, edges.confidence, confidence),
-                 found=np.ones(len(offsets), dtype=bool))
+                 confidence=np.where(agree, edges.confidence, PRINT_CONFIDENCE),
+                 found=everywhere)
 
 
 def _simulated_views() -> list[FloatArray]:

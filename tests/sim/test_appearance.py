@@ -293,8 +293,8 @@ def test_the_print_anchors_the_edges_on_a_table_of_stones() -> None:
     normal is as often a stone as the outline; anchored by the homography found from the print,
     the samples land on the outline. A homography that would move the contour further than the
     search reaches leaves the edges as they were. Measured 2026-12-17, samples within 0.5 px of
-    the outline: 54 % by the nearest gradient, 82 % anchored (the rest at the corners, which the
-    40-point spline rounds)."""
+    the outline: 54 % by the nearest gradient, 95 % anchored by the aligned print (0.05 px in the
+    median; the rest at the corners, which the 40-point spline rounds)."""
     teach, start = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [TEACH, START])
     template = true_contour(teach.outline, 40)
     appearance = Appearance.learn(teach.taught, template)
@@ -312,7 +312,7 @@ def test_the_print_anchors_the_edges_on_a_table_of_stones() -> None:
         return float(np.mean(edges.found & (distance_to_outline(at, start.outline) < 0.5)))
 
     held = anchored(located, template, predicted, nearest, edge.search_range)
-    assert on_outline(held) > 0.75 and on_outline(held) > on_outline(nearest) + 0.2, (on_outline(held), on_outline(nearest))
+    assert on_outline(held) > 0.9 and on_outline(held) > on_outline(nearest) + 0.3, (on_outline(held), on_outline(nearest))
     far = Located(np.array([[1.0, 0.0, 40.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ located.H, located.inliers,
                   located.matches)
     assert anchored(far, template, predicted, nearest, edge.search_range) is nearest

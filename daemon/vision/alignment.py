@@ -47,18 +47,17 @@ class PatchAligner:
 
     def __init__(self, patch: NDArray, mask: NDArray) -> None:
         self.shape = patch.shape
-        ys, xs = np.nonzero(mask)
-        self._xy = np.column_stack([xs, ys]).astype(np.float64)
+        self._rows, self._cols = np.nonzero(mask)
+        self._xy = np.column_stack([self._cols, self._rows]).astype(np.float64)
         self._levels = [self._level(cv2.GaussianBlur(patch.astype(np.float32), (0, 0), COARSE_SIGMA)),
                         self._level(patch.astype(np.float32))]
-        self._plain = patch.astype(np.float64)[ys, xs]
 
     def _level(self, image: NDArray[np.float32]) -> _Level:
         gx = cv2.Sobel(image, cv2.CV_64F, 1, 0, ksize=3) / 8.0
         gy = cv2.Sobel(image, cv2.CV_64F, 0, 1, ksize=3) / 8.0
         x, y = self._xy[:, 0], self._xy[:, 1]
-        ix, iy = gx[y.astype(int), x.astype(int)], gy[y.astype(int), x.astype(int)]
-        greys = image.astype(np.float64)[y.astype(int), x.astype(int)]
+        ix, iy = gx[self._rows, self._cols], gy[self._rows, self._cols]
+        greys = image.astype(np.float64)[self._rows, self._cols]
         # d W / d p at the identity, for H = I + [[p0 p1 p2] [p3 p4 p5] [p6 p7 0]]
         descent = np.column_stack([ix * x, ix * y, ix, iy * x, iy * y, iy, -(ix * x + iy * y) * x,
                                    -(ix * x + iy * y) * y, greys, np.ones_like(greys)])
@@ -95,7 +94,7 @@ class PatchAligner:
         warped = self._sample(image, H)
         if warped is None:
             return None
-        return H, _zncc(warped, self._plain)
+        return H, _zncc(warped, self._levels[1].greys)  # the fine level is the patch itself
 
     def _sample(self, image: NDArray[np.float32], H: FloatArray) -> FloatArray | None:
         """The view's greys at the patch's masked pixels mapped through ``H`` (bilinear); None if

@@ -447,12 +447,13 @@ class PositionSettings:
     error; it gives up ``settle_timeout`` s after
     the plan's end. ``plan`` names the law of :func:`daemon.control.planner.make_plan`: the
     decomposed law keeps large rolls from making the camera retreat (the paper's law stays
-    available as ``"paper"``). The daemon's come from its configuration
+    available as ``"paper"``); ``law`` is its time law (:data:`daemon.control.planner.TIME_LAWS`). The
+    daemon's come from its configuration
     (:func:`daemon.settings.position_settings`).
     """
 
     plan: str = "decomposed"
-    law: str = "quintic"
+    law: str = "trapezoid"
     duration: float | None = None
     limits: DurationLimits | None = None
     tolerance_px: float = 0.1

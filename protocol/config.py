@@ -118,10 +118,13 @@ class Task(_Section):
     ``calibration_speed`` (m/s) where the plane estimate is what a task relies on (view goals,
     ``calibrate``, ``track``); before positioning to a taught template, 4.5 cm along the camera's
     diagonal and back at ``quick_calibration_speed``, the axes following only if that does not tell. ``goal_distance`` and
-    ``goal_max_slant_deg`` bound the view SPECs a positioning request may ask for."""
+    ``goal_max_slant_deg`` bound the view SPECs a positioning request may ask for. ``law`` is the
+    plan's time law: ``"trapezoid"`` cruises at its peak speed between two smooth blends, so a plan
+    a speed limit sets is 29 percent shorter than with ``"quintic"`` and 11 percent shorter than with
+    the paper's ``"cubic"``."""
 
     plan: Literal["decomposed", "paper"] = "decomposed"
-    law: Literal["quintic", "cubic"] = "quintic"
+    law: Literal["quintic", "cubic", "trapezoid"] = "trapezoid"
     duration: Annotated[float | Literal["auto"], PlainValidator(_plan_duration)] = "auto"
     tolerance_px: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
     settle_timeout: Annotated[float, Field(gt=1.0, le=3600.0)] = 40.0

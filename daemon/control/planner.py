@@ -11,6 +11,11 @@ Time laws (``tau = t / T`` clipped to ``[0, 1]``; ``alpha = d beta / d tau``, so
   acceleration vanish at both ends.
 - ``"cubic"``: ``beta = tau^2 (3 - 2 tau)``, ``alpha = 6 tau (1 - tau)``; only the speed vanishes at the
   ends (the acceleration jumps to ``6 / T^2 (A_T - I)``), as the paper says.
+- ``"trapezoid"``: a constant speed between two blends of :data:`BLEND` each, over which the speed
+  rises and falls as a half cosine (:func:`trapezoid_alpha`); speed and acceleration vanish at both
+  ends, as the quintic's do. Its peak speed is ``1 / (1 - BLEND)`` times the mean (4/3), where the
+  quintic's is 15/8 and the cubic's 3/2, so a plan whose duration a speed limit sets is 29 percent
+  shorter than the quintic's.
 
 Two laws for ``A(t)``:
 
@@ -51,6 +56,33 @@ class TimeLaw:
     alpha: Callable[[float], float]
 
 
+BLEND = 0.25
+"""The fraction of a trapezoid plan spent speeding up, and again slowing down. Shorter blends make the
+plan shorter under a speed limit (``T`` scales with ``1 / (1 - BLEND)``) but its acceleration
+larger (the peak is ``pi / (2 BLEND (1 - BLEND))``, 8.4 against the quintic's 5.8): at a quarter,
+a 0.5 m camera travel planned in 2.6 s peaks at 0.6 m/s^2."""
+
+
+def trapezoid_alpha(tau: ArrayLike) -> FloatArray:
+    """``d beta / d tau`` of the trapezoid law: ``v (1 - cos(pi tau / BLEND)) / 2`` over the first
+    blend, ``v = 1 / (1 - BLEND)`` between the blends, the mirror image over the last."""
+    v = 1.0 / (1.0 - BLEND)
+    u = np.minimum(tau, 1.0 - np.asarray(tau, dtype=float))
+    blend = 0.5 * v * (1.0 - np.cos(np.pi * np.minimum(u, BLEND) / BLEND))
+    return np.where(u >= BLEND, v, blend)[()]
+
+
+def trapezoid_beta(tau: ArrayLike) -> FloatArray:
+    """``beta`` of the trapezoid law, the integral of :func:`trapezoid_alpha` from 0: ``beta(1 - tau)
+    = 1 - beta(tau)``."""
+    v = 1.0 / (1.0 - BLEND)
+    t = np.asarray(tau, dtype=float)
+    u = np.minimum(t, 1.0 - t)
+    blend = 0.5 * v * (u - BLEND / np.pi * np.sin(np.pi * np.minimum(u, BLEND) / BLEND))
+    ramp = np.where(u < BLEND, blend, v * (u - 0.5 * BLEND))
+    return np.where(t <= 0.5, ramp, 1.0 - ramp)[()]
+
+
 TIME_LAWS: dict[str, TimeLaw] = {
     "quintic": TimeLaw(
         "quintic",
@@ -62,6 +94,7 @@ TIME_LAWS: dict[str, TimeLaw] = {
         beta=lambda tau: tau**2 * (3.0 - 2.0 * tau),
         alpha=lambda tau: 6.0 * tau * (1.0 - tau),
     ),
+    "trapezoid": TimeLaw("trapezoid", beta=trapezoid_beta, alpha=trapezoid_alpha),
 }
 
 

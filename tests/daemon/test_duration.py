@@ -21,7 +21,8 @@ def limits(**override: float) -> DurationLimits:
     return DurationLimits(**(base | override))  # type: ignore[arg-type]
 
 
-def test_a_zooms_demands_are_the_closed_forms_of_its_time_law() -> None:
+@pytest.mark.parametrize("law_name", ["quintic", "trapezoid"])
+def test_a_zooms_demands_are_the_closed_forms_of_its_time_law(law_name: str) -> None:
     """Scaling by ``s`` with the decomposed law puts a point at radius ``r`` on ``r s^beta``: its
     speed per unit tau peaks at ``r ln(s) s^beta alpha``; the divergence ``2 ln(s) alpha`` asks for
     ``Vz = d ln(s) alpha`` and nothing else (no deformation, no rotation), with ``d`` the distance
@@ -32,9 +33,9 @@ def test_a_zooms_demands_are_the_closed_forms_of_its_time_law() -> None:
     template = controller.template
     goal = template.transformed(ZOOM * np.eye(2))
     controller.goal = goal
-    unit = make_plan("decomposed", ZOOM * np.eye(2), 1.0)
-    demands = controller.plan_demands(unit, template, np.zeros(2))
-    law = time_law("quintic")
+    unit = make_plan("decomposed", ZOOM * np.eye(2), 1.0, law_name)
+    demands = controller.plan_demands(unit, template, np.zeros(2), samples=200)  # the trapezoid peaks between 50
+    law = time_law(law_name)
     tau = np.linspace(0.0, 1.0, 100_001)
     beta, alpha = np.vectorize(law.beta)(tau), np.vectorize(law.alpha)(tau)
     r = float(np.max(np.linalg.norm(template.control_points - template.centroid(), axis=1)))

@@ -20,7 +20,7 @@ from protocol.contour import Contour, signed_area
 
 T = 4.0
 LAWS = ["paper", "decomposed"]
-TIMES = ["quintic", "cubic"]
+TIMES = ["quintic", "cubic", "trapezoid"]
 
 # A few maps in the large with det > 0: roll + anisotropic stretch, a retreat with shear, a 160-degree
 # roll with an approach, and a roll the long way round (350 degrees).
@@ -98,13 +98,30 @@ def dM_dt(plan: Plan, t: float, h: float = 1e-4) -> np.ndarray:
     return (plan.M(t + h) - plan.M(t - h)) / (2 * h)
 
 
+@pytest.mark.parametrize("time", ["quintic", "trapezoid"])
 @pytest.mark.parametrize("law", LAWS)
-def test_quintic_speed_and_acceleration_vanish_at_both_ends(law: str) -> None:
-    plan = make_plan(law, TARGETS["roll-stretch"], T, "quintic")
+def test_speed_and_acceleration_vanish_at_both_ends(law: str, time: str) -> None:
+    plan = make_plan(law, TARGETS["roll-stretch"], T, time)
     for t in (0.0, T):
         assert_allclose(plan.M(t), 0.0, atol=1e-15)
         assert_allclose(dM_dt(plan, t, h=1e-6), 0.0, atol=1e-5)  # 1/s^2; a one-sided difference is O(h)
-    assert np.abs(dM_dt(plan, 0.25 * T)).max() > 0.05  # while moving it does accelerate
+    assert np.abs(dM_dt(plan, 0.125 * T)).max() > 0.05  # while speeding up it does accelerate
+
+
+def test_the_trapezoids_peak_speed_is_four_thirds_of_its_mean_and_held_between_the_blends() -> None:
+    """Integrated numerically, the trapezoid's speed averages 1 (beta goes from 0 to 1) and peaks at
+    4/3 of that, flat over the middle half, where the quintic's peaks at 15/8: under a speed limit
+    its plan is shorter by the ratio of the two."""
+    tau = np.linspace(0.0, 1.0, 400_001)
+    for name, peak in (("trapezoid", 4.0 / 3.0), ("quintic", 15.0 / 8.0)):
+        alpha = time_law(name).alpha(tau)
+        mean = float(np.sum(0.5 * (alpha[1:] + alpha[:-1]) * np.diff(tau)))
+        assert_allclose(mean, 1.0, atol=1e-9)
+        assert_allclose(alpha.max() / mean, peak, rtol=1e-9)
+    alpha = time_law("trapezoid").alpha(tau)
+    middle = (tau >= 0.25) & (tau <= 0.75)
+    assert_allclose(alpha[middle], 4.0 / 3.0, rtol=1e-12)
+    assert np.all(np.diff(alpha[tau <= 0.25]) >= 0) and np.all(np.diff(alpha[tau >= 0.75]) <= 0)
 
 
 @pytest.mark.parametrize("law", LAWS)

@@ -282,14 +282,17 @@ so two legs tell what the six of (12) do, with each axis moved ``1 / sqrt(3)`` a
 
 
 class Calibrate(Activity):
-    """Fixating translations along ``legs`` (unit directions in the camera frame), each followed by a pause:
-    by default the three of (12), along the camera's z, x and y axes, each out and back (:data:`AXIS_LEGS`).
+    """Fixating translations along ``legs`` (unit directions in the camera frame): by default the
+    three of (12), along the camera's z, x and y axes, each out and back (:data:`AXIS_LEGS`).
 
     Each leg translates ``length`` (m) at ``speed`` (m/s) with the fixation rotations (5) for the
-    current depth estimate plus centroid feedback, then holds still for ``pause`` s before it is
-    measured, while the tracker predicts the image motion from a fronto-parallel plane at that depth
-    (:attr:`~daemon.controller.VisualController.provisional_plane`): a tracked contour lags a moving
-    image (its filter's inertia), and a short leg measured on the move is biased by that lag. The
+    current depth estimate plus centroid feedback, and is measured as it ends, on the move, the next
+    leg starting in the same cycle, while the tracker predicts the image motion from a fronto-parallel
+    plane at that depth (:attr:`~daemon.controller.VisualController.provisional_plane`). With that
+    prediction the contour keeps up with the moving image: holding still 0.2 s after each leg, for a
+    contour that lagged, made the quick calibration no better (on the sweep's 29 pairs, the depth
+    7.9 percent off at the median and 32 percent at worst, the normal 7.0 and 20.9 degrees, against
+    7.5 percent and 32 percent, 5.5 and 13.5 degrees measured on the move) and 0.4 s longer. The
     legs, with the invariants measured over each, go to :func:`daemon.control.estimator.calibrate`,
     which fits the plane through the exact model of the moves; the result is the plane at the end,
     which is where the positioning starts. That fit integrates every move many times (about 0.16 s),
@@ -302,7 +305,7 @@ class Calibrate(Activity):
     phase = Phase.CALIBRATING
 
     def __init__(self, t0: float, controller: VisualController, executor: Executor, d_guess: float,
-                 speed: float = 0.03, length: float = 0.045, pause: float = 0.2,
+                 speed: float = 0.03, length: float = 0.045,
                  legs: tuple[tuple[float, float, float], ...] = AXIS_LEGS,
                  fallback: tuple[tuple[float, float, float], ...] = ()) -> None:
         super().__init__(t0)
@@ -313,8 +316,7 @@ class Calibrate(Activity):
         """Why the ``legs`` alone did not do and the ``fallback`` legs were added, if they were."""
         self._restart = False
         period = controller.config.period
-        self.moving_cycles = max(2, int(round(length / speed / period)))
-        self.cycles_per_leg = self.moving_cycles + int(round(pause / period))
+        self.cycles_per_leg = max(2, int(round(length / speed / period)))
         self.centre = controller.tracker.contour.centroid()
         self.moves: list[CalibrationMove] = []
         self._leg = -1
@@ -362,8 +364,6 @@ class Calibrate(Activity):
                                                  max_slant_deg=limits.max_slant_deg)
                 return self.step(sensed)
         self._count += 1
-        if self._count > self.moving_cycles:
-            return Step(qdot=np.zeros_like(sensed.joints.position))  # still: the tracked contour catches up
         self.controller.provisional_plane = PlaneEstimate(0.0, 0.0, self.d)  # the tracker's prediction, for now
         V = self.speed * self.legs[self._leg]
         servo = self.controller.config.servo

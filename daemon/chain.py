@@ -182,7 +182,7 @@ class Sequencer:
         the goal itself (a view SPEC predicted from it) or all a task has (``calibrate``, ``track``)."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
-                         task.calibration_speed, pause=0.0)
+                         task.calibration_speed)
 
     def quick_calibrate_step(self) -> Activity:
         """The calibration before positioning to a taught template: one fixating translation along
@@ -192,7 +192,7 @@ class Sequencer:
         estimate 40 percent off, and the plane is estimated on line during the approach."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
-                         task.quick_calibration_speed, pause=0.2, legs=DIAGONAL_LEGS, fallback=AXIS_LEGS)
+                         task.quick_calibration_speed, legs=DIAGONAL_LEGS, fallback=AXIS_LEGS)
 
     def position_step(self, settings: PositionSettings) -> StepFactory:
         return lambda: Position(self.service.clock.now(), self.locked_controller(), settings)

@@ -272,13 +272,20 @@ class MoveJoints(Activity):
 AXIS_LEGS = ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0))
 """The paper's calibration (12): along the camera's z, x and y axes, each out and back."""
 
-_DIAGONAL = (1.0 / np.sqrt(3.0),) * 3
-DIAGONAL_LEGS = (_DIAGONAL, tuple(-v for v in _DIAGONAL))
-"""One fixating translation along the camera's diagonal ``(1, 1, 1) / sqrt(3)``, out and back. It
+DIAGONAL_LEG = ((-1.0 / np.sqrt(3.0),) * 3,)
+"""One fixating translation along the camera's diagonal, backwards: ``-(1, 1, 1) / sqrt(3)``. It
 spans the three axes at once: by (6) to (8) a translation ``V`` with ``Vx, Vy, Vz`` all non-zero
 gives ``div = (2 Vz + p Vx + q Vy) / d`` and ``def1, def2, curl`` in ``(p/d, q/d)`` through
 ``Vx, Vy``, three unknowns in four equations (:func:`~daemon.control.estimator.calibrate_linear`),
-so two legs tell what the six of (12) do, with each axis moved ``1 / sqrt(3)`` as far."""
+so one leg tells what the six of (12) do, with each axis moved ``1 / sqrt(3)`` as far. The way
+back told no more and cost 0.4 s: the fit gives the plane where the leg ends, which is where the
+positioning plans from. On the sweep's 29 pairs, 4.5 cm at 0.1 m/s, the depth came out 7.5
+percent off at the median and 32 percent at worst and the normal 5.5 and 13.5 degrees out and
+back; 7.6 and 20 percent, 5.3 and 11.2 degrees out only, towards the object; 8.4 and 18 percent,
+6.1 and 12.0 degrees away from it. Away, because the calibration then never takes the camera
+nearer the object than it was put, the object shrinking in the image rather than growing out of
+it; towards it, the leg left the paper's plan for a 90 degree roll
+(``tests/sim/test_closed_loop.py``) held by the safety gate at joint 5's limit."""
 
 
 class Calibrate(Activity):

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from daemon import phases
 from daemon.activities import (
     AXIS_LEGS,
-    DIAGONAL_LEGS,
+    DIAGONAL_LEG,
     Activity,
     Calibrate,
     Initialize,
@@ -185,14 +185,15 @@ class Sequencer:
                          task.calibration_speed)
 
     def quick_calibrate_step(self) -> Activity:
-        """The calibration before positioning to a taught template: one fixating translation along
-        the camera's diagonal, out and back (:data:`~daemon.activities.DIAGONAL_LEGS`), at
-        ``quick_calibration_speed``; the paper's three axes follow only when those two legs do not
-        tell the plane (a divergence that implies no depth, a fit pinned at a bound): the loop's integral feedback reaches the template with the
-        estimate 40 percent off, and the plane is estimated on line during the approach."""
+        """The calibration before positioning to a taught template: one fixating translation back
+        along the camera's diagonal (:data:`~daemon.activities.DIAGONAL_LEG`), 4.5 cm at
+        ``quick_calibration_speed``, the positioning planning from where it ends; the paper's three
+        axes follow only when that leg does not tell the plane (a divergence that implies no depth, a
+        fit pinned at a bound): the loop's integral feedback reaches the template with the estimate 40
+        percent off, and the plane is estimated on line during the approach."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
-                         task.quick_calibration_speed, legs=DIAGONAL_LEGS, fallback=AXIS_LEGS)
+                         task.quick_calibration_speed, legs=DIAGONAL_LEG, fallback=AXIS_LEGS)
 
     def position_step(self, settings: PositionSettings) -> StepFactory:
         return lambda: Position(self.service.clock.now(), self.locked_controller(), settings)

@@ -116,9 +116,11 @@ class Task(_Section):
     ``settle_timeout`` s more to settle under ``tolerance_px`` (the part of the shape error the
     contour's jitter does not explain). Calibration translates 4.5 cm along each axis and back at
     ``calibration_speed`` (m/s) where the plane estimate is what a task relies on (view goals,
-    ``calibrate``, ``track``); before positioning to a taught template, 4.5 cm along the camera's
-    diagonal and back at ``quick_calibration_speed``, the axes following only if that does not tell. ``goal_distance`` and
-    ``goal_max_slant_deg`` bound the view SPECs a positioning request may ask for."""
+    ``calibrate``, ``track``); before positioning to a taught template, 4.5 cm back along the
+    camera's diagonal at ``quick_calibration_speed``, the axes following only if that does not tell
+    (faster legs tell the plane worse: one leg towards the object at 0.15 m/s left the sweep's worst
+    depth 48 percent off, against 20 at 0.1 m/s). ``goal_distance`` and ``goal_max_slant_deg`` bound
+    the view SPECs a positioning request may ask for."""
 
     plan: Literal["decomposed", "paper"] = "decomposed"
     law: Literal["quintic", "cubic"] = "quintic"

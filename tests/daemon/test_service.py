@@ -371,13 +371,13 @@ def test_a_reloaded_log_level_reaches_the_chatty_libraries_too(tmp_path: Path) -
         chatty.setLevel(levels[1])
 
 
-def test_positioning_calibrates_with_two_diagonal_legs_and_falls_back_to_the_axes(tmp_path: Path,
-                                                                                   monkeypatch: Any) -> None:
-    """Before positioning to a template the daemon calibrates with one fixating translation along the
-    camera's diagonal, out and back (two moves of 0.4 s at 10 Hz, measured on the move); when those do
-    not tell the plane it adds the paper's three axes, out and back, and fits all eight. Forced here:
-    the first fit fails as a textured table made it fail (a divergence implying no depth). Judged by
-    the world's poses."""
+def test_positioning_calibrates_with_one_diagonal_leg_and_falls_back_to_the_axes(tmp_path: Path,
+                                                                                 monkeypatch: Any) -> None:
+    """Before positioning to a template the daemon calibrates with one fixating translation back along
+    the camera's diagonal (0.4 s at 10 Hz, measured on the move); when it does not tell the plane it
+    adds the paper's three axes, out and back, and fits all seven moves. Forced here: the first fit
+    fails as a textured table made it fail (a divergence implying no depth). Judged by the world's
+    poses."""
     import daemon.activities as activities
 
     fits: list[int] = []
@@ -404,7 +404,7 @@ def test_positioning_calibrates_with_two_diagonal_legs_and_falls_back_to_the_axe
             assert ("calibrated with the axes' legs" in now_positioning[0]) is fail, now_positioning
             return times[Phase.POSITIONING] - times[Phase.CALIBRATING]
 
-    assert asyncio.run(scenario(False)) < 1.0
+    assert asyncio.run(scenario(False)) < 0.6
     monkeypatch.setattr(activities, "calibrate_plane", failing_first)
-    assert asyncio.run(scenario(True)) > 8 * 0.4
-    assert fits == [2, 8]
+    assert asyncio.run(scenario(True)) > 7 * 0.4
+    assert fits == [1, 7]

@@ -60,7 +60,8 @@ def test_the_papers_plan_backs_away_and_approaches_again() -> None:
     moving = np.sign(vz[np.abs(vz) > 0.005])  # away (-) and towards (+) faster than 5 mm/s
     print("largest distance", distance.max(), "Vz from", vz.min(), "to", vz.max(), "final", report["final_error"])
     assert report["converged"], report["reason"]
-    assert distance.max() > 1.3 * distance[0] and abs(distance[-1] - distance[0]) < 0.01
+    d_view = scenario.goal.d  # the start's too; the positioning starts where the calibration's leg ends
+    assert distance.max() > 1.3 * d_view and abs(distance[-1] - d_view) < 0.01
     assert moving[0] < 0 and moving[-1] > 0 and np.count_nonzero(np.diff(moving)) == 1
     assert report["final_error"]["orientation_deg"] < 1.0 and report["final_error"]["distance_mm"] < 1.0
 

@@ -272,24 +272,34 @@ class MoveJoints(Activity):
 AXIS_LEGS = ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0))
 """The paper's calibration (12): along the camera's z, x and y axes, each out and back."""
 
-_DIAGONAL = (1.0 / np.sqrt(3.0),) * 3
-DIAGONAL_LEGS = (_DIAGONAL, tuple(-v for v in _DIAGONAL))
-"""One fixating translation along the camera's diagonal ``(1, 1, 1) / sqrt(3)``, out and back. It
+DIAGONAL_LEG = ((-1.0 / np.sqrt(3.0),) * 3,)
+"""One fixating translation along the camera's diagonal, backwards: ``-(1, 1, 1) / sqrt(3)``. It
 spans the three axes at once: by (6) to (8) a translation ``V`` with ``Vx, Vy, Vz`` all non-zero
 gives ``div = (2 Vz + p Vx + q Vy) / d`` and ``def1, def2, curl`` in ``(p/d, q/d)`` through
 ``Vx, Vy``, three unknowns in four equations (:func:`~daemon.control.estimator.calibrate_linear`),
-so two legs tell what the six of (12) do, with each axis moved ``1 / sqrt(3)`` as far."""
+so one leg tells what the six of (12) do, with each axis moved ``1 / sqrt(3)`` as far. The way
+back told no more and cost 0.4 s: the fit gives the plane where the leg ends, which is where the
+positioning plans from. On the sweep's 29 pairs, 4.5 cm at 0.1 m/s, the depth came out 7.5
+percent off at the median and 32 percent at worst and the normal 5.5 and 13.5 degrees out and
+back; 7.6 and 20 percent, 5.3 and 11.2 degrees out only, towards the object; 8.4 and 18 percent,
+6.1 and 12.0 degrees away from it. Away, because the calibration then never takes the camera
+nearer the object than it was put, the object shrinking in the image rather than growing out of
+it; towards it, the leg left the paper's plan for a 90 degree roll
+(``tests/sim/test_closed_loop.py``) held by the safety gate at joint 5's limit."""
 
 
 class Calibrate(Activity):
-    """Fixating translations along ``legs`` (unit directions in the camera frame), each followed by a pause:
-    by default the three of (12), along the camera's z, x and y axes, each out and back (:data:`AXIS_LEGS`).
+    """Fixating translations along ``legs`` (unit directions in the camera frame): by default the
+    three of (12), along the camera's z, x and y axes, each out and back (:data:`AXIS_LEGS`).
 
     Each leg translates ``length`` (m) at ``speed`` (m/s) with the fixation rotations (5) for the
-    current depth estimate plus centroid feedback, then holds still for ``pause`` s before it is
-    measured, while the tracker predicts the image motion from a fronto-parallel plane at that depth
-    (:attr:`~daemon.controller.VisualController.provisional_plane`): a tracked contour lags a moving
-    image (its filter's inertia), and a short leg measured on the move is biased by that lag. The
+    current depth estimate plus centroid feedback, and is measured as it ends, on the move, the next
+    leg starting in the same cycle, while the tracker predicts the image motion from a fronto-parallel
+    plane at that depth (:attr:`~daemon.controller.VisualController.provisional_plane`). With that
+    prediction the contour keeps up with the moving image: holding still 0.2 s after each leg, for a
+    contour that lagged, made the quick calibration no better (on the sweep's 29 pairs, the depth
+    7.9 percent off at the median and 32 percent at worst, the normal 7.0 and 20.9 degrees, against
+    7.5 percent and 32 percent, 5.5 and 13.5 degrees measured on the move) and 0.4 s longer. The
     legs, with the invariants measured over each, go to :func:`daemon.control.estimator.calibrate`,
     which fits the plane through the exact model of the moves; the result is the plane at the end,
     which is where the positioning starts. That fit integrates every move many times (about 0.16 s),
@@ -302,7 +312,7 @@ class Calibrate(Activity):
     phase = Phase.CALIBRATING
 
     def __init__(self, t0: float, controller: VisualController, executor: Executor, d_guess: float,
-                 speed: float = 0.03, length: float = 0.045, pause: float = 0.2,
+                 speed: float = 0.03, length: float = 0.045,
                  legs: tuple[tuple[float, float, float], ...] = AXIS_LEGS,
                  fallback: tuple[tuple[float, float, float], ...] = ()) -> None:
         super().__init__(t0)
@@ -313,8 +323,7 @@ class Calibrate(Activity):
         """Why the ``legs`` alone did not do and the ``fallback`` legs were added, if they were."""
         self._restart = False
         period = controller.config.period
-        self.moving_cycles = max(2, int(round(length / speed / period)))
-        self.cycles_per_leg = self.moving_cycles + int(round(pause / period))
+        self.cycles_per_leg = max(2, int(round(length / speed / period)))
         self.centre = controller.tracker.contour.centroid()
         self.moves: list[CalibrationMove] = []
         self._leg = -1
@@ -362,8 +371,6 @@ class Calibrate(Activity):
                                                  max_slant_deg=limits.max_slant_deg)
                 return self.step(sensed)
         self._count += 1
-        if self._count > self.moving_cycles:
-            return Step(qdot=np.zeros_like(sensed.joints.position))  # still: the tracked contour catches up
         self.controller.provisional_plane = PlaneEstimate(0.0, 0.0, self.d)  # the tracker's prediction, for now
         V = self.speed * self.legs[self._leg]
         servo = self.controller.config.servo

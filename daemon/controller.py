@@ -89,6 +89,8 @@ class PlanPoint:
     h: FloatArray
     dh: FloatArray
     perspective_weight: float | None = None
+    settling: bool = False
+    """The plan has ended: the servo's settle gains (:class:`~daemon.control.servo.ServoConfig`)."""
 
 
 def shape_error_px(current: Contour, goal: Contour) -> float:
@@ -250,7 +252,8 @@ class VisualController:
             else PerspectiveTarget(h, want.h, want.dh, self._perspective_radius(), want.perspective_weight)
         )
         out = self.servo.command(
-            result.contour, want.contour, want.M, (plane.p, plane.q, plane.d), want.contour.centroid(), perspective
+            result.contour, want.contour, want.M, (plane.p, plane.q, plane.d), want.contour.centroid(), perspective,
+            want.settling,
         )
         qdot, info = self.rate_control.joint_velocities(q, out.V, out.W)
         return CycleOutput(
@@ -324,7 +327,8 @@ class VisualController:
             else None
         )
         return PlanPoint(
-            Contour(shape.control_points + shift), plan.M(t), (1.0 - beta) * h_initial, -rate * h_initial, weight
+            Contour(shape.control_points + shift), plan.M(t), (1.0 - beta) * h_initial, -rate * h_initial, weight,
+            t >= plan.duration,
         )
 
     def plan_demands(self, unit: Plan, initial: Contour, h_initial: FloatArray, samples: int = 50) -> Demands:

@@ -67,6 +67,17 @@ class ServoConfig:
     (1/s) scales the feedback on the perspective terms: they come from the contour's second-order
     displacements and jitter more than its affine part: at the shape feedback's gain the camera
     chases that jitter near far goals, so it runs at half of it by default.
+
+    ``settle_gain`` and ``settle_perspective_gain`` (1/s) replace ``servo_gain`` and
+    ``perspective_gain`` once the plan has ended (:attr:`daemon.controller.PlanPoint.settling`):
+    what is left then is only the plan's following error, to be removed as fast as the loop
+    allows. The sim's loop has no cycle of delay (the image is taken at the cycle's time, the
+    command holds from then to the next), so ``gain * period`` may approach 1 before the error
+    overshoots; 6/s is 0.6 a cycle at 10 Hz, room for a plane estimate off by 40 percent. On the
+    sweep (29 pairs, 10 Hz) these settle gains take the settling after the plan from 1.7 to 1.3 s
+    median, 5.8 to 3.3 s worst. The same gains throughout the plan do not: shape gain 4 alone
+    lost one pair to the joint-limit gate and one to the runaway watch (the feedback fighting a
+    fast plan at the speed limits), and with perspective gain 2 a third lost its contour.
     """
 
     servo_gain: float = 2.0
@@ -78,10 +89,12 @@ class ServoConfig:
     perspective_weight: float = 2.0
     crossing_perspective_weight: float = 10.0
     perspective_gain: float = 1.0
+    settle_gain: float = 6.0
+    settle_perspective_gain: float = 4.0
 
     def __post_init__(self) -> None:
         for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight", "crossing_perspective_weight",
-                     "perspective_gain"):
+                     "perspective_gain", "settle_gain", "settle_perspective_gain"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
         for name in ("f_guess", "max_linear_speed", "max_angular_speed"):
@@ -135,6 +148,7 @@ class ServoLaw:
         plane: tuple[float, float, float],
         centroid_target: ArrayLike,
         perspective: PerspectiveTarget | None = None,
+        settling: bool = False,
     ) -> ServoOutput:
         """The twist for this cycle.
 
@@ -144,7 +158,7 @@ class ServoLaw:
         ``perspective``, from a projective tracker, adds the same feed-forward plus integral feedback
         on the perspective terms, which steer the lateral translation where (8) cannot: near a
         fronto-parallel plane, and against poses whose affine image matches the plan's but whose
-        perspective does not.
+        perspective does not. ``settling`` (the plan has ended) takes the settle gains.
 
         The twist is saturated by one common factor for ``V`` and ``W``, so that its direction, and with
         it the fixation relation (5) between ``V`` and ``(Wx, Wy)``, is kept.
@@ -152,11 +166,13 @@ class ServoLaw:
         cfg = self.config
         p, q, d = (float(v) for v in plane)
         M_p = np.asarray(M_plan, dtype=float)
-        M_s = servo_matrix(current, planned, cfg.servo_gain)
+        gain, perspective_gain = ((cfg.settle_gain, cfg.settle_perspective_gain) if settling
+                                  else (cfg.servo_gain, cfg.perspective_gain))
+        M_s = servo_matrix(current, planned, gain)
         inv_total = invariants_of(M_p + M_s)
         steer = None
         if perspective is not None:
-            dh = perspective.dh_planned - cfg.perspective_gain * (perspective.h - perspective.h_planned)
+            dh = perspective.dh_planned - perspective_gain * (perspective.h - perspective.h_planned)
             weight = cfg.perspective_weight if perspective.weight is None else perspective.weight
             steer = (dh, perspective.rho_px / cfg.f_guess, weight)
         V, W = twist_from_invariants(inv_total, p, q, d, cfg.slant_damping, steer)

@@ -27,6 +27,7 @@ def controller_config(config: DaemonConfig) -> ControllerConfig:
     servo = replace(base.servo, servo_gain=config.servo.gain, centroid_gain=config.servo.centroid_gain,
                     perspective_gain=config.servo.perspective_gain, settle_gain=config.servo.settle_gain,
                     settle_perspective_gain=config.servo.settle_perspective_gain,
+                    settle_centroid_gain=config.servo.settle_centroid_gain,
                     max_linear_speed=config.limits.max_linear_speed, max_angular_speed=config.limits.max_angular_speed)
     rates = replace(base.rates, period=config.period)
     return replace(base, period=config.period, tracker=tracker, servo=servo, rates=rates,

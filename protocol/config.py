@@ -91,16 +91,18 @@ class Servo(_Section):
     ``centroid_gain`` on the centroid's offset (fixation: most of what a fast plan leaves to
     settle), ``perspective_gain`` on a projective
     tracker's perspective terms (they jitter more than the affine part: half the shape gain).
-    ``settle_gain`` and ``settle_perspective_gain`` replace ``gain`` and ``perspective_gain`` once
-    the plan has ended, to remove its following error as fast as the loop allows (at the plan's
-    gains, that took 1.7 s median on the simulated sweep; raised throughout the plan, the feedback
-    fights a fast plan at the speed limits)."""
+    ``settle_gain``, ``settle_perspective_gain`` and ``settle_centroid_gain`` replace the three
+    once the plan has ended, to remove its following error as fast as the loop allows (at the
+    plan's gains, that took 1.7 s median on the simulated sweep; raised throughout the plan, the
+    feedback fights a fast plan at the speed limits). Each gain times the period must stay under
+    1 (the centroid's times the camera's focal length over 500 px)."""
 
     gain: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
     centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 6.0
     perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 1.0
     settle_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 6.0
     settle_perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 4.0
+    settle_centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 8.0
 
 
 def _plan_duration(value: Any) -> float | Literal["auto"]:

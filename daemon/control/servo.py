@@ -68,16 +68,23 @@ class ServoConfig:
     displacements and jitter more than its affine part: at the shape feedback's gain the camera
     chases that jitter near far goals, so it runs at half of it by default.
 
-    ``settle_gain`` and ``settle_perspective_gain`` (1/s) replace ``servo_gain`` and
-    ``perspective_gain`` once the plan has ended (:attr:`daemon.controller.PlanPoint.settling`):
-    what is left then is only the plan's following error, to be removed as fast as the loop
-    allows. The sim's loop has no cycle of delay (the image is taken at the cycle's time, the
-    command holds from then to the next), so ``gain * period`` may approach 1 before the error
-    overshoots; 6/s is 0.6 a cycle at 10 Hz, room for a plane estimate off by 40 percent. On the
-    sweep (29 pairs, 10 Hz) these settle gains take the settling after the plan from 1.7 to 1.3 s
-    median, 5.8 to 3.3 s worst. The same gains throughout the plan do not: shape gain 4 alone
-    lost one pair to the joint-limit gate and one to the runaway watch (the feedback fighting a
-    fast plan at the speed limits), and with perspective gain 2 a third lost its contour.
+    ``settle_gain``, ``settle_perspective_gain`` and ``settle_centroid_gain`` (1/s) replace
+    ``servo_gain``, ``perspective_gain`` and ``centroid_gain`` once the plan has ended
+    (:attr:`daemon.controller.PlanPoint.settling`): what is left then is only the plan's following
+    error, to be removed as fast as the loop allows. The sim's loop has no cycle of delay (the
+    image is taken at the cycle's time, the joints reach the commanded rates within the cycle), so
+    ``gain * period`` may approach 1 before the error overshoots; 6/s is 0.6 a cycle at 10 Hz, room
+    for a plane estimate off by 40 percent. The centroid's loop gain is ``centroid_gain`` times
+    ``f / f_guess``: 309 / 500 with the sim's camera, so at 6/s the fixation error fell by only a
+    third a cycle (3.7/s), the slowest part of the settling; 8/s makes it 4.9/s there, and 0.8 a
+    cycle at 10 Hz for a camera whose focal length is ``f_guess`` (10/s settled no faster on the
+    sweep). On the sweep (29 pairs, 10 Hz) the settling after the plan fell from 1.7 s median
+    (5.8 s worst) at the plan's gains to 1.3 s (3.3 s) with the shape and perspective settle
+    gains, and to 0.95 s (2.8 s) with the centroid's too (and the settle criterion of
+    :data:`daemon.activities.SETTLE_FALL_RATE`). The same gains
+    throughout the plan do not: shape gain 4 lost one pair to the joint-limit gate and one to the
+    runaway watch (the feedback fighting a fast plan at the speed limits), perspective gain 2 with
+    it a third to a lost contour, and centroid gain 10 one to the runaway watch.
     """
 
     servo_gain: float = 2.0
@@ -91,10 +98,11 @@ class ServoConfig:
     perspective_gain: float = 1.0
     settle_gain: float = 6.0
     settle_perspective_gain: float = 4.0
+    settle_centroid_gain: float = 8.0
 
     def __post_init__(self) -> None:
         for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight", "crossing_perspective_weight",
-                     "perspective_gain", "settle_gain", "settle_perspective_gain"):
+                     "perspective_gain", "settle_gain", "settle_perspective_gain", "settle_centroid_gain"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
         for name in ("f_guess", "max_linear_speed", "max_angular_speed"):
@@ -166,8 +174,9 @@ class ServoLaw:
         cfg = self.config
         p, q, d = (float(v) for v in plane)
         M_p = np.asarray(M_plan, dtype=float)
-        gain, perspective_gain = ((cfg.settle_gain, cfg.settle_perspective_gain) if settling
-                                  else (cfg.servo_gain, cfg.perspective_gain))
+        gain, perspective_gain, centroid_gain = (
+            (cfg.settle_gain, cfg.settle_perspective_gain, cfg.settle_centroid_gain) if settling
+            else (cfg.servo_gain, cfg.perspective_gain, cfg.centroid_gain))
         M_s = servo_matrix(current, planned, gain)
         inv_total = invariants_of(M_p + M_s)
         steer = None
@@ -177,7 +186,7 @@ class ServoLaw:
             steer = (dh, perspective.rho_px / cfg.f_guess, weight)
         V, W = twist_from_invariants(inv_total, p, q, d, cfg.slant_damping, steer)
         error = current.centroid() - np.asarray(centroid_target, dtype=float)
-        W = W + centroid_rates(error, cfg.centroid_gain, cfg.f_guess)
+        W = W + centroid_rates(error, centroid_gain, cfg.f_guess)
         speed_v = float(np.linalg.norm(V))
         speed_w = float(np.linalg.norm(W))
         scale = 1.0

@@ -66,6 +66,15 @@ def test_a_plan_on_the_same_side_keeps_the_usual_weight() -> None:
     assert all(controller.plan_step(plan, controller.template, h, t).perspective_weight is None for t in (0.0, 10.0, T))
 
 
+def test_the_plan_points_settle_once_the_plan_has_ended() -> None:
+    """The servo's settle gains take over at the plan's end, not before."""
+    controller = controller_at_slant_25()
+    plan = make_plan("decomposed", np.eye(2), T)
+    h = np.zeros(2)
+    assert not any(controller.plan_step(plan, controller.template, h, t).settling for t in (0.0, 0.5 * T, 0.999 * T))
+    assert all(controller.plan_step(plan, controller.template, h, t).settling for t in (T, T + 1.0))
+
+
 def test_a_goal_no_smooth_plan_reaches_is_a_task_error_not_a_bug() -> None:
     """A mirrored goal (det A_T < 0: a contour locked on the wrong way round) cannot be planned to:
     the positioning ends with the reason, as any step that cannot go on does, rather than raising

@@ -254,6 +254,25 @@ def test_perspective_feedback_runs_at_its_own_gain() -> None:
     assert_allclose(dh_dt, -0.5 * error, rtol=1e-12)  # the error decays at the perspective gain
 
 
+def test_settling_takes_the_settle_gains() -> None:
+    """Once the plan has ended the shape, centroid and perspective feedback run at the settle gains:
+    the twist is that of a law whose plan gains are the settle gains."""
+    oTc = camera_pose(35.0, 60.0, 0.6, 0.0)
+    current = view(oTc)
+    planned = current.transformed(np.array([[1.01, 0.02], [-0.01, 0.99]]))
+    target = PerspectiveTarget(h=np.array([0.004, -0.002]), h_planned=np.zeros(2), dh_planned=np.zeros(2),
+                               rho_px=40.0)
+    limits = dict(max_linear_speed=10.0, max_angular_speed=10.0)
+    scheduled = ServoLaw(ServoConfig(settle_gain=6.0, settle_centroid_gain=8.0, settle_perspective_gain=4.0, **limits))
+    plain = ServoLaw(ServoConfig(servo_gain=6.0, centroid_gain=8.0, perspective_gain=4.0, **limits))
+    centroid = current.centroid() + (3.0, -2.0)
+    args = (current, planned, np.zeros((2, 2)), true_plane(oTc), centroid, target)
+    settling, following = scheduled.command(*args, settling=True), scheduled.command(*args)
+    reference = plain.command(*args)
+    assert_allclose(np.r_[settling.V, settling.W], np.r_[reference.V, reference.W], rtol=1e-12)
+    assert_allclose(following.invariants_servo, settling.invariants_servo * 2.0 / 6.0, rtol=1e-12)
+
+
 def test_config_and_inputs_are_checked() -> None:
     with pytest.raises(ValueError, match="servo_gain"):
         ServoConfig(servo_gain=-1.0)

@@ -548,13 +548,12 @@ SETTLE_CAP = 3.0
 """However much of it the jitter explains, a window whose mean shape error is above this many
 tolerances has not arrived."""
 
-SETTLE_FALL_RATE = 0.9
-"""A fall of the shape error slower than this many tolerances a second is no fall: at the settle
-gain of 6/s (:attr:`~daemon.control.servo.ServoConfig.settle_gain`) such a fall is what 0.15
-tolerances of error left to remove make. At 0.3 (chosen at the old gain of 2/s: the same 0.15
-tolerances) the fall rule held the sweep's runs until the error was some 0.015 px, a third of a
-second after the jitter-corrected error was under the tolerance; at 0.9 the sweep's settling
-median falls from 1.33 to 1.05 s, its worst pose staying 0.34 degrees and 0.70 mm."""
+SETTLE_FALL_RATE = 0.3
+"""A fall of the shape error slower than this many tolerances a second is no fall. Not faster: at
+0.9 the sweep settled 0.1 s sooner at the median, but pair 21 of ``--pairs-seed 7`` (goal at
+0.88 m) was taken for arrived 1.33 mm from its goal at 0.043 px: that far, a millimetre of
+distance is a few hundredths of a pixel of shape error, and the accuracy comes from waiting
+until the error no longer falls."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -77,11 +77,10 @@ class ServoConfig:
     for a plane estimate off by 40 percent. The centroid's loop gain is ``centroid_gain`` times
     ``f / f_guess``: 309 / 500 with the sim's camera, so at 6/s the fixation error fell by only a
     third a cycle (3.7/s), the slowest part of the settling; 8/s makes it 4.9/s there, and 0.8 a
-    cycle at 10 Hz for a camera whose focal length is ``f_guess`` (10/s settled no faster on the
-    sweep). On the sweep (29 pairs, 10 Hz) the settling after the plan fell from 1.7 s median
-    (5.8 s worst) at the plan's gains to 1.3 s (3.3 s) with the shape and perspective settle
-    gains, and to 0.95 s (2.8 s) with the centroid's too (and the settle criterion of
-    :data:`daemon.activities.SETTLE_FALL_RATE`). The same gains
+    cycle at 10 Hz for a camera whose focal length is ``f_guess`` (10/s settled no faster than
+    8/s on the sweep). On the sweep (29 pairs, 10 Hz) the settling after the plan fell from 1.7 s
+    median (5.8 s worst) at the plan's gains to 1.3 s (3.3 s) with the shape and perspective
+    settle gains, and to 1.2 s (2.8 s) with the centroid's too. The same gains
     throughout the plan do not: shape gain 4 lost one pair to the joint-limit gate and one to the
     runaway watch (the feedback fighting a fast plan at the speed limits), perspective gain 2 with
     it a third to a lost contour, and centroid gain 10 one to the runaway watch.

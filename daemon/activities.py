@@ -557,7 +557,11 @@ SETTLE_CAP = 3.0
 tolerances has not arrived."""
 
 SETTLE_FALL_RATE = 0.3
-"""A fall of the shape error slower than this many tolerances a second is no fall."""
+"""A fall of the shape error slower than this many tolerances a second is no fall. Not faster: at
+0.9 the sweep settled 0.1 s sooner at the median, but pair 21 of ``--pairs-seed 7`` (goal at
+0.88 m) was taken for arrived 1.33 mm from its goal at 0.043 px: that far, a millimetre of
+distance is a few hundredths of a pixel of shape error, and the accuracy comes from waiting
+until the error no longer falls."""
 
 
 @dataclass(frozen=True, slots=True)

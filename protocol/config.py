@@ -101,7 +101,7 @@ class Servo(_Section):
     centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 6.0
     perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 1.0
     settle_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 6.0
-    settle_perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 4.0
+    settle_perspective_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 3.0
     settle_centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 8.0
 
 

@@ -83,7 +83,11 @@ class ServoConfig:
     settle gains, and to 1.2 s (2.8 s) with the centroid's too. The same gains
     throughout the plan do not: shape gain 4 lost one pair to the joint-limit gate and one to the
     runaway watch (the feedback fighting a fast plan at the speed limits), perspective gain 2 with
-    it a third to a lost contour, and centroid gain 10 one to the runaway watch.
+    it a third to a lost contour, and centroid gain 10 one to the runaway watch. The perspective
+    settle gain is 3/s: behind the shorter trapezoid plan, the goals near the object's normal are
+    sensitive to it (the perspective terms are a weak signal there, and the plane estimate may be on
+    the wrong side of the normal at the plan's end): at 4/s pair 23 ran away from the plan after its
+    end, at 1.5 and 2 pair 24 did, and at 1 pair 24 crept in for 22 s; 3 holds both.
     """
 
     servo_gain: float = 2.0
@@ -96,7 +100,7 @@ class ServoConfig:
     crossing_perspective_weight: float = 10.0
     perspective_gain: float = 1.0
     settle_gain: float = 6.0
-    settle_perspective_gain: float = 4.0
+    settle_perspective_gain: float = 3.0
     settle_centroid_gain: float = 8.0
 
     def __post_init__(self) -> None:

@@ -49,8 +49,8 @@ REPROJECTION_PX = 2.0
 """A match is an inlier of the homography if it maps within this many pixels."""
 
 LEARN_SCALES = (1, 2)
-"""The teach image's keypoints are learnt as it is and enlarged twice (SIFT doubles it once
-itself): a print taught a metre away spans 40 px, and on the printed sweep's start views the
+"""The teach image's keypoints are learnt as it is (first: :meth:`Appearance.learn` judges the
+print's texture on it) and enlarged twice (SIFT doubles it once itself): a print taught a metre away spans 40 px, and on the printed sweep's start views the
 enlarged image gave 3 to 4 times the keypoints and found the print in the two where none was
 found; the image as it is finds it where the view is further than the teach view."""
 
@@ -123,14 +123,14 @@ class Appearance:
         """
         grey = _grey8(image)
         outline = contour.points(16 * contour.n).astype(np.float32)
-        if len(_keypoints_seen_through(np.eye(2), grey, outline, INSIDE_MARGIN_PX)[0]) < MIN_KEYPOINTS:
-            return None  # a uniform cover: the teach image itself shows too little
         points, descriptors = [], []
         for k in LEARN_SCALES:
             large = grey if k == 1 else cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
             large_outline = ((outline + 0.5) * k - 0.5).astype(np.float32)  # pixel centres stay centres
             for A in _simulated_views():
                 found, described = _keypoints_seen_through(A, large, large_outline, k * INSIDE_MARGIN_PX)
+                if not points and len(found) < MIN_KEYPOINTS:  # the first: the teach image itself, as it is
+                    return None  # a uniform cover: the teach image itself shows too little
                 points.append((found + 0.5) / k - 0.5)
                 descriptors.append(described)
         patch, mask, origin = _print_patch(grey, outline)

@@ -156,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     pos.add_argument("--start", type=_spec, required=True, metavar="SPEC", help="d=0.7,slant=30,tilt=45,roll=10")
     pos.add_argument("--goal", type=_spec, required=True, metavar="SPEC")
     pos.add_argument("--duration", type=float, default=None, metavar="T",
-                     help="planned duration of the motion (s), [task] duration (default 20)")
+                     help="planned duration of the motion (s), [task] duration (default auto: the shortest "
+                          "within the loop's limits)")
     pos.add_argument("--plan", default=None, choices=("paper", "decomposed"), help="[task] plan (default decomposed)")
     pos.add_argument("--law", default=None, choices=("quintic", "cubic", "trapezoid"), help="[task] law (default trapezoid)")
     pos.add_argument("--samples", type=int, default=None, metavar="K",

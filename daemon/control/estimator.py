@@ -257,7 +257,11 @@ class EstimatorConfig:
 
     ``invariant_noise`` is the default std (1/s) of each invariant measured frame to frame at 10 Hz:
     about 0.3 px of edge noise on a 100 px contour gives a few hundredths (use
-    :func:`invariant_covariance` for the figure of an actual contour). ``slant_rate_noise``
+    :func:`invariant_covariance` for the figure of an actual contour). Over another interval it
+    scales as ``0.1 s / interval``: the contour's noise in two frames is the same whatever their
+    time apart, and the invariants are its change divided by that time (at 30 Hz, taken as at 10 Hz,
+    the filter trusted each measurement nine times too much and drove the depth of a sweep pair
+    from 0.6 to 1.8 m within 0.3 s of plan). ``slant_rate_noise``
     (1/sqrt(s)) and ``depth_rate_noise`` (m/sqrt(s)) are the process noise densities of ``p, q`` and
     ``d`` that cover what the model leaves out (a not quite planar object, arm lag). An update is
     skipped when ``|V| / d < min_translation_rate`` (1/s): the invariants then hardly depend on the
@@ -275,6 +279,9 @@ class EstimatorConfig:
     min_translation_rate: float = 0.01
     gate_probability: float = 0.9999
 
+
+NOISE_INTERVAL = 0.1
+"""The interval (s) :attr:`EstimatorConfig.invariant_noise` is given for: a cycle at 10 Hz."""
 
 _SIGN = np.array([-1.0, -1.0, 1.0])
 """``m = _SIGN * theta``: the plane as ``m . P = 1``, ``m = (-p, -q, 1) / d``, from ``theta = (p, q, 1) / d``."""
@@ -382,7 +389,8 @@ class PlaneEstimator:
         With ``interval > 0`` the invariants are those of the change over the last ``interval`` s
         (already predicted through), best taken with :func:`interval_invariants`, and the model is
         evaluated in the middle of that interval; with 0, at the current state. ``R`` is their
-        (4, 4) covariance, by default ``invariant_noise^2 I``. Returns whether the measurement was
+        (4, 4) covariance, by default ``invariant_noise^2 I`` scaled to ``interval`` (see
+        :class:`EstimatorConfig`). Returns whether the measurement was
         used: not when the translation is too small to inform, nor when the gate rejects it.
         """
         V_c = np.asarray(V, dtype=float)
@@ -395,7 +403,11 @@ class PlaneEstimator:
         else:
             theta_m, Phi = self._theta, np.eye(3)
         H = H_V @ Phi
-        R_m = np.eye(4) * self.config.invariant_noise**2 if R is None else np.asarray(R, dtype=float)
+        if R is None:
+            sigma = self.config.invariant_noise * (NOISE_INTERVAL / interval if interval > 0 else 1.0)
+            R_m = np.eye(4) * sigma**2
+        else:
+            R_m = np.asarray(R, dtype=float)
         p, q, d = _plane_of(theta_m).as_array()
         innovation = np.asarray(measured_invariants, dtype=float) - invariants_from_twist(V_c, W_c, p, q, d)
         S = H @ self._P @ H.T + R_m

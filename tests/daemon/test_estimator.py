@@ -244,18 +244,21 @@ def planned_twist(t: float) -> tuple[np.ndarray, float]:
     return np.zeros(3), 0.0
 
 
-def fixating_twist(cTo: np.ndarray, V: np.ndarray, Wz: float) -> np.ndarray:
+def fixating_twist(cTo: np.ndarray, V: np.ndarray, Wz: float, dt: float = DT) -> np.ndarray:
     """(5) at the true depth plus the centroid feedback that keeps the fixated point on the axis."""
     u = (ps.image(cTo, np.zeros((1, 3)))[0] - ps.INTRINSICS.centre) / ps.INTRINSICS.f
-    return np.r_[fixation_rates(V, ps.plane_of(cTo)[2]), Wz] + 0.5 * np.r_[-u[1], u[0], 0.0] / DT
+    return np.r_[fixation_rates(V, ps.plane_of(cTo)[2]), Wz] + 0.5 * np.r_[-u[1], u[0], 0.0] / dt
 
 
 START_POSE = (35.0, 30.0, 0.7, 20.0)
 WRONG_BY = np.array([1.4, 0.6, 1.4])  # initial guess: p and d 40 % high, q 40 % low
 
 
-def run_filter(seed: int, pixel_noise: float, size: float = 0.1) -> list[tuple[float, float, float, bool, float]]:
-    """Fly the planned path; per frame ``(t, orientation error deg, depth error, update used, z-score)``.
+def run_filter(seed: int, pixel_noise: float, size: float = 0.1, dt: float = DT,
+               measured_noise: bool = True) -> list[tuple[float, float, float, bool, float]]:
+    """Fly the planned path at one frame every ``dt`` s; per frame ``(t, orientation error deg,
+    depth error, update used, z-score)``. Each update is told the invariants' covariance computed
+    from the outline and the noise (``measured_noise``), or left to the filter's default.
 
     The z-score is the largest ``|error| / std`` of ``p, q, d``: how consistent the filter's covariance is.
     """
@@ -271,18 +274,32 @@ def run_filter(seed: int, pixel_noise: float, size: float = 0.1) -> list[tuple[f
 
     x_prev = ps.image(cTo, P_o) + rng.normal(size=(N_POINTS, 2)) * pixel_noise
     out = [record(0.0, False)]
-    for k in range(int(round(SEGMENTS[-1][1] / DT))):
-        V, Wz = planned_twist((k + 0.5) * DT)
-        W = fixating_twist(cTo, V, Wz)
-        cTo = ps.move_camera(cTo, V, W, DT)
+    for k in range(int(round(SEGMENTS[-1][1] / dt))):
+        V, Wz = planned_twist((k + 0.5) * dt)
+        W = fixating_twist(cTo, V, Wz, dt)
+        cTo = ps.move_camera(cTo, V, W, dt)
         x = ps.image(cTo, P_o) + rng.normal(size=(N_POINTS, 2)) * pixel_noise
         A, _ = ps.affine_lstsq(x_prev, x)
-        R = invariant_covariance(x_prev, np.sqrt(2.0) * pixel_noise, DT) + np.eye(4) * 1e-4
-        est.predict(V, W, DT)
-        used = est.update(interval_invariants(A, DT), V, W, R=R, interval=DT)
+        R = invariant_covariance(x_prev, np.sqrt(2.0) * pixel_noise, dt) + np.eye(4) * 1e-4 if measured_noise else None
+        est.predict(V, W, dt)
+        used = est.update(interval_invariants(A, dt), V, W, R=R, interval=dt)
         x_prev = x
-        out.append(record((k + 1) * DT, used))
+        out.append(record((k + 1) * dt, used))
     return out
+
+
+def test_the_default_invariant_noise_follows_the_frame_interval() -> None:
+    """With the noise the default is given for at 10 Hz (the pixel noise whose invariants scatter by
+    ``invariant_noise`` over 0.1 s on this outline), the filter left to its default stays consistent
+    at 30 Hz as at 10: the same noise over a third of the time is three times the invariants' scatter."""
+    x = ps.image(ps.object_pose(*START_POSE), ps.blob(N_POINTS, 0.1))
+    unit = float(np.sqrt(np.mean(np.diag(invariant_covariance(x, np.sqrt(2.0), DT)))))
+    pixel_noise = EstimatorConfig().invariant_noise / unit
+    for dt in (DT, DT / 3):
+        runs = [run_filter(seed, pixel_noise, dt=dt, measured_noise=False) for seed in range(3)]
+        worst_z = max(f[4] for r in runs for f in r[len(r) // 4:])  # once the 40 % wrong guess is forgotten
+        print(f"\n{1 / dt:.0f} Hz, {pixel_noise:.2f} px: worst |error|/std {worst_z:.2f}")
+        assert worst_z < 3.5
 
 
 @pytest.mark.parametrize(("pixel_noise", "max_deg", "max_depth"), [(0.2, 3.5, 0.06), (0.05, 1.5, 0.02)])

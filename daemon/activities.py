@@ -29,7 +29,7 @@ from daemon.control.estimator import CalibrationMove, PlaneEstimate
 from daemon.control.estimator import calibrate as calibrate_plane
 from daemon.control.estimator import calibrate_linear
 from daemon.control.geometry import fixation_rates
-from daemon.control.planner import affine_in_the_large, make_plan
+from daemon.control.planner import LINEAR, PROFILED, affine_in_the_large, make_plan
 from daemon.control.servo import centroid_rates
 from daemon.controller import CycleOutput, VisualController, shape_error_px
 from daemon.vision.affine import fit_affine, invariants_of
@@ -454,13 +454,14 @@ class PositionSettings:
     error; it gives up ``settle_timeout`` s after
     the plan's end. ``plan`` names the law of :func:`daemon.control.planner.make_plan`: the
     decomposed law keeps large rolls from making the camera retreat (the paper's law stays
-    available as ``"paper"``); ``law`` is its time law (:data:`daemon.control.planner.TIME_LAWS`). The
-    daemon's come from its configuration
+    available as ``"paper"``); ``law`` is its time law (:data:`daemon.control.planner.TIME_LAWS`, or
+    ``"profiled"``: shaped by ``limits`` along the path, and stretched to ``duration`` if that is
+    given). The daemon's come from its configuration
     (:func:`daemon.settings.position_settings`).
     """
 
     plan: str = "decomposed"
-    law: str = "trapezoid"
+    law: str = PROFILED
     duration: float | None = None
     limits: DurationLimits | None = None
     tolerance_px: float = 0.1
@@ -503,15 +504,17 @@ class Position(_Servoing):
         """The limits' bounds on the plan's T, when they chose it."""
         try:
             A_T = affine_in_the_large(self.initial, controller.goal)
-            unit = make_plan(settings.plan, A_T, 1.0, settings.law)  # refuses an A_T no smooth path reaches
-            T = settings.duration
-            if T is None:
+            unit = make_plan(settings.plan, A_T, 1.0, LINEAR)  # refuses an A_T no smooth path reaches
+            T, law = settings.duration, settings.law
+            if T is None or law == PROFILED:
                 if settings.limits is None:
-                    raise ValueError("no duration given, and no limits to choose one within")
-                self.duration = shortest_duration(controller.plan_demands(unit, self.initial, self.h_initial),
-                                                  settings.limits)
-                T = self.duration.T
-            self.plan = make_plan(settings.plan, A_T, T, settings.law)
+                    raise ValueError(f"no limits to choose the plan's {'speed' if T else 'duration'} within")
+                chosen = shortest_duration(controller.plan_demands(unit, self.initial, self.h_initial),
+                                           settings.limits, law)
+                law = chosen.law
+                if T is None:
+                    self.duration, T = chosen, chosen.T
+            self.plan = make_plan(settings.plan, A_T, T, law)
         except ValueError as err:  # no smooth path from this contour to the goal (a mirror image, a half turn)
             raise TaskError(f"cannot plan from the contour tracked to the goal: {err}") from err
         self.settle_cycles = max(3, round(settings.settle_window / controller.config.period))

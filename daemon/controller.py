@@ -17,11 +17,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
-from daemon.control.duration import Demands
+from daemon.control.duration import DemandProfile
 from daemon.control.estimator import EstimatorConfig, PlaneEstimate, PlaneEstimator, interval_invariants
 from daemon.control.geometry import motion_matrix_from_twist, plane_rates
 from daemon.control.kinematics import ArmKinematics
-from daemon.control.planner import Plan
+from daemon.control.planner import LINEAR, Plan
 from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController, damped_pinv
 from daemon.control.servo import PerspectiveTarget, ServoConfig, ServoLaw
 from daemon.vision.affine import fit_affine
@@ -331,11 +331,14 @@ class VisualController:
             t >= plan.duration,
         )
 
-    def plan_demands(self, unit: Plan, initial: Contour, h_initial: FloatArray, samples: int = 50) -> Demands:
-        """Peaks of the unit plan ``unit`` (``T = 1``) from the joints last observed, for
-        :func:`daemon.control.duration.shortest_duration`: the fastest control point of the planned
-        contour (finite differences over ``samples`` steps), and the feed-forward twist (the servo's
-        command on a contour exactly on the plan) with the joint rates the damped inverse (14) at the
+    def plan_demands(self, unit: Plan, initial: Contour, h_initial: FloatArray, samples: int = 50) -> DemandProfile:
+        """The demands of ``unit`` along its path from the joints last observed, for
+        :func:`daemon.control.duration.shortest_duration`. ``unit`` is the plan at ``T = 1`` with the
+        time law :data:`~daemon.control.planner.LINEAR` (``beta = tau``), so that what it asks at
+        ``tau`` is what the plan asks per unit of ``beta'`` at ``beta = tau``; ``samples`` steps of
+        it. Measured: the fastest control point of the planned contour (finite differences, the
+        faster of the two steps about each sample), and the feed-forward twist (the servo's command
+        on a contour exactly on the plan) with the joint rates the damped inverse (14) at the
         current joints makes of it. The twist is the plan's only: the feedback's share is the
         headroom the duration leaves.
 
@@ -353,6 +356,8 @@ class VisualController:
         visits."""
         if self.estimator is None or self._q_previous is None:
             raise RuntimeError("lock_on() and set_plane() first")
+        if unit.duration != 1.0 or unit.time_law.name != LINEAR.name:
+            raise ValueError("plan_demands() samples the plan at T = 1 with the linear time law")
         plane = self.estimator.estimate.as_array()
         J = self.kinematics.camera_jacobian(self._q_previous, self.fTc)
         K, _ = damped_pinv(J, self.config.rates.eps, self.config.rates.lambda_max)
@@ -360,11 +365,12 @@ class VisualController:
         taus = np.linspace(0.0, 1.0, samples + 1)
         points = [self.plan_step(unit, initial, h_initial, tau) for tau in taus]
         Q = np.array([pt.contour.control_points for pt in points])
-        image = float(np.max(np.linalg.norm(np.diff(Q, axis=0), axis=2))) * samples
+        steps = np.max(np.linalg.norm(np.diff(Q, axis=0), axis=2), axis=1) * samples
+        image = np.maximum(np.r_[steps[0], steps], np.r_[steps, steps[-1]])
         rho = self._perspective_radius()
         start = plane.copy()
-        linear = angular = joints = 0.0
-        for tau, pt in zip(taus, points):
+        demands = np.zeros((samples + 1, 3))
+        for k, (tau, pt) in enumerate(zip(taus, points)):
             perspective = None if self.tracker.perspective is None else \
                 PerspectiveTarget(pt.h, pt.h, pt.dh, rho, pt.perspective_weight)
             judged = []
@@ -374,13 +380,12 @@ class VisualController:
                 xi = np.r_[out.V, out.W] / out.scale
                 judged.append((xi, float(np.linalg.norm(xi[:3])), float(np.linalg.norm(xi[3:])),
                                float(np.max(np.abs(K @ xi) / rated))))
-            linear = max(linear, min(j[1] for j in judged))
-            angular = max(angular, min(j[2] for j in judged))
-            joints = max(joints, min(j[3] for j in judged))
+            demands[k] = [min(j[m] for j in judged) for m in (1, 2, 3)]
             if tau < 1.0:
                 mid = self.plan_step(unit, initial, h_initial, tau + 0.5 / samples)
                 plane = self._carried(plane, judged[1][0], mid, rho, 1.0 / samples)
-        return Demands(image_px=image, linear=linear, angular=angular, joint_rated=joints)
+        return DemandProfile(beta=taus, image_px=image, linear=demands[:, 0], angular=demands[:, 1],
+                             joint_rated=demands[:, 2])
 
     def _carried(self, plane: FloatArray, xi: FloatArray, mid_pt: PlanPoint, rho: float, dt: float) -> FloatArray:
         """``plane`` (p, q, d) after ``dt`` under the plan's feed-forward twist (``xi`` at the step's

@@ -128,12 +128,14 @@ class Task(_Section):
     camera's diagonal at ``quick_calibration_speed``, the axes following only if that does not tell
     (faster legs tell the plane worse: one leg towards the object at 0.15 m/s left the sweep's worst
     depth 48 percent off, against 20 at 0.1 m/s). ``goal_distance`` and ``goal_max_slant_deg`` bound
-    the view SPECs a positioning request may ask for. ``law`` is the plan's time law: ``"trapezoid"``
-    cruises at its peak speed between two smooth blends, so a plan a speed limit sets is 29 percent
-    shorter than with ``"quintic"`` and 11 percent shorter than with the paper's ``"cubic"``."""
+    the view SPECs a positioning request may ask for. ``law`` is the plan's time law: ``"profiled"``
+    goes along the path as fast as the limits allow wherever it is (as fast as the costliest point
+    of it allows, the others slow the plan down as a whole: ``"trapezoid"``, which cruises between
+    two smooth blends, ``"quintic"``, or the paper's ``"cubic"``); over the sweep the worst time to
+    hold fell from 10.2 to 7.7 s against the trapezoid."""
 
     plan: Literal["decomposed", "paper"] = "decomposed"
-    law: Literal["quintic", "cubic", "trapezoid"] = "trapezoid"
+    law: Literal["profiled", "quintic", "cubic", "trapezoid"] = "profiled"
     duration: Annotated[float | Literal["auto"], PlainValidator(_plan_duration)] = "auto"
     tolerance_px: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
     settle_timeout: Annotated[float, Field(gt=1.0, le=3600.0)] = 40.0

@@ -159,7 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="planned duration of the motion (s), [task] duration (default auto: the shortest "
                           "within the loop's limits)")
     pos.add_argument("--plan", default=None, choices=("paper", "decomposed"), help="[task] plan (default decomposed)")
-    pos.add_argument("--law", default=None, choices=("quintic", "cubic", "trapezoid"), help="[task] law (default trapezoid)")
+    pos.add_argument("--law", default=None, choices=("profiled", "quintic", "cubic", "trapezoid"),
+                     help="[task] law (default profiled)")
     pos.add_argument("--samples", type=int, default=None, metavar="K",
                      help="contour samples per cycle, [vision] samples (default 80); 40 fits 10 Hz at 38400 baud "
                           "on vme")

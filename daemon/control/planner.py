@@ -16,6 +16,8 @@ Time laws (``tau = t / T`` clipped to ``[0, 1]``; ``alpha = d beta / d tau``, so
   ends, as the quintic's do. Its peak speed is ``1 / (1 - BLEND)`` times the mean (4/3), where the
   quintic's is 15/8 and the cubic's 3/2, so a plan whose duration a speed limit sets is 29 percent
   shorter than the quintic's.
+- ``"profiled"``: not a fixed shape but one made for each plan from the limits along its path
+  (:func:`daemon.control.duration.profiled_law`), tabulated (:func:`tabulated_law`).
 
 Two laws for ``A(t)``:
 
@@ -98,12 +100,43 @@ TIME_LAWS: dict[str, TimeLaw] = {
 }
 
 
+PROFILED = "profiled"
+"""The time law shaped for each plan by its limits (:mod:`daemon.control.duration`)."""
+
+LINEAR = TimeLaw("linear", beta=lambda tau: tau, alpha=lambda tau: np.ones_like(np.asarray(tau, dtype=float))[()])
+"""``beta = tau``: no plan moves so (it starts at speed), but sampled at ``T = 1`` its demands are
+those per unit of ``beta'`` at ``beta = tau`` (:meth:`daemon.controller.VisualController.plan_demands`)."""
+
+
 def time_law(name: str) -> TimeLaw:
     """The time law called ``name``; ``ValueError`` naming the known ones otherwise."""
     try:
         return TIME_LAWS[name]
     except KeyError:
         raise ValueError(f"unknown time law {name!r}; known: {sorted(TIME_LAWS)}") from None
+
+
+def tabulated_law(name: str, tau: ArrayLike, alpha: ArrayLike) -> TimeLaw:
+    """The time law whose ``alpha`` is linear between the knots ``(tau, alpha)`` (``tau`` from 0 to
+    1, increasing), and ``beta`` its exact integral, piecewise quadratic; the knots' ``alpha`` must
+    integrate to 1."""
+    knots = np.asarray(tau, dtype=float)
+    speed = np.asarray(alpha, dtype=float)
+    width = np.diff(knots)
+    at_knots = np.r_[0.0, np.cumsum(0.5 * (speed[:-1] + speed[1:]) * width)]
+    if knots[0] != 0.0 or knots[-1] != 1.0 or np.any(width <= 0.0) or not np.isclose(at_knots[-1], 1.0):
+        raise ValueError("a tabulated time law needs increasing knots from 0 to 1 and a speed integrating to 1")
+
+    def beta(t: ArrayLike) -> FloatArray:
+        x = np.clip(np.asarray(t, dtype=float), 0.0, 1.0)
+        i = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, len(width) - 1)
+        u = x - knots[i]
+        return np.minimum(at_knots[i] + speed[i] * u + 0.5 * (speed[i + 1] - speed[i]) / width[i] * u * u, 1.0)[()]
+
+    def rate(t: ArrayLike) -> FloatArray:
+        return np.interp(np.clip(np.asarray(t, dtype=float), 0.0, 1.0), knots, speed)[()]
+
+    return TimeLaw(name, beta=beta, alpha=rate)
 
 
 def rotation_2d(theta: float) -> FloatArray:
@@ -307,10 +340,11 @@ class DecomposedPlan(Plan):
 PLANS: dict[str, type[Plan]] = {"paper": PaperPlan, "decomposed": DecomposedPlan}
 
 
-def make_plan(name: str, A_T: ArrayLike, T: float, law: str = "quintic") -> Plan:
-    """The plan ``name`` (``"paper"`` or ``"decomposed"``) from ``I`` to ``A_T`` in ``T`` seconds."""
+def make_plan(name: str, A_T: ArrayLike, T: float, law: str | TimeLaw = "quintic") -> Plan:
+    """The plan ``name`` (``"paper"`` or ``"decomposed"``) from ``I`` to ``A_T`` in ``T`` seconds, with
+    the time law ``law`` (one of :data:`TIME_LAWS` by name, or a law made for it)."""
     try:
         cls = PLANS[name]
     except KeyError:
         raise ValueError(f"unknown plan {name!r}; known: {sorted(PLANS)}") from None
-    return cls(A_T, T, time_law(law))
+    return cls(A_T, T, time_law(law) if isinstance(law, str) else law)

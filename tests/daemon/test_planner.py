@@ -10,10 +10,12 @@ from scipy.integrate import solve_ivp
 from daemon.control.planner import (
     TIME_LAWS,
     Plan,
+    TimeLaw,
     affine_in_the_large,
     make_plan,
     polar_2x2,
     rotation_2d,
+    tabulated_law,
     time_law,
 )
 from protocol.contour import Contour, signed_area
@@ -144,6 +146,32 @@ def test_closed_form_equals_finite_difference_of_A(law: str, time: str) -> None:
     for t in np.linspace(0.05 * T, 0.95 * T, 11):
         fd = (plan.A(t + h) - plan.A(t - h)) / (2 * h) @ np.linalg.inv(plan.A(t))
         assert_allclose(plan.M(t), fd, atol=1e-8)
+
+
+def uneven_law() -> TimeLaw:
+    """A tabulated law that is slow, then fast, then slow: knots as a profiled plan has them."""
+    tau = np.array([0.0, 0.1, 0.35, 0.4, 0.8, 1.0])
+    shape = np.array([0.0, 0.6, 0.6, 1.6, 1.6, 0.0])
+    return tabulated_law("uneven", tau, shape / np.sum(0.5 * (shape[1:] + shape[:-1]) * np.diff(tau)))
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_a_tabulated_laws_plan_is_its_integral_and_its_closed_form_the_finite_difference(law: str) -> None:
+    time = uneven_law()
+    tau = np.linspace(0.0, 1.0, 100_001)
+    alpha = time.alpha(tau)
+    assert_allclose(time.beta(tau), np.r_[0.0, np.cumsum(0.5 * (alpha[1:] + alpha[:-1]) * np.diff(tau))], atol=1e-12)
+    plan = make_plan(law, TARGETS["retreat-shear"], T, time)
+    h = 1e-6
+    for t in np.linspace(0.05 * T, 0.95 * T, 11):
+        fd = (plan.A(t + h) - plan.A(t - h)) / (2 * h) @ np.linalg.inv(plan.A(t))
+        assert_allclose(plan.M(t), fd, atol=1e-6)
+    assert_allclose(plan.A(T), TARGETS["retreat-shear"], atol=1e-12)
+
+
+def test_a_tabulated_law_that_does_not_reach_the_end_is_refused() -> None:
+    with pytest.raises(ValueError, match="integrating to 1"):
+        tabulated_law("short", [0.0, 0.5, 1.0], [0.0, 1.0, 0.0])
 
 
 def test_eq_11_misread_with_alpha_on_A_T_only_is_wrong() -> None:

@@ -487,7 +487,11 @@ class _Servoing(Activity):
 
 class Position(_Servoing):
     """Plan A_T from the tracked contour to the goal (the template) and servo along the plan until it
-    matches (see :class:`PositionSettings`); ``progress`` is the fraction of the plan's time elapsed."""
+    matches (see :class:`PositionSettings`); ``progress`` is the fraction of the plan's time elapsed
+    on its own clock (:attr:`plan_t`), which slows down while the camera's speed caps or the joints'
+    rate bounds hold the command back: a plan that ran on regardless left the camera 9 px behind at
+    its end on sweep pairs whose speed limit the plan's estimate of its demand had missed, and two
+    of them ran away from it there."""
 
     phase = Phase.POSITIONING
 
@@ -522,6 +526,13 @@ class Position(_Servoing):
         self._recent: deque[float] = deque(maxlen=self.settle_cycles)
         self._points: deque[FloatArray] = deque(maxlen=self.settle_cycles)
         self.runaway = RunawayWatch()
+        self.plan_t = 0.0
+        """The plan's own clock (s): it runs at the pace the command was allowed last cycle, so a
+        camera held back by a speed limit is not left behind by its plan."""
+        self._t_last = 0.0
+        self._pace = 1.0
+        self._ended: float | None = None
+        """When the plan's clock reached its end (s since the task began)."""
         self.progress = 0.0
         self.settled_px: float | None = None
         """The shape error's systematic part over the last window once converged (px): the criterion met."""
@@ -535,21 +546,26 @@ class Position(_Servoing):
     def step(self, sensed: Sensed) -> Step:
         assert sensed.track is not None and sensed.measured is not None
         t = sensed.t - self.t0
-        want = self.controller.plan_step(self.plan, self.initial, self.h_initial, t)
+        self.plan_t += (t - self._t_last) * self._pace
+        self._t_last = t
+        want = self.controller.plan_step(self.plan, self.initial, self.h_initial, self.plan_t)
         out = self.controller.command(t, sensed.track, sensed.measured, sensed.joints.position, want)
+        self._pace = out.speed_scale
         self._record(out)
-        self.runaway.check(self.plan.progress(t)[0], shape_error_px(sensed.track.contour, want.contour), t)
+        self.runaway.check(self.plan.progress(self.plan_t)[0], shape_error_px(sensed.track.contour, want.contour), t)
         T = self.plan.duration
-        self.progress = min(1.0, t / T)
+        self.progress = min(1.0, self.plan_t / T)
         self._recent.append(out.shape_error_px)
         self._points.append(sensed.track.contour.control_points)
-        if t >= T and len(self._recent) == self.settle_cycles:
+        if self.plan_t >= T and self._ended is None:
+            self._ended = t
+        if self._ended is not None and len(self._recent) == self.settle_cycles:
             self.settle = settle_verdict(list(self._recent), list(self._points), self.settings.tolerance_px,
                                          self.controller.config.period)
             if self.settle.arrived:
                 self.settled_px = self.settle.systematic
                 return Step(qdot=out.qdot, out=out, done=True, reason="converged")
-        if t >= T + self.settings.settle_timeout:
+        if self._ended is not None and t >= self._ended + self.settings.settle_timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
                         reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s")
         return Step(qdot=out.qdot, out=out)

@@ -77,6 +77,8 @@ class CycleOutput:
     shape_error_px: float
     planned: Contour | None = None
     """The contour the plan (or the held view) wanted this cycle."""
+    speed_scale: float = 1.0
+    """The factor the camera's speed caps and the joints' rate bounds took the command down by (1: none)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,6 +270,7 @@ class VisualController:
             rates=info,
             shape_error_px=shape_error_px(result.contour, self.goal),
             planned=want.contour,
+            speed_scale=out.scale * info.scale,
         )
 
     def _perspective_radius(self) -> float:

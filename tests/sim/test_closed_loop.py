@@ -33,6 +33,29 @@ def test_positioning_converges_to_the_taught_view() -> None:
     assert start_error["orientation_deg"] > 10.0 and start_error["distance_mm"] > 50.0
 
 
+def test_a_plan_faster_than_the_camera_may_go_waits_for_it() -> None:
+    """A plan of 1 s under a camera limit of 0.05 m/s: the servo's speed cap holds the camera back,
+    and the plan's clock runs at the pace the command was allowed, so after 1 s the plan is far from
+    its end and the camera is not left behind by it; the positioning still ends at the goal."""
+    scenario = PositionScenario(
+        start=ViewSpec.parse("d=0.58,slant=30,tilt=40,roll=12"),
+        goal=ViewSpec.parse("d=0.5,slant=15,tilt=0,roll=0"),
+        config=load(None, log_level="error", task={"duration": 1.0}, limits={"max_linear_speed": 0.05}),
+        guess_error=0.4,
+        hand_eye_error_deg=5.0,
+        seed=3,
+    )
+    report = asyncio.run(run_position(scenario))
+    trace = report["_trace"]
+    positioning = [(t, s.progress) for t, s in zip(trace.t, trace.states) if s.phase == "positioning"]
+    t0 = positioning[0][0]
+    at_one_second = next(progress for t, progress in positioning if t - t0 >= 1.0)
+    print("progress 1 s into the 1 s plan", at_one_second, "positioning", report["position_s"], report["final_error"])
+    assert at_one_second < 0.7
+    assert report["converged"], report["reason"]
+    assert report["final_error"]["orientation_deg"] < 1.0 and report["final_error"]["distance_mm"] < 1.0
+
+
 def test_the_papers_plan_backs_away_and_approaches_again() -> None:
     """The paper's case of a camera that must first back away and then approach: its plan for a roll
     by 90 degrees shrinks the contour midway by cos(45 deg). PyBullet's poses show the camera going

@@ -450,13 +450,14 @@ class PositionSettings:
     (:func:`daemon.control.duration.shortest_duration`). Once the plan has ended the task is done
     as soon as the last ``settle_window`` s of the RMS control-point error say it has arrived
     (:func:`settle_verdict`: the part of the error the contour's jitter does not explain is under
-    ``tolerance_px``, and the error no longer falls): no fixed wait, the loop is as fast as its
+    the tolerance, and the error no longer falls): no fixed wait, the loop is as fast as its
     error; it gives up ``settle_timeout`` s after
     the plan's end. ``plan`` names the law of :func:`daemon.control.planner.make_plan`: the
     decomposed law keeps large rolls from making the camera retreat (the paper's law stays
     available as ``"paper"``); ``law`` is its time law (:data:`daemon.control.planner.TIME_LAWS`, or
     ``"profiled"``: shaped by ``limits`` along the path, and stretched to ``duration`` if that is
-    given). The daemon's come from its configuration
+    given). The tolerance is ``tolerance_px``, or less where the shape error a distance error of
+    ``tolerance_mm`` makes is less (:func:`settle_tolerance`). The daemon's come from its configuration
     (:func:`daemon.settings.position_settings`).
     """
 
@@ -465,6 +466,7 @@ class PositionSettings:
     duration: float | None = None
     limits: DurationLimits | None = None
     tolerance_px: float = 0.1
+    tolerance_mm: float | None = 1.0
     settle_window: float = 0.5
     settle_timeout: float = 40.0
 
@@ -539,6 +541,12 @@ class Position(_Servoing):
         self.settle: Settle | None = None
         """The settle criterion's verdict on the last window, once the plan has ended."""
 
+    def tolerance(self) -> float:
+        """The settle tolerance (px) now: :func:`settle_tolerance` of the goal at the plane's estimated depth."""
+        estimator = self.controller.estimator
+        return settle_tolerance(self.controller.goal, None if estimator is None else estimator.estimate.d,
+                                self.settings.tolerance_px, self.settings.tolerance_mm)
+
     def describe(self) -> str:
         T = self.plan.duration
         return f"plan of {T:.2f} s" + (f" ({self.duration.binding} limit)" if self.duration is not None else "")
@@ -560,15 +568,30 @@ class Position(_Servoing):
         if self.plan_t >= T and self._ended is None:
             self._ended = t
         if self._ended is not None and len(self._recent) == self.settle_cycles:
-            self.settle = settle_verdict(list(self._recent), list(self._points), self.settings.tolerance_px,
+            self.settle = settle_verdict(list(self._recent), list(self._points), self.tolerance(),
                                          self.controller.config.period)
             if self.settle.arrived:
                 self.settled_px = self.settle.systematic
                 return Step(qdot=out.qdot, out=out, done=True, reason="converged")
         if self._ended is not None and t >= self._ended + self.settings.settle_timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
-                        reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s")
+                        reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s "
+                               f"(tolerance {self.tolerance():.3f} px)")
         return Step(qdot=out.qdot, out=out)
+
+
+def settle_tolerance(goal: Contour, depth: float | None, tolerance_px: float, tolerance_mm: float | None) -> float:
+    """The shape error (px) under which a positioning to ``goal`` may have arrived: ``tolerance_px``,
+    or, if less, the error a distance error of ``tolerance_mm`` along the camera's axis makes at
+    ``depth`` (m, the plane's estimate): the outline scales by ``1 + delta / d``, which moves its
+    points by their radius times ``delta / d``, ``r delta / d`` in the RMS. A far goal's outline is
+    small, and a millimetre moves it little: at 0.98 m the L's outline (27 px) moves by 0.028 px a
+    millimetre, and under 0.1 px a textured cover's goal held 6.4 mm off."""
+    if tolerance_mm is None or depth is None or depth <= 0.0:
+        return tolerance_px
+    X = goal.control_points - goal.centroid()
+    radius = float(np.sqrt(np.mean(np.sum(X**2, axis=1))))
+    return min(tolerance_px, radius * 1e-3 * tolerance_mm / depth)
 
 
 SETTLE_CAP = 3.0
@@ -596,6 +619,8 @@ class Settle:
     fall: float
     fall_se: float
     arrived: bool
+    tolerance: float
+    """The tolerance (px) the window was judged against."""
 
 
 def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: float, period: float) -> Settle:
@@ -638,7 +663,7 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     fall, fall_se = -slope * (n - 1), scatter / float(np.sqrt(k @ k)) * (n - 1)
     falling = fall > max(2.0 * fall_se, SETTLE_FALL_RATE * tolerance_px * (n - 1) * period)
     arrived = systematic < tolerance_px and mean < SETTLE_CAP * tolerance_px and not falling
-    return Settle(mean, float(np.sqrt(jitter2)), systematic, fall, fall_se, arrived)
+    return Settle(mean, float(np.sqrt(jitter2)), systematic, fall, fall_se, arrived, tolerance_px)
 
 
 class Track(_Servoing):

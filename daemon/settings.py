@@ -54,4 +54,5 @@ def position_settings(config: DaemonConfig, duration: float | None = None,
     T = duration or task.duration
     return PositionSettings(plan=task.plan, law=task.law, duration=None if T == "auto" else float(T),
                             limits=duration_limits(config, exposure), tolerance_px=task.tolerance_px,
+                            tolerance_mm=task.tolerance_mm,
                             settle_timeout=task.settle_timeout)

@@ -122,7 +122,9 @@ class Task(_Section):
     """How tasks run (reloadable). A positioning plans over ``duration`` s (``"auto"``: the shortest
     plan within the tracker's, the camera's, the joints' and the safety gate's limits) and may take
     ``settle_timeout`` s more to settle under ``tolerance_px`` (the part of the shape error the
-    contour's jitter does not explain). Calibration translates 4.5 cm along each axis and back at
+    contour's jitter does not explain), or under the shape error a distance error of
+    ``tolerance_mm`` makes at the plane's estimated depth where that is less (a far goal's small
+    outline). Calibration translates 4.5 cm along each axis and back at
     ``calibration_speed`` (m/s) where the plane estimate is what a task relies on (view goals,
     ``calibrate``, ``track``); before positioning to a taught template, 4.5 cm back along the
     camera's diagonal at ``quick_calibration_speed``, the axes following only if that does not tell
@@ -138,6 +140,7 @@ class Task(_Section):
     law: Literal["profiled", "quintic", "cubic", "trapezoid"] = "profiled"
     duration: Annotated[float | Literal["auto"], PlainValidator(_plan_duration)] = "auto"
     tolerance_px: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
+    tolerance_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 1.0
     settle_timeout: Annotated[float, Field(gt=1.0, le=3600.0)] = 40.0
     d_guess: Annotated[float, Field(gt=0.05, le=5.0)] = 0.6
     calibration_speed: Annotated[float, Field(gt=0.0, le=0.2)] = 0.03

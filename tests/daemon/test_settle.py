@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from daemon.activities import settle_verdict
+import pytest
+
+from daemon.activities import settle_tolerance, settle_verdict
+from protocol.contour import Contour
+from tests import perspective as ps
 
 GOAL = np.array([[np.cos(a) * 40.0 + 128.0, np.sin(a) * 25.0 + 128.0] for a in np.linspace(0, 2 * np.pi, 20, endpoint=False)])
 N = 15
@@ -57,3 +61,23 @@ def test_an_error_under_the_tolerance_that_still_falls_has_not_arrived() -> None
     assert not verdict.arrived
     errors, points = window(0.01, 0.005)
     assert settle_verdict(errors, points, TOLERANCE, 1 / 30).arrived
+
+
+def test_the_tolerance_of_a_far_goal_is_the_shape_error_a_millimetre_makes_there() -> None:
+    """Against a full perspective projection: an L-sized outline seen head-on at 0.5 and at 1 m,
+    then from 1 mm nearer. Along the axis the image scales about the principal point by
+    ``d / (d - delta)``, so the views differ by ``r delta / (d - delta)``, of which
+    :func:`settle_tolerance`'s ``r delta / d`` is the first order; ``tolerance_px`` caps it where a
+    millimetre moves the outline more."""
+    outline = ps.blob(20, 0.1)
+    delta = 1e-3
+    for d, capped in ((0.5, True), (1.0, False)):
+        at = ps.image(ps.object_pose(0.0, 0.0, d), outline)
+        nearer = ps.image(ps.object_pose(0.0, 0.0, d - delta), outline)
+        moved = float(np.sqrt(np.mean(np.sum((nearer - at) ** 2, axis=1))))
+        first_order = moved * (d - delta) / d
+        goal = Contour(at)
+        assert settle_tolerance(goal, d, 10.0, 1.0) == pytest.approx(first_order, rel=1e-9)
+        tight = settle_tolerance(goal, d, 0.05, 1.0)
+        assert tight == (0.05 if capped else pytest.approx(first_order, rel=1e-9))
+    assert settle_tolerance(Contour(at), None, 0.05, 1.0) == 0.05  # no plane estimated: the pixels alone

@@ -21,6 +21,7 @@ from daemon.contourd import started
 from daemon.live import LiveServer
 from protocol.config import DaemonConfig, live_overrides, load
 from protocol.frames import inv_transform
+from protocol import messages as m
 from protocol.messages import Phase
 from protocol.views import ViewSpec
 from sim.loopback import free_port
@@ -57,6 +58,9 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
             wall0, virtual0 = time.perf_counter(), service.clock.now()
             try:
                 with session(config.zenoh.listen) as client:
+                    events: list[dict[str, Any]] = []  # as `contourctl watch` sees them (appended on zenoh's thread)
+                    subscriber = client.declare_subscriber(
+                        m.event_key(config.robot_id), lambda sample: events.append(json.loads(bytes(sample.payload))))
                     async def command(verb: str, body: dict[str, Any] | None = None) -> None:
                         reply = await asyncio.to_thread(request, client, config.robot_id, verb, body, 5.0)
                         say(f"contourctl {verb} {' '.join(str(v) for v in (body or {}).values())}: "
@@ -86,6 +90,10 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
                         say(f"positioning failed: {err}")
                     oTc_final = inv_transform(world.object_pose()) @ world.camera_pose()
                     status = (await asyncio.to_thread(request, client, config.robot_id, "status", None, 5.0)).data
+                    held = await _until_event(events, Phase.HOLDING) if holding else None
+                    subscriber.undeclare()
+                    began = next((e for e in events if e["kind"] == "transition" and e["previous"] == Phase.IDLE.value
+                                  and e["phase"] == Phase.INITIALIZING.value), None)
             finally:
                 service.shutdown()
                 await loop_task
@@ -93,6 +101,8 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
         return {
             "converged": holding,
             "phase": state["phase"],
+            "time_to_hold_s": held["t"] - began["t"] if held is not None and began is not None else None,
+            "cycles_to_hold": round((held["t"] - began["t"]) / config.period) if held and began else None,
             "cycles": state["timing"]["index"] + 1,
             "overruns": status["overruns"],
             "virtual_s": service.clock.now() - virtual0,
@@ -105,6 +115,17 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
         }
 
 
+async def _until_event(events: list[dict[str, Any]], phase: Phase, within: float = 2.0) -> dict[str, Any] | None:
+    """The transition event into ``phase``, once it has arrived (within ``within`` wall s)."""
+    begin = time.perf_counter()
+    while time.perf_counter() - begin < within:
+        found = next((e for e in events if e["kind"] == "transition" and e["phase"] == phase.value), None)
+        if found is not None:
+            return found
+        await asyncio.sleep(0.01)
+    return None
+
+
 def main(args: Any) -> int:
     say = (lambda _: None) if args.json else print
     speed = args.speed if args.speed is not None else (1.0 if args.live is not None else 0.0)  # a person watches
@@ -115,8 +136,13 @@ def main(args: Any) -> int:
     else:
         err, was = report["final_error"], report["start_error"]
         print(f"started {was['orientation_deg']:.1f} deg and {was['distance_mm']:.0f} mm from the taught view")
-        print(f"{'holding' if report['converged'] else 'NOT converged'} after {report['cycles']} cycles, "
-              f"{report['virtual_s']:.1f} s simulated in {report['wall_s']:.1f} s")
+        if report["converged"] and report["time_to_hold_s"] is not None:
+            print(f"holding {report['time_to_hold_s']:.1f} s ({report['cycles_to_hold']} cycles) after the position "
+                  f"request; {report['virtual_s']:.1f} s simulated in {report['wall_s']:.1f} s in all, the rest teaching, "
+                  "moving and idle between commands")
+        else:
+            print(f"{'holding' if report['converged'] else 'NOT converged'} after {report['cycles']} cycles, "
+                  f"{report['virtual_s']:.1f} s simulated in {report['wall_s']:.1f} s")
         print(f"final error (ground truth): {err['orientation_deg']:.2f} deg orientation, "
               f"{err['roll_deg']:.2f} deg roll, {err['distance_mm']:.2f} mm distance, "
               f"{err['position_mm']:.2f} mm position; shape error {report['shape_error_px']:.3f} px")

@@ -26,3 +26,8 @@ def test_the_recording_of_a_live_demo_has_the_live_view_s_channels(tmp_path: Pat
     states = [state for _, state in topics["/contour/state"]]
     assert [s["timing"]["index"] for s in states] == list(range(len(states)))  # not one cycle dropped
     assert len(states) >= report["cycles"] and states[report["cycles"] - 1]["phase"] == "holding"  # when it said so
+    # the time to hold it prints is the recorded states' own, from the position request's first cycle
+    phases = [s["phase"] for s in states]
+    last_idle = max(i for i, phase in enumerate(phases[: phases.index("holding")]) if phase == "idle")
+    recorded = states[phases.index("holding")]["timing"]["t"] - states[last_idle + 1]["timing"]["t"]
+    assert abs(report["time_to_hold_s"] - recorded) <= 0.1 + 1e-9

@@ -19,9 +19,9 @@ from typing import Any
 from daemon.contourctl import request, session
 from daemon.contourd import started
 from daemon.live import LiveServer
+from protocol import messages as m
 from protocol.config import DaemonConfig, live_overrides, load
 from protocol.frames import inv_transform
-from protocol import messages as m
 from protocol.messages import Phase
 from protocol.views import ViewSpec
 from sim.loopback import free_port
@@ -92,8 +92,8 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
                     status = (await asyncio.to_thread(request, client, config.robot_id, "status", None, 5.0)).data
                     held = await _until_event(events, Phase.HOLDING) if holding else None
                     subscriber.undeclare()
-                    began = next((e for e in events if e["kind"] == "transition" and e["previous"] == Phase.IDLE.value
-                                  and e["phase"] == Phase.INITIALIZING.value), None)
+                    began = next((e for e in reversed(events) if e["kind"] == "transition"  # the position request's
+                                  and e["previous"] == Phase.IDLE.value and e["phase"] == Phase.INITIALIZING.value), None)
             finally:
                 service.shutdown()
                 await loop_task

@@ -91,8 +91,9 @@ class PlanPoint:
     h: FloatArray
     dh: FloatArray
     perspective_weight: float | None = None
-    settling: bool = False
-    """The plan has ended: the servo's settle gains (:class:`~daemon.control.servo.ServoConfig`)."""
+    settling: float = 0.0
+    """How far the servo's settle gains have taken over from the plan's (:class:`~daemon.control.servo.ServoConfig`):
+    0 until the plan ends, 1 from ``settle_blend`` s after."""
 
 
 def shape_error_px(current: Contour, goal: Contour) -> float:
@@ -329,9 +330,11 @@ class VisualController:
             if self._crossing
             else None
         )
+        after = t - plan.duration
+        settling = 0.0 if after < 0.0 else 1.0 if servo.settle_blend <= 0.0 else min(1.0, after / servo.settle_blend)
         return PlanPoint(
             Contour(shape.control_points + shift), plan.M(t), (1.0 - beta) * h_initial, -rate * h_initial, weight,
-            t >= plan.duration,
+            settling,
         )
 
     def plan_demands(self, unit: Plan, initial: Contour, h_initial: FloatArray, samples: int = 50) -> DemandProfile:

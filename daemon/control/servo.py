@@ -88,6 +88,14 @@ class ServoConfig:
     sensitive to it (the perspective terms are a weak signal there, and the plane estimate may be on
     the wrong side of the normal at the plan's end): at 4/s pair 23 ran away from the plan after its
     end, at 1.5 and 2 pair 24 did, and at 1 pair 24 crept in for 22 s; 3 holds both.
+
+    The settle gains take over from the plan's linearly over ``settle_blend`` s after the plan's end
+    (:attr:`daemon.controller.PlanPoint.settling` is their weight). Switched at once, the gains
+    stepped the command of a plan ending a few pixels ahead of the camera: at 30 Hz sweep pair 23
+    (5.3 px behind) went from 0.09 to 0.25 m/s in a cycle and ran away from its goal. Blended over
+    0.5 s it holds, and so does the second set's pair 5, which had crept in at 0.07 px and timed out
+    (the sweep at 10 Hz 29 of 29, at 30 Hz 29, the second set 25, the printed scene taught on a plain
+    table 27; 0.3 s held one fewer there).
     """
 
     servo_gain: float = 2.0
@@ -102,10 +110,12 @@ class ServoConfig:
     settle_gain: float = 6.0
     settle_perspective_gain: float = 3.0
     settle_centroid_gain: float = 8.0
+    settle_blend: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("servo_gain", "centroid_gain", "slant_damping", "perspective_weight", "crossing_perspective_weight",
-                     "perspective_gain", "settle_gain", "settle_perspective_gain", "settle_centroid_gain"):
+                     "perspective_gain", "settle_gain", "settle_perspective_gain", "settle_centroid_gain",
+                     "settle_blend"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
         for name in ("f_guess", "max_linear_speed", "max_angular_speed"):
@@ -159,7 +169,7 @@ class ServoLaw:
         plane: tuple[float, float, float],
         centroid_target: ArrayLike,
         perspective: PerspectiveTarget | None = None,
-        settling: bool = False,
+        settling: float = 0.0,
     ) -> ServoOutput:
         """The twist for this cycle.
 
@@ -169,7 +179,8 @@ class ServoLaw:
         ``perspective``, from a projective tracker, adds the same feed-forward plus integral feedback
         on the perspective terms, which steer the lateral translation where (8) cannot: near a
         fronto-parallel plane, and against poses whose affine image matches the plan's but whose
-        perspective does not. ``settling`` (the plan has ended) takes the settle gains.
+        perspective does not. ``settling`` in ``[0, 1]`` is how far the settle gains have taken over
+        from the plan's (1: the plan has ended ``settle_blend`` s ago or more).
 
         The twist is saturated by one common factor for ``V`` and ``W``, so that its direction, and with
         it the fixation relation (5) between ``V`` and ``(Wx, Wy)``, is kept.
@@ -177,9 +188,11 @@ class ServoLaw:
         cfg = self.config
         p, q, d = (float(v) for v in plane)
         M_p = np.asarray(M_plan, dtype=float)
+        w = float(np.clip(settling, 0.0, 1.0))
         gain, perspective_gain, centroid_gain = (
-            (cfg.settle_gain, cfg.settle_perspective_gain, cfg.settle_centroid_gain) if settling
-            else (cfg.servo_gain, cfg.perspective_gain, cfg.centroid_gain))
+            following + w * (settle - following) for following, settle in (
+                (cfg.servo_gain, cfg.settle_gain), (cfg.perspective_gain, cfg.settle_perspective_gain),
+                (cfg.centroid_gain, cfg.settle_centroid_gain)))
         M_s = servo_matrix(current, planned, gain)
         inv_total = invariants_of(M_p + M_s)
         steer = None

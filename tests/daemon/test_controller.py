@@ -67,12 +67,14 @@ def test_a_plan_on_the_same_side_keeps_the_usual_weight() -> None:
 
 
 def test_the_plan_points_settle_once_the_plan_has_ended() -> None:
-    """The servo's settle gains take over at the plan's end, not before."""
+    """The servo's settle gains take over from the plan's end, not before, linearly over the blend."""
     controller = controller_at_slant_25()
     plan = make_plan("decomposed", np.eye(2), T)
     h = np.zeros(2)
-    assert not any(controller.plan_step(plan, controller.template, h, t).settling for t in (0.0, 0.5 * T, 0.999 * T))
-    assert all(controller.plan_step(plan, controller.template, h, t).settling for t in (T, T + 1.0))
+    blend = controller.config.servo.settle_blend
+    weights = [controller.plan_step(plan, controller.template, h, t).settling
+               for t in (0.0, 0.5 * T, 0.999 * T, T, T + 0.5 * blend, T + blend, T + 10.0)]
+    assert weights == pytest.approx([0.0, 0.0, 0.0, 0.0, 0.5, 1.0, 1.0])
 
 
 def test_a_goal_no_smooth_plan_reaches_is_a_task_error_not_a_bug() -> None:

@@ -267,10 +267,14 @@ def test_settling_takes_the_settle_gains() -> None:
     plain = ServoLaw(ServoConfig(servo_gain=6.0, centroid_gain=8.0, perspective_gain=4.0, **limits))
     centroid = current.centroid() + (3.0, -2.0)
     args = (current, planned, np.zeros((2, 2)), true_plane(oTc), centroid, target)
-    settling, following = scheduled.command(*args, settling=True), scheduled.command(*args)
+    settling, following = scheduled.command(*args, settling=1.0), scheduled.command(*args)
     reference = plain.command(*args)
     assert_allclose(np.r_[settling.V, settling.W], np.r_[reference.V, reference.W], rtol=1e-12)
     assert_allclose(following.invariants_servo, settling.invariants_servo * 2.0 / 6.0, rtol=1e-12)
+    # half-way through the blend: each gain half-way between the plan's and the settle one
+    halfway = scheduled.command(*args, settling=0.5)
+    between = ServoLaw(ServoConfig(servo_gain=4.0, centroid_gain=7.0, perspective_gain=2.5, **limits)).command(*args)
+    assert_allclose(np.r_[halfway.V, halfway.W], np.r_[between.V, between.W], rtol=1e-12)
 
 
 def test_config_and_inputs_are_checked() -> None:

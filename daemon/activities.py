@@ -448,7 +448,8 @@ class PositionSettings:
 
     ``duration`` is the plan's T (s); None makes it the shortest within ``limits``
     (:func:`daemon.control.duration.shortest_duration`). Once the plan has ended the task is done
-    as soon as the last ``settle_window`` s of the RMS control-point error say it has arrived
+    as soon as the last ``settle_window`` s (and at least :data:`SETTLE_MIN_CYCLES` cycles) of the
+    RMS control-point error say it has arrived
     (:func:`settle_verdict`: the part of the error the contour's jitter does not explain is under
     the tolerance, and the error no longer falls): no fixed wait, the loop is as fast as its
     error; it gives up ``settle_timeout`` s after
@@ -467,7 +468,7 @@ class PositionSettings:
     limits: DurationLimits | None = None
     tolerance_px: float = 0.1
     tolerance_mm: float | None = 1.0
-    settle_window: float = 0.5
+    settle_window: float = 0.3
     settle_timeout: float = 40.0
 
 
@@ -523,7 +524,7 @@ class Position(_Servoing):
             self.plan = make_plan(settings.plan, A_T, T, law)
         except ValueError as err:  # no smooth path from this contour to the goal (a mirror image, a half turn)
             raise TaskError(f"cannot plan from the contour tracked to the goal: {err}") from err
-        self.settle_cycles = max(3, round(settings.settle_window / controller.config.period))
+        self.settle_cycles = max(SETTLE_MIN_CYCLES, round(settings.settle_window / controller.config.period))
         """The settling window in cycles of the loop's period."""
         self._recent: deque[float] = deque(maxlen=self.settle_cycles)
         self._points: deque[FloatArray] = deque(maxlen=self.settle_cycles)
@@ -593,6 +594,14 @@ def settle_tolerance(goal: Contour, depth: float | None, tolerance_px: float, to
     radius = float(np.sqrt(np.mean(np.sum(X**2, axis=1))))
     return min(tolerance_px, radius * 1e-3 * tolerance_mm / depth)
 
+
+SETTLE_MIN_CYCLES = 5
+"""The fewest cycles a settle window holds, whatever the rate: the jitter comes from second
+differences and the trend's standard error from the scatter about it, and 3 cycles (0.3 s at
+10 Hz) doubled the sweep's median errors at arrival. At 10 Hz the window is these 5 cycles
+(0.5 s); at 30 Hz, :attr:`PositionSettings.settle_window`'s 0.3 s (9 cycles): 0.5 s there settled
+0.4 s later in the median (5.7 against 5.3 s, 29 of 29 either way; 24 of 29 on the second set
+either way), 5 cycles (0.17 s) 0.3 s sooner but 0.09 degrees off in the median, not 0.04."""
 
 SETTLE_CAP = 3.0
 """However much of it the jitter explains, a window whose mean shape error is above this many

@@ -107,8 +107,10 @@ def test_ctrl_c_during_wait_stops_the_task_it_started(tmp_path: Path) -> None:
         waiting = subprocess.Popen([str(BIN / "contourctl"), "--connect", daemon.endpoint, "--robot", daemon.robot,
                                     "move", "view1", "--wait"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                    text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        first = waiting.stderr.readline()  # the client's own "[moving]" line: the move has started
-        assert first.startswith("[moving]"), first
+        # the move has started once the client prints the "[moving]" transition or a state in it:
+        # state and event travel on two keys, and a state may come first (its summary line then)
+        first = waiting.stderr.readline()
+        assert first.startswith("[moving]") or "phase moving" in first, first
         waiting.send_signal(signal.SIGINT)
         out, err = waiting.communicate(timeout=30)
         assert waiting.returncode == 130, err

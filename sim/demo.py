@@ -98,11 +98,12 @@ async def run_demo(start: ViewSpec, goal: ViewSpec, target: str = "book", speed:
                 service.shutdown()
                 await loop_task
         state = status["state"]
+        to_hold = held["t"] - began["t"] if held is not None and began is not None else None
         return {
             "converged": holding,
             "phase": state["phase"],
-            "time_to_hold_s": held["t"] - began["t"] if held is not None and began is not None else None,
-            "cycles_to_hold": round((held["t"] - began["t"]) / config.period) if held and began else None,
+            "time_to_hold_s": to_hold,
+            "cycles_to_hold": None if to_hold is None else round(to_hold / config.period),
             "cycles": state["timing"]["index"] + 1,
             "overruns": status["overruns"],
             "virtual_s": service.clock.now() - virtual0,

@@ -568,16 +568,19 @@ class Position(_Servoing):
         self._points.append(sensed.track.contour.control_points)
         if self.plan_t >= T and self._ended is None:
             self._ended = t
-        if self._ended is not None and len(self._recent) == self.settle_cycles:
-            self.settle = settle_verdict(list(self._recent), list(self._points), self.tolerance(),
+        if self._ended is None:
+            return Step(qdot=out.qdot, out=out)
+        tolerance = self.tolerance()
+        if len(self._recent) == self.settle_cycles:
+            self.settle = settle_verdict(list(self._recent), list(self._points), tolerance,
                                          self.controller.config.period)
             if self.settle.arrived:
                 self.settled_px = self.settle.systematic
                 return Step(qdot=out.qdot, out=out, done=True, reason="converged")
-        if self._ended is not None and t >= self._ended + self.settings.settle_timeout:
+        if t >= self._ended + self.settings.settle_timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
                         reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s "
-                               f"(tolerance {self.tolerance():.3f} px)")
+                               f"(tolerance {tolerance:.3f} px)")
         return Step(qdot=out.qdot, out=out)
 
 

@@ -63,6 +63,16 @@ plain table, seen on gravel), the print is found in 20 from the teach image alon
 these, and in all 29 with :data:`LEARN_SCALES` too."""
 
 
+FIND_SCALES = (1, 2)
+"""The scales :meth:`Appearance.locate` looks at a view in when finding the object (``init``): as
+it is, then enlarged twice where that found nothing. A print seen a metre away spans 40 px, and
+its keypoints there are as few as the teach image's were before :data:`LEARN_SCALES`. On the
+printed sweep taught on a plain table (``--scene printed --teach-plain``) the view as it is left
+the print unfound in 2 start views 0.9 and 0.97 m away; enlarged, it is found in all 28 runs (printed
+28 of 29 held, up from 27; ``cluttered`` 28 from 27; ``camera`` 25 from 24, one view still
+unfound). Not in the loop: a print lost while tracking is looked for in a box around it, at once."""
+
+
 MIN_CORRELATION = 0.9
 """The print aligned with the view must correlate this well with it (zero-mean normalised
 correlation, 1 for a perfect match whatever the light's gain and offset), else the alignment is
@@ -136,11 +146,14 @@ class Appearance:
         patch, mask, origin = _print_patch(grey, outline)
         return cls(np.vstack(points), np.vstack(descriptors).astype(np.float32), patch, mask, origin)
 
-    def locate(self, image: NDArray, box: tuple[float, float, float, float] | None = None) -> Located | None:
+    def locate(self, image: NDArray, box: tuple[float, float, float, float] | None = None,
+               scales: tuple[int, ...] = (1,)) -> Located | None:
         """The homography that brings the taught cover onto ``image`` (keypoints within ``box``, if
         given), aligned (:meth:`align`); None if too few matches agree on one, or if the print does
         not align there (with 6 inliers, two of the printed sweep's start views were "found" 53 px
-        and further off by the keypoints alone)."""
+        and further off by the keypoints alone). The view's keypoints are looked for at each of
+        ``scales`` in turn (the view enlarged so many times) until the print is found:
+        :data:`FIND_SCALES` where the cost of a second look does not matter (``init``)."""
         grey = _grey8(image)
         h, w = grey.shape
         x0, y0, x1, y1 = (0, 0, w, h) if box is None else (int(np.clip(np.floor(v), 0, limit)) for v, limit in
@@ -148,7 +161,17 @@ class Appearance:
         if x1 - x0 < 16 or y1 - y0 < 16:
             return None
         # Detected in the box alone: the image pyramid of a crop costs a fraction of the whole frame's.
-        keypoints, descriptors = _detector().detectAndCompute(np.ascontiguousarray(grey[y0:y1, x0:x1]), None)
+        crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
+        for k in scales:
+            found = self._locate_in(image, crop if k == 1 else cv2.resize(crop, None, fx=k, fy=k,
+                                                                          interpolation=cv2.INTER_CUBIC), k, (x0, y0))
+            if found is not None:
+                return found
+        return None
+
+    def _locate_in(self, image: NDArray, crop: NDArray[np.uint8], k: int, origin: tuple[int, int]) -> Located | None:
+        """:meth:`locate` on ``crop``, the view's pixels from ``origin`` enlarged ``k`` times."""
+        keypoints, descriptors = _detector().detectAndCompute(crop, None)
         if descriptors is None or len(keypoints) < MIN_INLIERS:
             return None
         pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(self.descriptors, descriptors.astype(np.float32), k=2)
@@ -161,7 +184,7 @@ class Appearance:
         if len(good) < MIN_INLIERS:
             return None
         src = self.points[[g.queryIdx for g in good]]
-        dst = np.array([keypoints[g.trainIdx].pt for g in good], dtype=float) + [x0, y0]
+        dst = (np.array([keypoints[g.trainIdx].pt for g in good], dtype=float) + 0.5) / k - 0.5 + origin
         H, inlier_mask = cv2.findHomography(src, dst, cv2.USAC_MAGSAC, REPROJECTION_PX, maxIters=5000,
                                             confidence=0.9999)
         if H is None or inlier_mask is None:

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from drivers.edges import EdgeSearch, bilinear, search_edges
 from protocol.contour import Contour, basis_matrix, fit_control_points, signed_area
 
-from .appearance import Appearance
+from .appearance import FIND_SCALES, Appearance
 from .correspondence import ranked_matches, rotation_angle
 from .tracker import ProjectiveShapeSpace, ShapeSpace, affine_of, information, state_of
 
@@ -491,7 +491,7 @@ def register_template(
     perspective = ProjectiveShapeSpace(template, space.n_samples) if projective else None
     final = space if perspective is None else perspective
     if appearance is not None:
-        located = appearance.locate(image, None if box is None else _grown(box, BOX_SLACK))
+        located = appearance.locate(image, None if box is None else _grown(box, BOX_SLACK), FIND_SCALES)
         if located is not None and located.correlation is not None:  # aligned: closer than any edge fit
             return final.contour(final.state_of_contour(located.contour(template), np.inf))
         if located is not None:

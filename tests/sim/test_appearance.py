@@ -15,7 +15,7 @@ import pytest
 
 from daemon.activities import template_from_image
 from daemon.settings import controller_config
-from daemon.vision.appearance import Appearance, Located, anchored
+from daemon.vision.appearance import FIND_SCALES, Appearance, Located, anchored
 from daemon.vision.profiles import ProfileCorrespondence
 from drivers.edges import EdgeSearch, search_edges
 from daemon.vision.silhouette import find_silhouette, register_template
@@ -176,6 +176,25 @@ def test_the_print_is_found_across_a_large_change_of_view(monkeypatch) -> None:
     alone = Appearance.learn(teach.taught, template)
     assert alone is not None and len(alone.points) < len(appearance.points) / 3
     assert alone.locate(start.image) is None
+
+
+def test_a_print_seen_a_metre_away_is_found_in_the_view_enlarged() -> None:
+    """Taught 0.82 m away at slant 49, seen 1.1 m away at slant 18 on gravel (the printed sweep's
+    pair 28, its start taken further back): the print spans some 35 px, and the view as it is gives
+    too few keypoints to find it; enlarged twice (FIND_SCALES, as init looks) it is found and
+    aligned, its corners within a fifth of a pixel of where the rendered view has them (the polygon
+    projected with the world's pose). Measured 2026-12-17: 41 inliers, 0.13 px; as it is, it is
+    found from 0.97 m with 16 inliers, 45 enlarged."""
+    goal, start_view = ViewSpec.parse("d=0.82,slant=48.7,tilt=226.1,roll=0"), ViewSpec.parse("d=1.1,slant=17.8,tilt=174.9,roll=-37.1")
+    teach, = views("ell", SceneConfig(cover_texture="astronaut"), [goal])
+    start, = views("ell", SceneConfig(cover_texture="astronaut", table_texture="gravel"), [start_view])
+    appearance = Appearance.learn(teach.taught, true_contour(teach.outline))
+    assert appearance is not None
+    assert appearance.locate(start.image) is None
+    located = appearance.locate(start.image, scales=FIND_SCALES)
+    assert located is not None and located.correlation is not None and located.correlation >= 0.9
+    off = np.linalg.norm(cv2.perspectiveTransform(teach.outline[None], located.H)[0] - start.outline, axis=1)
+    assert np.max(off) < 0.2, off
 
 
 def test_a_printed_object_not_found_by_its_print_is_not_taken_from_a_silhouette_on_gravel() -> None:

@@ -18,7 +18,7 @@ import abc
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Executor, Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
 
 import numpy as np
@@ -526,8 +526,8 @@ class Position(_Servoing):
             raise TaskError(f"cannot plan from the contour tracked to the goal: {err}") from err
         self.settle_cycles = max(SETTLE_MIN_CYCLES, round(settings.settle_window / controller.config.period))
         """The settling window in cycles of the loop's period."""
-        self._recent: deque[float] = deque(maxlen=self.settle_cycles)
-        self._points: deque[FloatArray] = deque(maxlen=self.settle_cycles)
+        self._recent: deque[float] = deque(maxlen=SETTLE_MAX_WINDOW * self.settle_cycles)
+        self._points: deque[FloatArray] = deque(maxlen=SETTLE_MAX_WINDOW * self.settle_cycles)
         self.runaway = RunawayWatch()
         self.plan_t = 0.0
         """The plan's own clock (s): it runs at the pace the command was allowed last cycle, so a
@@ -571,9 +571,11 @@ class Position(_Servoing):
         if self._ended is None:
             return Step(qdot=out.qdot, out=out)
         tolerance = self.tolerance()
-        if len(self._recent) == self.settle_cycles:
-            self.settle = settle_verdict(list(self._recent), list(self._points), tolerance,
-                                         self.controller.config.period)
+        if len(self._recent) >= self.settle_cycles:
+            self.settle = self._judge(self.settle_cycles, tolerance)
+            n = settle_window(self.settle.jitter, tolerance, self.settle_cycles)
+            if n > self.settle_cycles:
+                self.settle = self._judge(n, tolerance) if len(self._recent) >= n else replace(self.settle, arrived=False)
             if self.settle.arrived:
                 self.settled_px = self.settle.systematic
                 return Step(qdot=out.qdot, out=out, done=True, reason="converged")
@@ -582,6 +584,28 @@ class Position(_Servoing):
                         reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s "
                                f"(tolerance {tolerance:.3f} px)")
         return Step(qdot=out.qdot, out=out)
+
+    def _judge(self, n: int, tolerance: float) -> Settle:
+        """:func:`settle_verdict` on the last ``n`` cycles."""
+        recent, points = list(self._recent)[-n:], list(self._points)[-n:]
+        return settle_verdict(recent, points, tolerance, self.controller.config.period)
+
+
+def settle_window(jitter: float, tolerance: float, cycles: int) -> int:
+    """The cycles a settle window needs to tell an offset of ``tolerance`` (px) from a contour that
+    jitters by ``jitter`` (px) a cycle: ``cycles`` while the jitter is under the tolerance, and
+    ``cycles (jitter / tolerance)^2`` above it, up to :data:`SETTLE_MAX_WINDOW` times ``cycles``:
+    the offset is read from the window's mean, whose noise falls as the square root of its length.
+    On the camera preset a window of 5 cycles, at a jitter up to 2.7 times the tolerance, took a
+    goal 0.98 m away for held 1.5 mm off."""
+    ratio = jitter / tolerance if tolerance > 0.0 else float("inf")
+    if ratio <= 1.0:
+        return cycles
+    return int(min(SETTLE_MAX_WINDOW * cycles, np.ceil(cycles * ratio**2)))
+
+
+SETTLE_MAX_WINDOW = 8
+"""The longest settle window, in windows of :attr:`Position.settle_cycles` (4 s at 10 Hz)."""
 
 
 def settle_tolerance(goal: Contour, depth: float | None, tolerance_px: float, tolerance_mm: float | None) -> float:
@@ -633,6 +657,8 @@ class Settle:
     arrived: bool
     tolerance: float
     """The tolerance (px) the window was judged against."""
+    cycles: int
+    """The window's length (cycles): :func:`settle_window`."""
 
 
 def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: float, period: float) -> Settle:
@@ -675,7 +701,7 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     fall, fall_se = -slope * (n - 1), scatter / float(np.sqrt(k @ k)) * (n - 1)
     falling = fall > max(2.0 * fall_se, SETTLE_FALL_RATE * tolerance_px * (n - 1) * period)
     arrived = systematic < tolerance_px and mean < SETTLE_CAP * tolerance_px and not falling
-    return Settle(mean, float(np.sqrt(jitter2)), systematic, fall, fall_se, arrived, tolerance_px)
+    return Settle(mean, float(np.sqrt(jitter2)), systematic, fall, fall_se, arrived, tolerance_px, n)
 
 
 class Track(_Servoing):

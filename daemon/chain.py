@@ -147,8 +147,9 @@ class Sequencer:
                 return
             assert self.controller is not None
             error = activity.settled_px if activity.settled_px is not None else float("nan")
+            cycles = activity.settle.cycles if activity.settle is not None else activity.settle_cycles
             self.service.transition(Phase.HOLDING, f"{self.goal or 'the goal'} reached: shape error {error:.3f} px "
-                                    f"(beyond its jitter, over the last {activity.settle_cycles} cycles)"
+                                    f"(beyond its jitter, over the last {cycles} cycles)"
                                     + ("; " + HALF_TURN_NOTE if self.symmetric else ""))
             self.activity = Track(self.service.clock.now(), self.controller, self.controller.goal, phase=Phase.HOLDING)
             return

@@ -270,7 +270,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
                 plan["settle"] = {"mean_px": verdict.mean, "jitter_px": verdict.jitter,
                                   "systematic_px": verdict.systematic, "fall_px": verdict.fall,
                                   "fall_se_px": verdict.fall_se, "arrived": verdict.arrived,
-                                  "tolerance_px": verdict.tolerance}
+                                  "tolerance_px": verdict.tolerance, "cycles": verdict.cycles}
             if state.invariants_planned is not None:
                 trace.record(state, rig.oTc(), oTc_taught)
                 if hook is not None:

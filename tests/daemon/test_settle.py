@@ -6,7 +6,7 @@ import numpy as np
 
 import pytest
 
-from daemon.activities import settle_tolerance, settle_verdict
+from daemon.activities import settle_tolerance, settle_verdict, settle_window
 from protocol.contour import Contour
 from tests import perspective as ps
 
@@ -61,6 +61,43 @@ def test_an_error_under_the_tolerance_that_still_falls_has_not_arrived() -> None
     assert not verdict.arrived
     errors, points = window(0.01, 0.005)
     assert settle_verdict(errors, points, TOLERANCE, 1 / 30).arrived
+
+
+def common_jitter(n: int, offset: float, sigma: float, seed: int) -> tuple[list[float], list]:
+    """``n`` cycles of the goal moved by ``offset`` px, the whole contour jittering together by
+    ``sigma`` px per coordinate: the noise of a contour placed by one homography a cycle (the
+    print's), which averaging over the control points does not take out."""
+    rng = np.random.default_rng(seed)
+    points, errors = [], []
+    for _ in range(n):
+        X = GOAL + np.array([offset, 0.0]) + rng.normal(0.0, sigma, 2)
+        points.append(X)
+        errors.append(float(np.sqrt(np.mean(np.sum((X - GOAL) ** 2, axis=1)))))
+    return errors, points
+
+
+def test_a_window_as_long_as_the_jitter_needs_tells_an_offset_from_it() -> None:
+    """A contour jittering as a whole by about twice the tolerance: judged on 5 cycles, one resting
+    1.6 tolerances off the goal is taken for arrived in a quarter of the windows; on the window
+    :func:`settle_window` asks for (the jitter over the tolerance, squared, times 5 cycles) in under
+    a tenth, and one on the goal arrives more often, not less. Under the tolerance the window stays."""
+    tol, seeds = 0.025, range(300)
+
+    def arrived(offset: float, longer: bool) -> float:
+        count = 0
+        for seed in seeds:
+            errors, points = common_jitter(40, offset, 0.03, seed)
+            verdict = settle_verdict(errors[-5:], points[-5:], tol, 0.1)
+            n = settle_window(verdict.jitter, tol, 5) if longer else 5
+            count += settle_verdict(errors[-n:], points[-n:], tol, 0.1).arrived
+        return count / len(seeds)
+
+    assert arrived(0.04, longer=False) > 0.2
+    assert arrived(0.04, longer=True) < 0.1
+    assert arrived(0.0, longer=True) > arrived(0.0, longer=False)
+    assert settle_window(0.02, tol, 5) == 5
+    assert settle_window(0.05, tol, 5) == 20
+    assert settle_window(1.0, tol, 5) == 40
 
 
 def test_the_tolerance_of_a_far_goal_is_the_shape_error_a_millimetre_makes_there() -> None:

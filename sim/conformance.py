@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import AsyncIterator
-from contextlib import AsyncExitStack, asynccontextmanager
+from contextlib import AbstractAsyncContextManager, AsyncExitStack, asynccontextmanager
 
 from drivers.can import CanArm
 from drivers.conformance.checks import Hooks, Role, Subject
@@ -70,7 +70,10 @@ async def subject(
     async with SimRig(WorldConfig(seed=seed, target=target)) as sim, AsyncExitStack() as stack:
         sim.world.place_object_for([ViewSpec.parse(view).oTc()])
         sim.world.reset_joints(sim.world.placement_joints[0])
-        hide = lambda: _hidden(sim.world)
+
+        def hide() -> AbstractAsyncContextManager[None]:
+            return _hidden(sim.world)
+
         if backend == "pybullet":
             yield Subject(clock=sim.clock, frame_grabber=sim.grabber, arm=sim.arm,
                           hooks=Hooks(hide_object=hide, absent=NO_LINK))

@@ -168,7 +168,7 @@ def create_target_body(target: Target, client: int, rgba: tuple[float, float, fl
     It collides as the whole prism but is drawn as its top face only: the world paints the table
     top instead of drawing it, so the prism's sunk walls would otherwise show below the table.
     """
-    V, I, _ = prism_mesh(target.outline_2d, target.thickness)
+    V, faces, _ = prism_mesh(target.outline_2d, target.thickness)
     P = np.asarray(target.outline_2d, dtype=float)
     top = np.column_stack([P, np.zeros(len(P))])
     vis = p.createVisualShape(
@@ -180,7 +180,7 @@ def create_target_body(target: Target, client: int, rgba: tuple[float, float, fl
         specularColor=[0.0, 0.0, 0.0],
         physicsClientId=client,
     )
-    col = p.createCollisionShape(p.GEOM_MESH, vertices=V.tolist(), indices=I.tolist(), physicsClientId=client)
+    col = p.createCollisionShape(p.GEOM_MESH, vertices=V.tolist(), indices=faces.tolist(), physicsClientId=client)
     if vis < 0 or col < 0:
         raise RuntimeError(f"PyBullet refused the mesh of target {target.name!r}")
     return p.createMultiBody(

@@ -229,10 +229,10 @@ def log_2x2(A: ArrayLike) -> FloatArray:
     l1, l2 = half_tr + root, half_tr - root
     if (l1.imag == 0.0 and min(l1.real, l2.real) <= 0.0) or det <= 0.0:
         raise ValueError("no real logarithm: the map has a non-positive real eigenvalue")
-    I = np.eye(2)
+    eye = np.eye(2)
     if abs(root) < 1e-9 * max(1.0, abs(half_tr)):
-        return np.log(half_tr) * I + (A_m - half_tr * I) / half_tr
-    L = (np.log(l1) * (A_m - l2 * I) - np.log(l2) * (A_m - l1 * I)) / (l1 - l2)
+        return np.log(half_tr) * eye + (A_m - half_tr * eye) / half_tr
+    L = (np.log(l1) * (A_m - l2 * eye) - np.log(l2) * (A_m - l1 * eye)) / (l1 - l2)
     return np.real(L)
 
 

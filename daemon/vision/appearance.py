@@ -70,7 +70,8 @@ its keypoints there are as few as the teach image's were before :data:`LEARN_SCA
 printed sweep taught on a plain table (``--scene printed --teach-plain``) the view as it is left
 the print unfound in 2 start views 0.9 and 0.97 m away; enlarged, it is found in all 28 runs (printed
 28 of 29 held, up from 27; ``cluttered`` 28 from 27; ``camera`` 25 from 24, one view still
-unfound). Not in the loop: a print lost while tracking is looked for in a box around it, at once."""
+unfound). The loop's quick re-find of a print lost while tracking looks at the view as it is: a
+second look would take more of the cycle's budget."""
 
 
 MIN_CORRELATION = 0.9

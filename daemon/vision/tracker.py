@@ -327,8 +327,8 @@ class AffineTracker:
         decay = np.exp(-cfg.damping * dt)
         drift = dt if cfg.damping == 0 else (1.0 - decay) / cfg.damping
         n = self._n
-        I = np.eye(n)
-        F = np.block([[I, drift * I], [np.zeros((n, n)), decay * I]])
+        eye = np.eye(n)
+        F = np.block([[eye, drift * eye], [np.zeros((n, n)), decay * eye]])
         accel = np.array(
             [cfg.accel_translation] * 2 + [cfg.accel_shape] * (N_SHAPE - 2) + [cfg.accel_perspective] * (n - N_SHAPE)
         ) * self._unit / cfg.inertia

@@ -6,7 +6,7 @@ import numpy as np
 
 import pytest
 
-from daemon.activities import settle_tolerance, settle_verdict, settle_window
+from daemon.activities import settle_gain_share, settle_tolerance, settle_verdict, settle_window
 from protocol.contour import Contour
 from tests import perspective as ps
 
@@ -98,6 +98,16 @@ def test_a_window_as_long_as_the_jitter_needs_tells_an_offset_from_it() -> None:
     assert settle_window(0.02, tol, 5) == 5
     assert settle_window(0.05, tol, 5) == 20
     assert settle_window(1.0, tol, 5) == 40
+
+
+def test_the_settle_gains_give_way_to_the_plans_as_the_jitter_passes_the_tolerance() -> None:
+    """All the way to the settle gains while the jitter is under the tolerance; above it, the share
+    falls as the tolerance over the jitter, to the plan's gains in the limit."""
+    assert settle_gain_share(0.01, 0.025) == 1.0
+    assert settle_gain_share(0.025, 0.025) == 1.0
+    assert settle_gain_share(0.05, 0.025) == pytest.approx(0.5)
+    assert settle_gain_share(2.5, 0.025) == pytest.approx(0.01)
+    assert settle_gain_share(0.05, 0.0) == 1.0
 
 
 def test_the_tolerance_of_a_far_goal_is_the_shape_error_a_millimetre_makes_there() -> None:

@@ -85,15 +85,15 @@ def test_only_the_ell_has_no_rotational_symmetry(name: str) -> None:
 @pytest.mark.parametrize("name", TARGET_NAMES)
 def test_prism_mesh_is_closed_with_outward_faces(name: str) -> None:
     target = make_target(name)
-    V, I, N = prism_mesh(target.outline_2d, target.thickness)
-    tri = V[I.reshape(-1, 3)]
+    V, faces, N = prism_mesh(target.outline_2d, target.thickness)
+    tri = V[faces.reshape(-1, 3)]
     # divergence theorem: with outward faces the signed volume is area x thickness
     volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
     area, _ = polygon_area_centroid(target.outline_2d)
     assert volume == pytest.approx(area * target.thickness, rel=1e-9)
     # the given normals agree with the triangles' winding
     face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    assert np.all(np.einsum("ij,ij->i", face_normals, N[I.reshape(-1, 3)[:, 0]]) > 0)
+    assert np.all(np.einsum("ij,ij->i", face_normals, N[faces.reshape(-1, 3)[:, 0]]) > 0)
 
 
 # -------------------------------------------------------------------------- lifecycle

@@ -16,7 +16,10 @@ Every tracker starts from the truth of frame 0 and sees the same frames:
   runs it: ``predict``, ``samples``, :func:`drivers.edges.search_edges`, ``update``, with
   ``contourd``'s default configuration (no file), in its projective and affine shape spaces, and
   with 40 control points. Its template is the spline fitted to the true first outline, moved to the
-  tracker's own fixed point on frame 0 by the teach step's fit (:func:`fit_template`).
+  tracker's own fixed point on frame 0 by the teach step's fit (:func:`fit_template`). On a
+  textured table that frame is taught as the product teaches it there, with the table plain and
+  no clutter (``Clip.taught``, as ``--teach-plain``): the daemon refuses to teach on gravel, and
+  the fit there is pulled by stones (0.33 px in the median before any tracking).
 - ``orb``, ``sift``: OpenCV keypoints of frame 0's object region matched in each frame (ratio
   test), a homography by ``cv2.findHomography`` with MAGSAC++, the first outline mapped through it.
 - ``ecc``: ``cv2.findTransformECCWithMask`` in ``MOTION_HOMOGRAPHY`` mode to frame 0, masked to
@@ -107,6 +110,9 @@ class Clip:
     cTo: list[FloatArray]
     outline: FloatArray
     dt: float
+    taught: Frame
+    """Frame 0 as contourservo is taught it: the same view, on a plain table without clutter where
+    the scene's table is textured (the product refuses to teach on one), else frame 0 itself."""
 
     def outline_px(self, k: int) -> FloatArray:
         """The true outline (M, 2) of frame ``k`` in pixels."""
@@ -152,20 +158,23 @@ def render_sequence(scene: Scene, target: str, n_frames: int, seed: int = 0, dt:
     radius = float(np.max(np.linalg.norm(outline, axis=1)))
     clutter = distractors(SceneConfig(clutter=scene.clutter, seed=seed), 0.0, object_pose(0.0), radius)
     rng = np.random.default_rng(seed)
-    frames, poses = [], []
-    for k in range(n_frames):
-        t = k * dt
+
+    def frame(t: float, planes: Sequence[Plane], noise: np.random.Generator) -> Frame:
         cTw, wTo = inv_transform(camera_pose(t)), object_pose(t)
         canvas = np.empty((INTRINSICS.height, INTRINSICS.width), np.float32)
-        for plane in (table, *clutter):
+        for plane in planes:
             draw_plane(canvas, plane, cTw, INTRINSICS)
         face = Plane(wTo, outline, grey=FACE_GREY) if scene.cover is None else \
             cover_plane(load_texture(scene.cover), outline, wTo)
         draw_plane(canvas, face, cTw, INTRINSICS)
-        canvas += noise_sigma * rng.standard_normal(canvas.shape, dtype=np.float32)
-        frames.append(np.clip(np.rint(canvas), 0, 255).astype(np.uint8))
-        poses.append(cTw @ wTo)
-    return Clip(frames, poses, outline, dt)
+        canvas += noise_sigma * noise.standard_normal(canvas.shape, dtype=np.float32)
+        return np.clip(np.rint(canvas), 0, 255).astype(np.uint8)
+
+    frames = [frame(k * dt, (table, *clutter), rng) for k in range(n_frames)]
+    poses = [inv_transform(camera_pose(k * dt)) @ object_pose(k * dt) for k in range(n_frames)]
+    taught = frames[0] if scene.table is None else \
+        frame(0.0, (Plane(wTt, None, grey=TABLE_GREY),), np.random.default_rng(seed + 1))
+    return Clip(frames, poses, outline, dt, taught)
 
 
 def sample_polygon(vertices: FloatArray, n: int = ERROR_SAMPLES) -> FloatArray:
@@ -215,11 +224,11 @@ def contourservo(config: TrackerConfig, n_control: int, by_appearance: bool = Fa
         outline0 = seq.outline_px(0)
         space = (ProjectiveShapeSpace if config.projective else ShapeSpace)(
             fit_control_points(sample_polygon(outline0, 40 * len(outline0)), n_control), config.n_samples)
-        X, _ = fit_template(space, np.zeros(space.dim), seq.frames[0], edge=config.edge)  # the teach step's fit
+        X, _ = fit_template(space, np.zeros(space.dim), seq.taught, edge=config.edge)  # the teach step's fit
         template = space.contour(X)
         tracker = AffineTracker(template, config)
-        chooser = AppearanceEdges(template, Appearance.learn(seq.frames[0], template), taught_profiles(
-            seq.frames[0], template.sample(config.n_samples), config.edge), config.edge) if by_appearance else None
+        chooser = AppearanceEdges(template, Appearance.learn(seq.taught, template), taught_profiles(
+            seq.taught, template.sample(config.n_samples), config.edge), config.edge) if by_appearance else None
         points, lost, ms = [tracker.contour.points(ERROR_SAMPLES)], [False], [0.0]
         for frame in seq.frames[1:]:
             t0 = time.perf_counter()

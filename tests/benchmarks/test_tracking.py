@@ -16,6 +16,7 @@ import pytest
 
 from benchmarks.tracking import (
     SCENES,
+    TABLE_GREY,
     Clip,
     Scene,
     build_visp,
@@ -64,6 +65,22 @@ def test_the_rendered_cover_fills_exactly_the_projected_polygon(target: str, pla
         # the rounding moves the centroid by at most its mass times the farthest a pixel can lie, over the area
         np.testing.assert_allclose([np.sum(share * u), np.sum(share * v)] / share.sum(), centroid,
                                    atol=rounding * np.hypot(*share.shape) / area)
+
+
+def test_on_a_textured_table_the_tracker_is_taught_the_same_view_on_a_plain_one(plain_photos: tuple[str, str]) -> None:
+    """As the product teaches where the table is textured (``--teach-plain``): frame 0's view, the
+    object as it lies there, the table and the clutter taken away."""
+    white, black = plain_photos
+    clip = render_sequence(Scene("check", cover=white, table=black, clutter=6), "ell", 2, noise_sigma=0.0)
+    inside = np.zeros(clip.taught.shape, np.uint8)
+    cv2.fillPoly(inside, [np.round(clip.outline_px(0)).astype(np.int32)], 1)
+    inside = cv2.erode(inside, np.ones((5, 5), np.uint8)).astype(bool)
+    outside = ~cv2.dilate(inside.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+    assert np.all(clip.taught[inside] == clip.frames[0][inside])  # the object, where it lies
+    assert np.all(np.abs(clip.taught[outside].astype(float) - TABLE_GREY) <= 0.5)  # a plain table
+    assert np.mean(clip.frames[0][outside]) < 20.0  # where frame 0 has the black table
+    uniform = render_sequence(Scene("uniform"), "ell", 2)
+    assert uniform.taught is uniform.frames[0]
 
 
 def test_the_error_of_an_outline_is_its_distance_to_the_truth() -> None:

@@ -451,7 +451,7 @@ class PositionSettings:
     as soon as the last ``settle_window`` s (and at least :data:`SETTLE_MIN_CYCLES` cycles) of the
     RMS control-point error say it has arrived
     (:func:`settle_verdict`: the part of the error the contour's jitter does not explain is under
-    the tolerance, and the error no longer falls): no fixed wait, the loop is as fast as its
+    the tolerance): no fixed wait, the loop is as fast as its
     error; it gives up ``settle_timeout`` s after
     the plan's end. ``plan`` names the law of :func:`daemon.control.planner.make_plan`: the
     decomposed law keeps large rolls from making the camera retreat (the paper's law stays
@@ -590,7 +590,7 @@ class Position(_Servoing):
     def _judge(self, n: int, tolerance: float) -> Settle:
         """:func:`settle_verdict` on the last ``n`` cycles."""
         recent, points = list(self._recent)[-n:], list(self._points)[-n:]
-        return settle_verdict(recent, points, tolerance, self.controller.config.period)
+        return settle_verdict(recent, points, tolerance)
 
 
 def settle_window(jitter: float, tolerance: float, cycles: int) -> int:
@@ -639,7 +639,7 @@ def settle_tolerance(goal: Contour, depth: float | None, tolerance_px: float, to
 
 SETTLE_MIN_CYCLES = 5
 """The fewest cycles a settle window holds, whatever the rate: the jitter comes from second
-differences and the trend's standard error from the scatter about it, and 3 cycles (0.3 s at
+differences, and 3 cycles (0.3 s at
 10 Hz) doubled the sweep's median errors at arrival. At 10 Hz the window is these 5 cycles
 (0.5 s); at 30 Hz, :attr:`PositionSettings.settle_window`'s 0.3 s (9 cycles): 0.5 s there settled
 0.4 s later in the median (5.7 against 5.3 s, 29 of 29 either way; 24 of 29 on the second set
@@ -649,26 +649,15 @@ SETTLE_CAP = 3.0
 """However much of it the jitter explains, a window whose mean shape error is above this many
 tolerances has not arrived."""
 
-SETTLE_FALL_RATE = 0.3
-"""A fall of the shape error slower than this many tolerances a second is no fall. Not faster: at
-0.9 the sweep settled 0.1 s sooner at the median, but pair 21 of ``--pairs-seed 7`` (goal at
-0.88 m) was taken for arrived 1.33 mm from its goal at 0.043 px: that far, a millimetre of
-distance is a few hundredths of a pixel of shape error, and the accuracy comes from waiting
-until the error no longer falls."""
-
-
 @dataclass(frozen=True, slots=True)
 class Settle:
     """What a window of cycles says of the shape error (px): its ``mean``, the ``jitter`` the tracked
-    contour's own cycle-to-cycle scatter accounts for, the ``systematic`` part left (the offset from
-    the goal the jitter does not explain), and the ``fall`` of its trend over the window with the
-    fall's standard error ``fall_se``; ``arrived`` is the verdict (:func:`settle_verdict`)."""
+    contour's own cycle-to-cycle scatter accounts for, and the ``systematic`` part left (the offset
+    from the goal the jitter does not explain); ``arrived`` is the verdict (:func:`settle_verdict`)."""
 
     mean: float
     jitter: float
     systematic: float
-    fall: float
-    fall_se: float
     arrived: bool
     tolerance: float
     """The tolerance (px) the window was judged against."""
@@ -676,10 +665,10 @@ class Settle:
     """The window's length (cycles): :func:`settle_window`."""
 
 
-def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: float, period: float) -> Settle:
+def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: float) -> Settle:
     """Whether a positioning has arrived, judged on the last window's shape errors ``errors`` (px, the
     RMS control-point distance to the goal, cycle by cycle) and the tracked control points ``points``
-    ((N, 2) px each, the same cycles), ``period`` (s) apart.
+    ((N, 2) px each, the same cycles).
 
     The RMS error of a contour that jitters about the goal by ``sigma`` per coordinate is
     ``sqrt(offset^2 + 2 sigma^2)``, not its offset: a textured edge, which jitters more than a
@@ -687,18 +676,21 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     contour's cycle-to-cycle scatter: the second differences of each control point (a steady
     approach, linear over three cycles, drops out of them) have the variance ``6 sigma^2`` of white
     noise. The tracker's filter smooths its jitter over cycles, so this reads ``sigma`` low, and
-    the offset high: on the side of waiting. Arrived means all of:
+    the offset high: on the side of waiting. Arrived means both of:
 
     - the systematic part ``sqrt(mean e^2 - 2 sigma^2)`` is under ``tolerance_px``;
-    - the mean error is under :data:`SETTLE_CAP` tolerances, however jittery the contour;
-    - the error no longer falls: the least-squares trend over the window falls by less than twice
-      its own standard error (from the scatter about it), or at less than :data:`SETTLE_FALL_RATE`
-      tolerances a second. A shape error under the tolerance that still falls is a loop still moving: at
-      a far goal near the object's normal, 1 degree of orientation shows as 0.06 px, and the
-      error falls as the orientation comes in.
+    - the mean error is under :data:`SETTLE_CAP` tolerances, however jittery the contour.
 
     A pose whose contour sits still off the goal has a systematic part the jitter does not explain,
-    so it is never taken for the goal.
+    so it is never taken for the goal; one still coming in is judged on the whole window, its
+    earlier, larger errors included. Waiting as well until the error no longer fell (its trend
+    over the window under 0.3 tolerances a second) made the sweep hold 0.5 s later in the median
+    (5.8 against 5.3 s), the errors at arrival 0.024 degrees and 0.05 mm in the median against
+    0.06 and 0.07, and no run more or fewer within 1 degree and 1 mm on any scene. That wait dates
+    from a fixed tolerance of 0.1 px, under which a goal 0.88 m away, with the wait at 0.9
+    tolerances a second, was taken for held 1.33 mm off; the tolerance is now at most what 1 mm of
+    distance makes (:func:`settle_tolerance`), and that goal holds 0.38 mm off without the wait. A
+    user who wants the pose closer sets ``[task] tolerance_mm`` lower.
     """
     e = np.asarray(errors, dtype=float)
     n = len(e)
@@ -709,14 +701,8 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     jitter2 = float(np.mean(np.sum(second**2, axis=2))) / 6.0  # 2 sigma^2: both coordinates of a point
     mean = float(np.mean(e))
     systematic = float(np.sqrt(max(0.0, float(np.mean(e**2)) - jitter2)))
-    k = np.arange(n, dtype=float) - 0.5 * (n - 1)
-    slope = float(k @ e / (k @ k))
-    residual = e - mean - slope * k
-    scatter = float(np.sqrt(residual @ residual / max(1, n - 2)))
-    fall, fall_se = -slope * (n - 1), scatter / float(np.sqrt(k @ k)) * (n - 1)
-    falling = fall > max(2.0 * fall_se, SETTLE_FALL_RATE * tolerance_px * (n - 1) * period)
-    arrived = systematic < tolerance_px and mean < SETTLE_CAP * tolerance_px and not falling
-    return Settle(mean, float(np.sqrt(jitter2)), systematic, fall, fall_se, arrived, tolerance_px, n)
+    arrived = systematic < tolerance_px and mean < SETTLE_CAP * tolerance_px
+    return Settle(mean, float(np.sqrt(jitter2)), systematic, arrived, tolerance_px, n)
 
 
 class Track(_Servoing):

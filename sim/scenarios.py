@@ -268,8 +268,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
             if isinstance(activity, Position) and activity.settle is not None:  # the last window judged
                 verdict = activity.settle
                 plan["settle"] = {"mean_px": verdict.mean, "jitter_px": verdict.jitter,
-                                  "systematic_px": verdict.systematic, "fall_px": verdict.fall,
-                                  "fall_se_px": verdict.fall_se, "arrived": verdict.arrived,
+                                  "systematic_px": verdict.systematic, "arrived": verdict.arrived,
                                   "tolerance_px": verdict.tolerance, "cycles": verdict.cycles}
             if state.invariants_planned is not None:
                 trace.record(state, rig.oTc(), oTc_taught)

@@ -33,7 +33,7 @@ def test_a_jittery_contour_on_the_goal_has_arrived_though_its_rms_error_is_above
     0.1 px; its systematic part, the jitter taken out, is near zero."""
     for seed in range(20):
         errors, points = window(0.0, 0.1, seed=seed)
-        verdict = settle_verdict(errors, points, TOLERANCE, 1 / 30)
+        verdict = settle_verdict(errors, points, TOLERANCE)
         assert verdict.mean > TOLERANCE
         assert verdict.arrived, verdict
 
@@ -42,7 +42,7 @@ def test_a_contour_resting_off_the_goal_has_not_arrived_however_it_jitters() -> 
     """0.15 px off the goal, still, with the same jitter: the offset is not jitter."""
     for seed in range(20):
         errors, points = window(0.15, 0.1, seed=seed)
-        verdict = settle_verdict(errors, points, TOLERANCE, 1 / 30)
+        verdict = settle_verdict(errors, points, TOLERANCE)
         assert not verdict.arrived, verdict
         assert 0.1 < verdict.systematic < 0.2
 
@@ -50,17 +50,21 @@ def test_a_contour_resting_off_the_goal_has_not_arrived_however_it_jitters() -> 
 def test_a_contour_far_off_and_very_jittery_has_not_arrived() -> None:
     """Jitter explaining most of a large error (0.5 px per coordinate) is beyond the cap."""
     errors, points = window(0.05, 0.5)
-    assert not settle_verdict(errors, points, TOLERANCE, 1 / 30).arrived
+    assert not settle_verdict(errors, points, TOLERANCE).arrived
 
 
-def test_an_error_under_the_tolerance_that_still_falls_has_not_arrived() -> None:
-    """Falling by 0.006 px a cycle (0.18 px/s at 30 Hz) to 0.01 px off: the loop is still moving."""
-    errors, points = window(0.01, 0.005, fall_per_cycle=0.006)
-    verdict = settle_verdict(errors, points, TOLERANCE, 1 / 30)
-    assert verdict.mean < TOLERANCE and verdict.fall > 0.07
+def test_a_contour_still_coming_in_is_judged_on_the_whole_window() -> None:
+    """Falling by 0.02 px a cycle to 0.01 px off the goal: over 15 cycles the window holds errors of
+    up to 0.29 px, and has not arrived; over the last 5 (0.09 px down to 0.01) it has, as it has at
+    rest 0.01 px off."""
+    errors, points = window(0.01, 0.005, fall_per_cycle=0.02)
+    assert errors[0] > 0.25 and errors[-1] < 0.02
+    verdict = settle_verdict(errors, points, TOLERANCE)
+    assert verdict.systematic > TOLERANCE
     assert not verdict.arrived
+    assert settle_verdict(errors[-5:], points[-5:], TOLERANCE).arrived
     errors, points = window(0.01, 0.005)
-    assert settle_verdict(errors, points, TOLERANCE, 1 / 30).arrived
+    assert settle_verdict(errors, points, TOLERANCE).arrived
 
 
 def common_jitter(n: int, offset: float, sigma: float, seed: int) -> tuple[list[float], list]:
@@ -87,9 +91,9 @@ def test_a_window_as_long_as_the_jitter_needs_tells_an_offset_from_it() -> None:
         count = 0
         for seed in seeds:
             errors, points = common_jitter(40, offset, 0.03, seed)
-            verdict = settle_verdict(errors[-5:], points[-5:], tol, 0.1)
+            verdict = settle_verdict(errors[-5:], points[-5:], tol)
             n = settle_window(verdict.jitter, tol, 5) if longer else 5
-            count += settle_verdict(errors[-n:], points[-n:], tol, 0.1).arrived
+            count += settle_verdict(errors[-n:], points[-n:], tol).arrived
         return count / len(seeds)
 
     assert arrived(0.04, longer=False) > 0.2

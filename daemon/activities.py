@@ -639,8 +639,8 @@ def settle_tolerance(goal: Contour, depth: float | None, tolerance_px: float, to
 
 SETTLE_MIN_CYCLES = 5
 """The fewest cycles a settle window holds, whatever the rate: the jitter comes from second
-differences, and 3 cycles (0.3 s at
-10 Hz) doubled the sweep's median errors at arrival. At 10 Hz the window is these 5 cycles
+differences, which need cycles, and 3 (0.3 s at 10 Hz) doubled the sweep's median errors at
+arrival. At 10 Hz the window is these 5 cycles
 (0.5 s); at 30 Hz, :attr:`PositionSettings.settle_window`'s 0.3 s (9 cycles): 0.5 s there settled
 0.4 s later in the median (5.7 against 5.3 s, 29 of 29 either way; 24 of 29 on the second set
 either way), 5 cycles (0.17 s) 0.3 s sooner but 0.09 degrees off in the median, not 0.04."""

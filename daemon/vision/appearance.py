@@ -83,6 +83,18 @@ at 0.97 to 1.0; a homography from 8 matches, 53 px off, aligned onto gravel at 0
 PATCH_MARGIN_PX = 2
 """Pixels of the teach image kept around the outline's box with the print, for the alignment."""
 
+PATCH_INSIDE_PX = 2
+"""The print's pixels the alignment compares lie at least this far inside the taught outline: its
+edge holds the table, which differs from view to view (a plain sheet when taught, gravel in use).
+Nearer than the keypoints' :data:`INSIDE_MARGIN_PX`, whose descriptors reach further: at a goal
+0.98 m away at a slant of 44 degrees the L's arms are 14 to 22 px across, 3 px off each side took
+a third of the print away, and the contour the print places jittered by 0.037 px with the camera
+still; 2 px, by 0.025 (the cover scene, sweep pair 22's goal). Over the sweep, taught on a
+plain sheet: `printed` 29 held of 29 (28), `camera` 26 (25) and none of them held more than 1 mm
+off (2), `cluttered` 29 in 5.0 s median (5.3), `cover` 28. Not 1 px: there, under the `camera`
+preset's blur, the gravel beside the outline pulled the alignment, and 9 of its runs were held 1.1
+to 5.4 mm off (2 of 29 within 1 mm)."""
+
 
 def _detector() -> cv2.SIFT:
     # A lower contrast threshold than SIFT's 0.04: a cover seen at 256 x 256 has few strong corners.
@@ -113,7 +125,7 @@ class Located:
 class Appearance:
     """SIFT keypoints (pixels of the teach image) and their descriptors inside the taught outline,
     and the print itself: the teach image's ``patch`` from pixel ``origin`` (x, y), with the
-    ``mask`` of its pixels inside the outline by :data:`INSIDE_MARGIN_PX` (None in a template taught
+    ``mask`` of its pixels inside the outline by :data:`PATCH_INSIDE_PX` (None in a template taught
     before the print was kept: then found by its keypoints alone)."""
 
     points: FloatArray  # (M, 2)
@@ -263,13 +275,13 @@ def _patch_from_json(record: Any) -> tuple[NDArray[np.uint8] | None, NDArray[np.
 def _print_patch(grey: NDArray[np.uint8], outline: NDArray[np.float32]
                  ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], tuple[int, int]]:
     """The teach image's pixels around ``outline`` (its box and :data:`PATCH_MARGIN_PX`), the mask
-    of those inside it by :data:`INSIDE_MARGIN_PX` (the rest hold the table), and the box's origin."""
+    of those inside it by :data:`PATCH_INSIDE_PX` (the rest hold the table), and the box's origin."""
     h, w = grey.shape
     x0, y0 = (int(v) for v in np.clip(np.floor(outline.min(axis=0)) - PATCH_MARGIN_PX, 0, [w, h]))
     x1, y1 = (int(v) for v in np.clip(np.ceil(outline.max(axis=0)) + PATCH_MARGIN_PX + 1, 0, [w, h]))
     mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.fillPoly(mask, [np.round((outline - [x0, y0]) * 16).astype(np.int32)], 255, shift=4)
-    r = int(np.ceil(INSIDE_MARGIN_PX))
+    r = PATCH_INSIDE_PX
     mask = cv2.erode(mask, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
     return np.ascontiguousarray(grey[y0:y1, x0:x1]), mask, (x0, y0)
 

@@ -15,7 +15,7 @@ import pytest
 
 from daemon.activities import template_from_image
 from daemon.settings import controller_config
-from daemon.vision.appearance import FIND_SCALES, Appearance, Located, anchored
+from daemon.vision.appearance import FIND_SCALES, PATCH_INSIDE_PX, Appearance, Located, anchored
 from daemon.vision.profiles import ProfileCorrespondence
 from drivers.edges import EdgeSearch, search_edges
 from daemon.vision.silhouette import find_silhouette, register_template
@@ -195,6 +195,42 @@ def test_a_print_seen_a_metre_away_is_found_in_the_view_enlarged() -> None:
     assert located is not None and located.correlation is not None and located.correlation >= 0.9
     off = np.linalg.norm(cv2.perspectiveTransform(teach.outline[None], located.H)[0] - start.outline, axis=1)
     assert np.max(off) < 0.2, off
+
+
+def test_the_print_aligned_at_a_far_goal_places_the_outline_on_the_truth_and_jitters_little(monkeypatch) -> None:
+    """The sweep's pair 22 goal (0.98 m away at a slant of 44 degrees, the L's arms 14 to 22 px
+    across), the camera still, the world's sensor noise on each of 24 frames: the print aligned
+    from where it was taught puts the L's corners within 0.02 px of the projected polygon on
+    average, and they jitter by under 0.03 px (RMS over the frames; 0.028 measured 2026-12-17).
+    With the print's pixels taken 3 px inside the outline instead of PATCH_INSIDE_PX's 2, a fifth
+    of them fewer, they jitter more (0.034)."""
+    goal = ViewSpec.parse("d=0.98,slant=43.6,tilt=20.6,roll=0")
+    with World(WorldConfig(seed=3, target="ell", scene=SceneConfig(cover_texture="astronaut"))) as world:
+        world.place_object_for([goal.oTc()])
+        world.reset_joints(world.placement_joints[0])
+        cTo = inv_transform(world.camera_pose()) @ world.object_pose()
+        outline = project(world.target_outline() @ cTo[:3, :3].T + cTo[:3, 3], world.intrinsics)
+        frames = [world.render() for _ in range(40)]
+    taught = np.mean(np.array(frames[:16], dtype=float), axis=0)
+
+    def corners(margin: int) -> np.ndarray:
+        monkeypatch.setattr("daemon.vision.appearance.PATCH_INSIDE_PX", margin)
+        appearance = Appearance.learn(taught, true_contour(outline))
+        assert appearance is not None
+        placed = []
+        for frame in frames[16:]:
+            located = appearance.align(np.eye(3), np.rint(frame).astype(np.uint8))
+            assert located is not None
+            placed.append(cv2.perspectiveTransform(outline[None], located.H)[0])
+        return np.array(placed)
+
+    def jitter(P: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum((P - P.mean(axis=0)) ** 2, axis=2))))
+
+    now = corners(PATCH_INSIDE_PX)
+    assert np.max(np.linalg.norm(now.mean(axis=0) - outline, axis=1)) < 0.02
+    assert jitter(now) < 0.03
+    assert jitter(corners(3)) > jitter(now)
 
 
 def test_a_printed_object_not_found_by_its_print_is_not_taken_from_a_silhouette_on_gravel() -> None:

@@ -90,7 +90,7 @@ Nearer than the keypoints' :data:`INSIDE_MARGIN_PX`, whose descriptors reach fur
 0.98 m away at a slant of 44 degrees the L's arms are 14 to 22 px across, 3 px off each side took
 a third of the print away, and the contour the print places jittered by 0.037 px with the camera
 still; 2 px, by 0.025 (the cover scene, sweep pair 22's goal). Over the sweep, taught on a
-plain sheet: `printed` 29 held of 29 (28), `camera` 26 (25) and none of them held more than 1 mm
+plain sheet: `printed` 29 of 29 held (28), `camera` 26 (25) and none of them held more than 1 mm
 off (2), `cluttered` 29 in 5.0 s median (5.3), `cover` 28. Not 1 px: there, under the `camera`
 preset's blur, the gravel beside the outline pulled the alignment, and 9 of its runs were held 1.1
 to 5.4 mm off (2 of 29 within 1 mm)."""

@@ -102,6 +102,17 @@ def _detector() -> cv2.SIFT:
     return cv2.SIFT_create(contrastThreshold=0.005)
 
 
+def _enlarged(grey: NDArray[np.uint8], k: int) -> NDArray[np.uint8]:
+    """``grey`` enlarged ``k`` times (bicubic; itself for 1), so that SIFT finds the keypoints of a
+    small print: pixel centre ``x`` lands on ``(x + 0.5) k - 0.5``."""
+    return grey if k == 1 else cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
+
+
+def _from_enlarged(points: FloatArray, k: int) -> FloatArray:
+    """Pixel positions in an image :func:`_enlarged` ``k`` times, back in the image's own pixels."""
+    return (points + 0.5) / k - 0.5
+
+
 def _grey8(image: NDArray) -> NDArray[np.uint8]:
     return np.clip(np.rint(np.asarray(image, dtype=np.float64)), 0, 255).astype(np.uint8)
 
@@ -148,13 +159,13 @@ class Appearance:
         outline = contour.points(16 * contour.n).astype(np.float32)
         points, descriptors = [], []
         for k in LEARN_SCALES:
-            large = grey if k == 1 else cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
+            large = _enlarged(grey, k)
             large_outline = ((outline + 0.5) * k - 0.5).astype(np.float32)  # pixel centres stay centres
             for A in _simulated_views():
                 found, described = _keypoints_seen_through(A, large, large_outline, k * INSIDE_MARGIN_PX)
                 if not points and len(found) < MIN_KEYPOINTS:  # the first: the teach image itself, as it is
                     return None  # a uniform cover: the teach image itself shows too little
-                points.append((found + 0.5) / k - 0.5)
+                points.append(_from_enlarged(found, k))
                 descriptors.append(described)
         patch, mask, origin = _print_patch(grey, outline)
         return cls(np.vstack(points), np.vstack(descriptors).astype(np.float32), patch, mask, origin)
@@ -176,8 +187,7 @@ class Appearance:
         # Detected in the box alone: the image pyramid of a crop costs a fraction of the whole frame's.
         crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
         for k in scales:
-            found = self._locate_in(image, crop if k == 1 else cv2.resize(crop, None, fx=k, fy=k,
-                                                                          interpolation=cv2.INTER_CUBIC), k, (x0, y0))
+            found = self._locate_in(image, _enlarged(crop, k), k, (x0, y0))
             if found is not None:
                 return found
         return None
@@ -197,7 +207,7 @@ class Appearance:
         if len(good) < MIN_INLIERS:
             return None
         src = self.points[[g.queryIdx for g in good]]
-        dst = (np.array([keypoints[g.trainIdx].pt for g in good], dtype=float) + 0.5) / k - 0.5 + origin
+        dst = _from_enlarged(np.array([keypoints[g.trainIdx].pt for g in good], dtype=float), k) + origin
         H, inlier_mask = cv2.findHomography(src, dst, cv2.USAC_MAGSAC, REPROJECTION_PX, maxIters=5000,
                                             confidence=0.9999)
         if H is None or inlier_mask is None:

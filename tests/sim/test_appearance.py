@@ -38,8 +38,10 @@ class View:
     outline: np.ndarray  # the true outline (M, 2) px: the polygon projected with the true pose
 
 
-def views(target: str, scene: SceneConfig, specs: list[ViewSpec], seed: int = 3, **camera: float) -> list[View]:
-    """The views ``specs`` of ``target`` in ``scene``; ``camera``: the world's blur and noise."""
+def rendered(target: str, scene: SceneConfig, specs: list[ViewSpec], n_frames: int = 16, seed: int = 3,
+             **camera: float) -> list[tuple[list[np.ndarray], np.ndarray]]:
+    """For each of the views ``specs`` of ``target`` in ``scene``, ``n_frames`` frames (each with the
+    world's own noise) and the true outline; ``camera``: the world's blur and noise."""
     out = []
     with World(WorldConfig(seed=seed, target=target, scene=scene, **camera)) as world:
         world.place_object_for([s.oTc() for s in specs])
@@ -47,9 +49,14 @@ def views(target: str, scene: SceneConfig, specs: list[ViewSpec], seed: int = 3,
             world.reset_joints(q)
             cTo = inv_transform(world.camera_pose()) @ world.object_pose()
             outline = project(world.target_outline() @ cTo[:3, :3].T + cTo[:3, 3], world.intrinsics)
-            frames = [world.render().astype(float) for _ in range(16)]
-            out.append(View(np.rint(frames[0]).astype(np.uint8), np.mean(frames, axis=0), outline))
+            out.append(([world.render().astype(float) for _ in range(n_frames)], outline))
     return out
+
+
+def views(target: str, scene: SceneConfig, specs: list[ViewSpec], seed: int = 3, **camera: float) -> list[View]:
+    """The views ``specs`` of ``target`` in ``scene``: one frame, 16 averaged, and the true outline."""
+    return [View(np.rint(frames[0]).astype(np.uint8), np.mean(frames, axis=0), outline)
+            for frames, outline in rendered(target, scene, specs, seed=seed, **camera)]
 
 
 def true_contour(outline: np.ndarray, n: int = 20) -> Contour:
@@ -205,13 +212,8 @@ def test_the_print_aligned_at_a_far_goal_places_the_outline_on_the_truth_and_jit
     With the print's pixels taken 3 px inside the outline instead of PATCH_INSIDE_PX's 2, a fifth
     of them fewer, they jitter more (0.034)."""
     goal = ViewSpec.parse("d=0.98,slant=43.6,tilt=20.6,roll=0")
-    with World(WorldConfig(seed=3, target="ell", scene=SceneConfig(cover_texture="astronaut"))) as world:
-        world.place_object_for([goal.oTc()])
-        world.reset_joints(world.placement_joints[0])
-        cTo = inv_transform(world.camera_pose()) @ world.object_pose()
-        outline = project(world.target_outline() @ cTo[:3, :3].T + cTo[:3, 3], world.intrinsics)
-        frames = [world.render() for _ in range(40)]
-    taught = np.mean(np.array(frames[:16], dtype=float), axis=0)
+    (frames, outline), = rendered("ell", SceneConfig(cover_texture="astronaut"), [goal], n_frames=40)
+    taught = np.mean(frames[:16], axis=0)  # as teaching averages; the other 24 are the views
 
     def corners(margin: int) -> np.ndarray:
         monkeypatch.setattr("daemon.vision.appearance.PATCH_INSIDE_PX", margin)

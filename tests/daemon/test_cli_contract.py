@@ -107,12 +107,20 @@ def test_ctrl_c_during_wait_stops_the_task_it_started(tmp_path: Path) -> None:
         waiting = subprocess.Popen([str(BIN / "contourctl"), "--connect", daemon.endpoint, "--robot", daemon.robot,
                                     "move", "view1", "--wait"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                    text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        # the move has started once the client prints the "[moving]" transition or a state in it:
-        # state and event travel on two keys, and a state may come first (its summary line then)
-        first = waiting.stderr.readline()
-        assert first.startswith("[moving]") or "phase moving" in first, first
-        waiting.send_signal(signal.SIGINT)
-        out, err = waiting.communicate(timeout=30)
+        try:
+            # the move has started once the client prints the "[moving]" transition or a state in it:
+            # state and event travel on two keys, and a state published before the request was taken
+            # may come first (its "phase idle" summary line then)
+            seen = [waiting.stderr.readline()]
+            while not (seen[-1].startswith("[moving]") or "phase moving" in seen[-1]):
+                assert len(seen) < 20 and seen[-1], seen
+                seen.append(waiting.stderr.readline())
+            waiting.send_signal(signal.SIGINT)
+            out, err = waiting.communicate(timeout=30)
+        finally:
+            if waiting.poll() is None:  # a failed assertion above must not leave the client running
+                waiting.kill()
+                waiting.communicate()
         assert waiting.returncode == 130, err
         assert "interrupted: move stopped" in err.splitlines()[-1] and "Traceback" not in err
         time.sleep(0.5)

@@ -328,6 +328,9 @@ def test_close_is_idempotent_and_both_context_managers_close(clock: VirtualClock
 
 
 def test_a_driver_dropped_with_its_link_open_warns_and_is_closed() -> None:
+    with warnings.catch_warnings():  # what earlier tests left to the collector is not this test's to judge
+        warnings.simplefilter("ignore", ResourceWarning)
+        gc.collect()
     clock = VirtualClock()  # holds the arm through its advance callback: dropped together
     arm = LoopbackArm(clock)
     run(arm.configure())

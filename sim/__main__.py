@@ -37,7 +37,7 @@ from sim.can.serve import add_arguments as add_drive_arguments
 from sim.scenarios import PositionScenario, TrackScenario, run_position, run_track
 from sim.scene import PHOTOS, SCENES, SceneError
 from sim.service_rig import ARMS, FRAME_GRABBERS
-from sim.sweep import SWEEP_SEED, run_sweep
+from sim.sweep import GUESS_ERROR, HAND_EYE_ERROR_DEG, SWEEP_SEED, SweepSettings, run_sweep
 from sim.targets import TARGET_NAMES
 from sim.world import CAMERA, CAMERAS, EXPOSURE, MAX_SUPERSAMPLE, SUPERSAMPLE, UnreachableError
 
@@ -59,6 +59,15 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _believed(parser: argparse.ArgumentParser, guess_error: float, hand_eye_error: float) -> None:
+    """What the controller is made to believe wrongly, with the defaults ``guess_error`` and ``hand_eye_error``."""
+    parser.add_argument("--guess-error", type=_fraction, default=guess_error, metavar="E",
+                        help=f"scale the calibrated p, q, d by random factors within 1 +- E (default {guess_error:g})")
+    parser.add_argument("--hand-eye-error", type=float, default=hand_eye_error, metavar="DEG",
+                        help="rotate the hand-eye transform the controller believes by DEG about a random axis "
+                             f"(default {hand_eye_error:g})")
+
+
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", default="book", choices=TARGET_NAMES, help="planar target in the scene")
     parser.add_argument("--frame-grabber", default="pybullet", choices=FRAME_GRABBERS,
@@ -66,10 +75,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arm", default="pybullet", choices=ARMS, help="arm backend around the simulated world")
     parser.add_argument("--can-drop-rate", type=_fraction, default=0.0, metavar="R",
                         help="with --arm can: lose this fraction of the CAN frames")
-    parser.add_argument("--guess-error", type=_fraction, default=0.0,
-                        help="scale the calibrated p, q, d by random factors within 1 +- E")
-    parser.add_argument("--hand-eye-error", type=float, default=0.0, metavar="DEG",
-                        help="rotate the hand-eye transform the controller believes by DEG about a random axis")
+    _believed(parser, 0.0, 0.0)
     _tracker(parser)
     parser.add_argument("--seed", type=int, default=0)
     _camera(parser)
@@ -206,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--pairs-seed", type=int, default=SWEEP_SEED, metavar="S",
                      help=f"draw the pairs from seed S (default {SWEEP_SEED}, the set the README reports): "
                           "another set checks that a change is not tuned to this one")
+    _believed(swp, GUESS_ERROR, HAND_EYE_ERROR_DEG)
     _camera(swp)
 
     bw = sub.add_parser("bandwidth", help="positioning over the emulated 38400-baud VME lines, measured per cycle")
@@ -307,9 +314,10 @@ def main(argv: list[str] | None = None) -> int:
 
         return demo(args)  # the file, checked above, read again with the demo's world over it
     if args.command == "sweep":
-        return run_sweep(config, quick=args.quick, as_json=args.json, camera=args.camera,
-                         supersample=args.supersample, pairs_seed=args.pairs_seed, scene=args.scene,
-                         teach_box=args.teach_box, teach_plain=args.teach_plain, exposure=args.exposure)
+        settings = SweepSettings(scene=args.scene, camera=args.camera, supersample=args.supersample,
+                                 exposure=args.exposure, teach_box=args.teach_box, teach_plain=args.teach_plain,
+                                 guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error)
+        return run_sweep(config, settings, quick=args.quick, as_json=args.json, pairs_seed=args.pairs_seed)
     if args.command == "bandwidth":
         return _bandwidth(args, config)
     try:

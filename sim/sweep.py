@@ -2,9 +2,9 @@
 
 The pairs cover the range the product promises: slants 10 to 50 degrees, any tilt and any change
 of tilt, rolls within +-60 degrees, distances 0.4 to 1.0 m, every run with the plane estimate 40
-percent off and the hand-eye rotation 5 degrees off, on the L-shaped target. They are drawn once
-from a fixed seed, so every sweep runs the same set. Runs go to worker processes (one PyBullet
-world each), two at a time on this machine's two cores.
+percent off and the hand-eye rotation 5 degrees off (``--guess-error``, ``--hand-eye-error``), on
+the L-shaped target. They are drawn once from a fixed seed, so every sweep runs the same set. Runs
+go to worker processes (one PyBullet world each), two at a time on this machine's two cores.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import asyncio
 import json
 import multiprocessing
 import sys
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -51,13 +52,31 @@ def sweep_pairs(n: int = N_PAIRS, seed: int = SWEEP_SEED) -> list[tuple[ViewSpec
     return pairs
 
 
-def _run_one(job: tuple[int, str, str, DaemonConfig, str, int, str, float, bool, bool]) -> dict[str, Any]:
-    index, start, goal, config, camera, supersample, scene, exposure, teach_box, teach_plain = job
+@dataclass(frozen=True, slots=True)
+class SweepSettings:
+    """What every run of a sweep shares besides the daemon's configuration: the scene preset
+    (:data:`sim.scene.SCENES`), the camera, how the goal is taught, and what the controller is made
+    to believe wrongly (the calibrated plane scaled within ``1 +- guess_error``, the hand-eye
+    rotated by ``hand_eye_error_deg`` about a random axis)."""
+
+    scene: str = "plain"
+    camera: str = CAMERA
+    supersample: int = SUPERSAMPLE
+    exposure: float = EXPOSURE
+    teach_box: bool = False
+    teach_plain: bool = False
+    guess_error: float = GUESS_ERROR
+    hand_eye_error_deg: float = HAND_EYE_ERROR_DEG
+
+
+def _run_one(job: tuple[int, str, str, DaemonConfig, SweepSettings]) -> dict[str, Any]:
+    index, start, goal, config, s = job
     logs.setup("error")  # a worker process: only what goes wrong
     scenario = PositionScenario(
-        start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, guess_error=GUESS_ERROR,
-        hand_eye_error_deg=HAND_EYE_ERROR_DEG, seed=index, camera=camera, supersample=supersample, exposure=exposure,
-        config=config, teach_box=teach_box, teach_plain=teach_plain, **SCENES[scene].scenario_options(index),
+        start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, guess_error=s.guess_error,
+        hand_eye_error_deg=s.hand_eye_error_deg, seed=index, camera=s.camera, supersample=s.supersample,
+        exposure=s.exposure, config=config, teach_box=s.teach_box, teach_plain=s.teach_plain,
+        **SCENES[s.scene].scenario_options(index),
     )
     try:
         report = asyncio.run(run_position(scenario))
@@ -75,21 +94,18 @@ PROCESSES = 2
 """Worker processes: one per core of this machine's two."""
 
 
-def run_sweep(config: DaemonConfig, quick: bool = False, as_json: bool = False, camera: str = CAMERA,
-              supersample: int = SUPERSAMPLE, pairs_seed: int = SWEEP_SEED, scene: str = "plain",
-              exposure: float = EXPOSURE, teach_box: bool = False, teach_plain: bool = False) -> int:
-    """Run the sweep through the daemon of ``config`` in the scene preset ``scene`` (:data:`sim.scene.SCENES`),
-    the camera exposing for ``exposure`` s, with a person's box for teaching and init if ``teach_box``,
-    the goal taught on a plain table if ``teach_plain``; print a table (or JSON), and return 0 if
-    every run converged."""
+def run_sweep(config: DaemonConfig, settings: SweepSettings = SweepSettings(), quick: bool = False,
+              as_json: bool = False, pairs_seed: int = SWEEP_SEED) -> int:
+    """Run the sweep through the daemon of ``config`` with ``settings``; print a table (or JSON,
+    the settings in its summary), and return 0 if every run converged."""
     pairs = sweep_pairs(seed=pairs_seed)[: 6 if quick else None]
-    jobs = [(i, str(s), str(g), config, camera, supersample, scene, exposure, teach_box, teach_plain)
-            for i, (s, g) in enumerate(pairs)]
+    jobs = [(i, str(s), str(g), config, settings) for i, (s, g) in enumerate(pairs)]
     with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
         rows = list(tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc="sweep", unit="run", file=sys.stderr))
     summary = summarize(rows)
     if as_json:
-        json.dump({"summary": summary, "runs": rows}, sys.stdout, indent=2)
+        json.dump({"settings": asdict(settings) | {"pairs_seed": pairs_seed}, "summary": summary, "runs": rows},
+                  sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         print(f"{'#':>3} {'start':<34} {'goal':<32} {'ok':>3} {'orient':>7} {'roll':>6} {'dist':>6} {'hold':>5} "

@@ -6,8 +6,9 @@ import pytest
 
 import numpy as np
 
+from sim.__main__ import build_parser, main
 from sim.scenarios import joint_move_bound_s
-from sim.sweep import N_PAIRS, SWEEP_SEED, summarize, sweep_pairs
+from sim.sweep import GUESS_ERROR, HAND_EYE_ERROR_DEG, N_PAIRS, SWEEP_SEED, summarize, sweep_pairs
 
 
 @pytest.mark.parametrize("seed", [SWEEP_SEED, 7])
@@ -64,3 +65,24 @@ def test_the_joint_bound_is_the_slowest_joints_travel_at_its_rated_speed() -> No
     q1 = np.array([0.3, -1.2, 0.0, 0.5, 0.0, 2.0])
     rated = np.array([1.0, 2.0, 1.0, 0.25, 1.0, 4.0])
     assert joint_move_bound_s(q0, q1, rated) == 2.0  # joint 3: 0.5 rad at 0.25 rad/s; joint 1 needs 0.6 s
+
+
+def test_the_sweep_believes_what_its_docstring_says_unless_told_otherwise() -> None:
+    """The README's sweep spoils the calibrated plane by 40 percent and the hand-eye rotation by 5
+    degrees; ``--guess-error`` and ``--hand-eye-error`` measure the loop with a user's own errors,
+    and a single ``position`` believes nothing wrong unless told."""
+    parser = build_parser()
+    default = parser.parse_args(["sweep"])
+    assert (default.guess_error, default.hand_eye_error) == (GUESS_ERROR, HAND_EYE_ERROR_DEG) == (0.4, 5.0)
+    told = parser.parse_args(["sweep", "--guess-error", "0", "--hand-eye-error", "2"])
+    assert (told.guess_error, told.hand_eye_error) == (0.0, 2.0)
+    single = parser.parse_args(["position", "--start", "d=0.6,slant=20", "--goal", "d=0.5,slant=15"])
+    assert (single.guess_error, single.hand_eye_error) == (0.0, 0.0)
+
+
+def test_a_guess_error_of_one_or_more_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["sweep", "--guess-error", "1.5"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "--guess-error" in err and "within [0, 1)" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err

@@ -23,12 +23,14 @@ from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
 
 from daemon.control.duration import Duration, DurationLimits, shortest_duration
 from daemon.control.estimator import CalibrationMove, PlaneEstimate
 from daemon.control.estimator import calibrate as calibrate_plane
 from daemon.control.estimator import calibrate_linear
 from daemon.control.geometry import fixation_rates
+from daemon.control.hand_eye import HandEyeMeasurement, measure_mount
 from daemon.control.planner import LINEAR, PROFILED, affine_in_the_large, make_plan
 from daemon.control.servo import centroid_rates
 from daemon.controller import CycleOutput, VisualController, shape_error_px
@@ -406,6 +408,113 @@ class Calibrate(Activity):
                 return
             if limits.d_min <= d <= limits.d_max:
                 self.d = d
+
+
+TURN_AXES = ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0))
+"""The hand-eye check's turns, about the believed camera's x axis out and back, then its y axis:
+two axes fix the mount's rotation (:func:`~daemon.control.hand_eye.mount_rotation`), and each way
+back is a second reading of its axis that leaves the camera where it started."""
+
+
+TURN_ANGLE = float(np.radians(8.0))
+"""The hand-eye check's largest turn: on the sweep's first five pairs 8 degrees left the mount
+0.19 degrees off in the median (0.31 at worst) from 5, where 4 left 1.5 (3.1): the turn the axis is
+read from grows against the contour's noise."""
+
+TURN_MARGIN_PX = 8.0
+"""Pixels the contour keeps from the image's border at the end of a turn."""
+
+MIN_TURN_ANGLE = float(np.radians(2.0))
+"""The smallest turn the check makes: less tells the axis no better than the mount's error."""
+
+TURN_HOLD_S = 0.8
+"""Seconds held still before and after each turn, so that the contour read has caught up: 0.5 s
+left 0.39 degrees in the median (0.76 at worst) with turns of 8 degrees."""
+
+
+class CalibrateHandEye(Activity):
+    """The camera turned about its own centre about each of :data:`TURN_AXES` at ``speed`` (rad/s),
+    by :data:`TURN_ANGLE` or less where the contour has less room to the image's border (at the
+    servo's rough focal length, which errs long), holding still :data:`TURN_HOLD_S` before and after
+    each turn so that the tracked contour has caught up when it is read. Each turn as the joints
+    made it (read through the believed kinematics and mount) and the contour before and after it go to
+    :func:`~daemon.control.hand_eye.measure_mount` on ``executor``; the result is a
+    :class:`~daemon.control.hand_eye.HandEyeMeasurement`. A pure turn needs no plane estimate: the
+    tracker predicts it from a fronto-parallel plane at ``d_guess``, whose depth the turn does not
+    see."""
+
+    phase = Phase.CALIBRATING
+
+    def __init__(self, t0: float, controller: VisualController, executor: Executor, d_guess: float,
+                 size: tuple[int, int], speed: float = 0.1) -> None:
+        super().__init__(t0)
+        self.controller, self.executor, self.d_guess, self.speed = controller, executor, d_guess, speed
+        width, height = size
+        self.centre = np.array([width / 2.0, height / 2.0])
+        points = controller.tracker.contour.control_points
+        room = float(min(points[:, 0].min(), width - points[:, 0].max(), points[:, 1].min(),
+                         height - points[:, 1].max())) - TURN_MARGIN_PX
+        angle = min(TURN_ANGLE, room / controller.config.servo.f_guess)
+        if angle < MIN_TURN_ANGLE:
+            raise TaskError(f"hand-eye check: the contour has {room + TURN_MARGIN_PX:.0f} px to the image's border, "
+                            f"too little to turn the camera {np.degrees(MIN_TURN_ANGLE):.0f} degrees; move the "
+                            "camera back or centre the object and try again")
+        self.angle = angle
+        period = controller.config.period
+        turn_cycles = max(2, int(round(angle / speed / period)))
+        hold_cycles = max(2, int(round(TURN_HOLD_S / period)))
+        self._schedule: list[int | None] = []  # per cycle: the turn's index, or None to hold still
+        for k in range(len(TURN_AXES)):
+            self._schedule += [None] * hold_cycles + [k] * turn_cycles
+        self._schedule += [None] * hold_cycles
+        self._reads = {i for i, now in enumerate(self._schedule)  # the last cycle of each hold
+                       if now is None and (i + 1 == len(self._schedule) or self._schedule[i + 1] is not None)}
+        self._cycle = 0
+        self._views: list[tuple[FloatArray, FloatArray]] = []  # (control points, joints) at each turn's ends
+        self._fit: Future[HandEyeMeasurement] | None = None
+
+    @property
+    def tracks(self) -> bool:
+        """Not while the fit runs: the arm holds still (as :class:`Calibrate`)."""
+        return self._fit is None
+
+    def describe(self) -> str:
+        return f" (the camera turns {np.degrees(self.angle):.1f} degrees about its x and y axes, out and back)"
+
+    def step(self, sensed: Sensed) -> Step:
+        still = np.zeros_like(sensed.joints.position)
+        if self._fit is not None:
+            if not self._fit.done():
+                return Step(qdot=still)
+            try:
+                measured = self._fit.result()
+            except ValueError as err:
+                raise TaskError(f"hand-eye check: {err}") from err
+            return Step(qdot=still, done=True, result=measured,
+                        reason=f"hand-eye rotation measured: {measured.angle_deg:.2f} deg off")
+        assert sensed.track is not None, "the hand-eye check tracks the contour"
+        if self._cycle == len(self._schedule):
+            self._fit = self.executor.submit(self._measure)
+            return Step(qdot=still)
+        i, self._cycle = self._cycle, self._cycle + 1
+        if i in self._reads:
+            self._views.append((sensed.track.contour.control_points.copy(), sensed.joints.position.copy()))
+        self.controller.provisional_plane = PlaneEstimate(0.0, 0.0, self.d_guess)  # the tracker's prediction
+        turn = self._schedule[i]
+        if turn is None:
+            return Step(qdot=still)
+        W = self.speed * np.asarray(TURN_AXES[turn])
+        qdot, _ = self.controller.rate_control.joint_velocities(sensed.joints.position, np.zeros(3), W)
+        return Step(qdot=qdot)
+
+    def _measure(self) -> HandEyeMeasurement:
+        kin, fTc = self.controller.kinematics, self.controller.fTc
+        turns = []
+        for (points0, q0), (points1, q1) in zip(self._views, self._views[1:]):
+            R0, R1 = kin.camera_pose(q0, fTc)[:3, :3], kin.camera_pose(q1, fTc)[:3, :3]
+            made = Rotation.from_matrix(R0.T @ R1).as_rotvec()  # as the controller believes it turned
+            turns.append((made, points0, points1))
+        return measure_mount(turns, self.centre, self.controller.config.servo.f_guess)
 
 
 BLOCKED_TIME = 1.0

@@ -24,6 +24,7 @@ from daemon.activities import (
     DIAGONAL_LEG,
     Activity,
     Calibrate,
+    CalibrateHandEye,
     Initialize,
     MoveJoints,
     Position,
@@ -34,6 +35,7 @@ from daemon.activities import (
     Track,
 )
 from daemon.control.goals import affine_goal, template_for_view
+from daemon.control.hand_eye import HandEyeMeasurement, corrected_hand_eye
 from daemon.controller import VisualController
 from daemon.errors import Refused
 from daemon.settings import controller_config
@@ -137,6 +139,8 @@ class Sequencer:
         elif isinstance(activity, Initialize):
             contour, joints = step.result
             self._locked_on(contour, joints)
+        elif isinstance(activity, CalibrateHandEye):
+            self._mount_measured(step.result)
         elif isinstance(activity, Calibrate) and self.service.calibrated is not None:
             assert self.controller is not None
             self.controller.set_plane(self.service.calibrated(step.result))
@@ -184,6 +188,12 @@ class Sequencer:
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
                          task.calibration_speed)
+
+    def hand_eye_step(self) -> Activity:
+        """The hand-eye check: pure turns of the camera, its mount's rotation from what they show."""
+        caps = self.service.grabber.capabilities
+        return CalibrateHandEye(self.service.clock.now(), self.locked_controller(), self.service.executor,
+                                self.service.config.task.d_guess, (caps.width, caps.height))
 
     def quick_calibrate_step(self) -> Activity:
         """The calibration before positioning to a taught template: one fixating translation back
@@ -245,6 +255,20 @@ class Sequencer:
     @property
     def has_plane(self) -> bool:
         return self.controller is not None and self.controller.estimator is not None
+
+    def _mount_measured(self, measured: HandEyeMeasurement) -> None:
+        """Believe the mount the hand-eye check measured, and say how to keep it."""
+        s = self.service
+        fTc = corrected_hand_eye(s.hand_eye, measured.rotation)
+        s.hand_eye = fTc
+        s.guard.hand_eye = fTc
+        if self.controller is not None:
+            self.controller.set_hand_eye(fTc)
+        axis = ", ".join(f"{v:.2f}" for v in measured.axis)
+        rows = ", ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in fTc)
+        s.emit("info", f"the camera mount was {measured.angle_deg:.2f} deg off about ({axis}) (the turns agree within "
+                       f"{measured.spread_deg:.2f} deg; focal length about {np.median(measured.focal_px):.0f} px); "
+                       f"believed until restart: to keep it, [model] hand_eye = [{rows}]")
 
     def _taught(self, template: Template) -> None:
         assert self._teaching is not None

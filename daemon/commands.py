@@ -78,10 +78,14 @@ def init(service: "Service", request: m.Init) -> m.Reply:
     return _ok(service)
 
 
-def calibrate(service: "Service", request: m.Empty) -> m.Reply:
+def calibrate(service: "Service", request: m.Calibrate) -> m.Reply:
     phases.check(service.phase, Phase.CALIBRATING)
     _need_lock(service, "calibrate")
-    service.sequencer.queue("plane", [service.sequencer.calibrate_step])
+    seq = service.sequencer
+    if request.hand_eye:
+        seq.queue("the camera mount", [seq.hand_eye_step])
+    else:
+        seq.queue("plane", [seq.calibrate_step])
     return _ok(service)
 
 

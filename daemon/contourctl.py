@@ -158,7 +158,7 @@ VERBS = {
     "watch": "follow the state live",
     "init": "find the contour in the current view",
     "teach": "teach the current view as a template NAME (saved on the daemon)",
-    "calibrate": "the three fixating translations: estimate the plane p, q, d",
+    "calibrate": "the three fixating translations: estimate the plane p, q, d (--hand-eye: the camera's mount)",
     "track": "hold the current view of the object",
     "move": "a joint-space move without vision",
     "position": "plan and servo to a template or a view",
@@ -194,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
                                  "default: the object at the image's centre")
     for verb in ("init", "teach", "calibrate"):
         verbs[verb].add_argument("--wait", action="store_true", help="return when it is done (back in idle)")
+    verbs["calibrate"].add_argument("--hand-eye", action="store_true",
+                                    help="turn the camera about its own x and y axes (4 degrees each way) and "
+                                         "correct the mount's rotation the daemon believes, until it restarts")
     verbs["move"].add_argument("to", nargs="?", metavar="NAME", help="a named configuration of the arm")
     verbs["move"].add_argument("--joints", metavar="Q,...", help="joint positions (rad), comma-separated")
     verbs["move"].add_argument("--wait", action="store_true", help="return when the move is done")
@@ -232,6 +235,8 @@ def _body(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str
         return {"to": args.to}
     if args.verb == "config":
         return {"key": args.key} if args.key else {}
+    if args.verb == "calibrate":
+        return {"hand_eye": True} if args.hand_eye else {}
     return {}
 
 
@@ -386,6 +391,9 @@ def _follow_task(args: argparse.Namespace, inbox: queue.Queue[bytes], reply: m.R
                   "liveliness token): is contourd still running?", file=sys.stderr)
             return UNREACHABLE
         phase, is_event = data["phase"], "kind" in data
+        if is_event and data["kind"] == "info":  # what a step found (the mount's rotation, a template): said, not judged
+            print(f"[{phase}] {data['message']}", file=sys.stderr)
+            continue
         if is_event and data["kind"] not in ("transition", "fault"):
             continue
         if is_event:

@@ -155,6 +155,11 @@ class VisualController:
         self._previous = None
         self._q_previous = None
 
+    def set_hand_eye(self, fTc: ArrayLike) -> None:
+        """Believe the camera mount ``fTc`` from now on (a hand-eye check measured it)."""
+        self.fTc = np.asarray(fTc, dtype=float)
+        self.rate_control = ResolvedRateController(self.kinematics, self.fTc, self.config.rates)
+
     def set_plane(self, estimate: PlaneEstimate) -> None:
         """Start (or restart) the plane estimator from ``estimate``."""
         self.estimator = PlaneEstimator(estimate, config=self.config.estimator)

@@ -199,6 +199,11 @@ class Move(_Message):
     joints: list[float] | None = None
 
 
+class Calibrate(_Message):
+    hand_eye: bool = Field(False, description="measure the camera mount's rotation by turning the camera about its "
+                                              "own axes, instead of the plane by translations")
+
+
 class ConfigGet(_Message):
     key: str | None = Field(None, description="a dotted path into the configuration; default: all of it")
 
@@ -206,7 +211,7 @@ class ConfigGet(_Message):
 REQUESTS: dict[str, type[_Message]] = {
     "init": Init,
     "teach": Teach,
-    "calibrate": Empty,
+    "calibrate": Calibrate,
     "track": Empty,
     "position": Position,
     "move": Move,

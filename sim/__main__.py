@@ -117,6 +117,12 @@ def _teach_box(parser: argparse.ArgumentParser) -> None:
                         help="teach the goal on a plain table, then lay the scene around the object for the rest")
 
 
+def _hand_eye_check(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--hand-eye-check", action="store_true",
+                        help="after teaching, measure the camera's mount once (contourctl calibrate --hand-eye), as "
+                             "at installation; its time is not counted in time_to_hold_s")
+
+
 def _pair(text: str) -> tuple[float, float]:
     try:
         k1, k2 = (float(v) for v in text.split(","))
@@ -167,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     pos.add_argument("--plan", default=None, choices=("paper", "decomposed"), help="[task] plan (default decomposed)")
     pos.add_argument("--law", default=None, choices=("profiled", "quintic", "cubic", "trapezoid"),
                      help="[task] law (default profiled)")
+    _hand_eye_check(pos)
     pos.add_argument("--samples", type=int, default=None, metavar="K",
                      help="contour samples per cycle, [vision] samples (default 80); 40 fits 10 Hz at 38400 baud "
                           "on vme")
@@ -213,6 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help=f"draw the pairs from seed S (default {SWEEP_SEED}, the set the README reports): "
                           "another set checks that a change is not tuned to this one")
     _believed(swp, GUESS_ERROR, HAND_EYE_ERROR_DEG)
+    _hand_eye_check(swp)
     _camera(swp)
 
     bw = sub.add_parser("bandwidth", help="positioning over the emulated 38400-baud VME lines, measured per cycle")
@@ -316,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "sweep":
         settings = SweepSettings(scene=args.scene, camera=args.camera, supersample=args.supersample,
                                  exposure=args.exposure, teach_box=args.teach_box, teach_plain=args.teach_plain,
-                                 guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error)
+                                 guess_error=args.guess_error, hand_eye_error_deg=args.hand_eye_error,
+                                 hand_eye_check=args.hand_eye_check)
         return run_sweep(config, settings, quick=args.quick, as_json=args.json, pairs_seed=args.pairs_seed)
     if args.command == "bandwidth":
         return _bandwidth(args, config)
@@ -339,7 +348,8 @@ def main(argv: list[str] | None = None) -> int:
             return EX_USAGE
     try:
         if args.command == "position":
-            report = asyncio.run(run_position(PositionScenario(start=args.start, goal=args.goal, **scene)))
+            report = asyncio.run(run_position(PositionScenario(start=args.start, goal=args.goal,
+                                                               hand_eye_check=args.hand_eye_check, **scene)))
         else:
             report = asyncio.run(run_track(TrackScenario(view=args.view, duration=args.duration, shift_m=args.shift,
                                                          turn_deg=args.turn, **scene)))

@@ -72,10 +72,13 @@ class Scenario:
 
 @dataclass(frozen=True, kw_only=True)
 class PositionScenario(Scenario):
-    """One positioning run: where the camera starts and must end."""
+    """One positioning run: where the camera starts and must end; with ``hand_eye_check``, the
+    camera's mount measured once after teaching (``contourctl calibrate --hand-eye``), as a person
+    would at installation, its time not counted in the positioning's."""
 
     start: ViewSpec
     goal: ViewSpec
+    hand_eye_check: bool = False
 
 
 @dataclass
@@ -286,6 +289,11 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         trace.template = rig.service.store.load("goal").contour if failure is None else None
         if scenario.teach_plain:
             rig.world.set_scene(scenario.scene)
+        mount: dict[str, Any] = {}
+        if scenario.hand_eye_check and failure is None:  # refused (no room to turn here), the run goes on without
+            mount = {"fRc_believed": rig.service.hand_eye[:3, :3].copy(), "t0": rig.clock.now()}
+            mount["failure"] = await _step(rig, "calibrate", {"hand_eye": True})
+            mount["s"] = rig.clock.now() - mount["t0"]
         failure = failure or await _step(rig, "move", {"to": "view0"})
         if boxes is not None:  # found in the box, the position request goes on from that contour
             failure = failure or await _step(rig, "init", {"template": "goal", "box": person_box(rig, boxes)})
@@ -338,10 +346,20 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         "calibration": _plane_dict(run.calibration) if run.calibration else None,
         "plane_final_estimate": _plane_dict(plane) if plane else None,
         "plane_final_true": _plane_dict(_true_plane(oTc_final)),
+        **({"hand_eye_check": _mount_report(mount, rig)} if mount else {}),
         **daemon,
         **backend,
         "_trace": trace,
     }
+
+
+def _mount_report(mount: dict[str, Any], rig: ServiceRig) -> dict[str, Any]:
+    """The hand-eye check against the truth: the mount's rotation error before and after it (deg),
+    what it took (simulated s), and why it failed if it did."""
+    def off(fRc: FloatArray) -> float:
+        return float(np.degrees(np.linalg.norm(Rotation.from_matrix(rig.world.fTc[:3, :3].T @ fRc).as_rotvec())))
+    return {"error_before_deg": off(mount["fRc_believed"]), "error_after_deg": off(rig.service.hand_eye[:3, :3]),
+            "s": mount["s"], "failure": mount["failure"]}
 
 
 def joint_move_bound_s(q_start: FloatArray, q_goal: FloatArray, velocity_limits: FloatArray) -> float:

@@ -57,7 +57,8 @@ class SweepSettings:
     """What every run of a sweep shares besides the daemon's configuration: the scene preset
     (:data:`sim.scene.SCENES`), the camera, how the goal is taught, and what the controller is made
     to believe wrongly (the calibrated plane scaled within ``1 +- guess_error``, the hand-eye
-    rotated by ``hand_eye_error_deg`` about a random axis)."""
+    rotated by ``hand_eye_error_deg`` about a random axis), and whether the mount is measured once
+    after teaching (``hand_eye_check``)."""
 
     scene: str = "plain"
     camera: str = CAMERA
@@ -67,6 +68,7 @@ class SweepSettings:
     teach_plain: bool = False
     guess_error: float = GUESS_ERROR
     hand_eye_error_deg: float = HAND_EYE_ERROR_DEG
+    hand_eye_check: bool = False
 
 
 def _run_one(job: tuple[int, str, str, DaemonConfig, SweepSettings]) -> dict[str, Any]:
@@ -74,7 +76,7 @@ def _run_one(job: tuple[int, str, str, DaemonConfig, SweepSettings]) -> dict[str
     logs.setup("error")  # a worker process: only what goes wrong
     scenario = PositionScenario(
         start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, guess_error=s.guess_error,
-        hand_eye_error_deg=s.hand_eye_error_deg, seed=index, camera=s.camera, supersample=s.supersample,
+        hand_eye_error_deg=s.hand_eye_error_deg, hand_eye_check=s.hand_eye_check, seed=index, camera=s.camera, supersample=s.supersample,
         exposure=s.exposure, config=config, teach_box=s.teach_box, teach_plain=s.teach_plain,
         **SCENES[s.scene].scenario_options(index),
     )

@@ -173,6 +173,21 @@ def test_wait_says_how_the_task_ended_when_the_state_comes_before_the_event(caps
     assert "[holding] template 'goal' reached: shape error 0.05 px" in capsys.readouterr().err
 
 
+def test_wait_says_what_a_step_found_without_taking_it_for_the_end(capsys: pytest.CaptureFixture[str]) -> None:
+    """An info event (the mount a hand-eye check measured, with the line to keep it) is printed as it
+    comes; the task still ends on the transition, not on the info's phase."""
+    inbox: queue.Queue[bytes] = queue.Queue()
+    state = {"phase": "calibrating", "timing": {"index": 1, "compute_s": 0.01, "overruns": 0}}
+    found = "the camera mount was 4.80 deg off about (0.1, 0.9, 0.4); to keep it, [model] hand_eye = [[...]]"
+    for sample in (state, {"kind": "info", "phase": "idle", "message": found},
+                   {"kind": "transition", "phase": "idle", "message": "hand-eye rotation measured: 4.80 deg off"}):
+        inbox.put(json.dumps(sample).encode())
+    args = argparse.Namespace(timeout=2.0, json=False, robot="r1")
+    assert _follow_task(args, inbox, m.Reply(ok=True), ("idle",), 10.0, lambda: True) == 0
+    out, err = capsys.readouterr()
+    assert f"[idle] {found}" in err and out.strip() == "hand-eye rotation measured: 4.80 deg off"
+
+
 def sim(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([str(BIN / "python"), "-m", "sim", *args], capture_output=True, text=True, timeout=300)
 

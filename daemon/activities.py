@@ -417,9 +417,10 @@ back is a second reading of its axis that leaves the camera where it started."""
 
 
 TURN_ANGLE = float(np.radians(8.0))
-"""The hand-eye check's largest turn: on the sweep's first five pairs 8 degrees left the mount
-0.19 degrees off in the median (0.31 at worst) from 5, where 4 left 1.5 (3.1): the turn the axis is
-read from grows against the contour's noise."""
+"""The hand-eye check's largest turn: the larger the turn, the less the contour's noise tilts the
+axis read from it. At five of the sweep's goals, from 5 degrees off, turns of 4 degrees held 0.3 s
+left the mount 1.5 degrees off in the median (3.1 at worst), 8 degrees held 0.5 s 0.39 (0.76), 12
+degrees at 0.15 rad/s held 0.5 s 0.28 (1.06), and 8 degrees held 0.8 s 0.19 (0.31)."""
 
 TURN_MARGIN_PX = 8.0
 """Pixels the contour keeps from the image's border at the end of a turn."""
@@ -428,8 +429,8 @@ MIN_TURN_ANGLE = float(np.radians(2.0))
 """The smallest turn the check makes: less tells the axis no better than the mount's error."""
 
 TURN_HOLD_S = 0.8
-"""Seconds held still before and after each turn, so that the contour read has caught up: 0.5 s
-left 0.39 degrees in the median (0.76 at worst) with turns of 8 degrees."""
+"""Seconds held still before and after each turn, so that the contour read has caught up (see
+:data:`TURN_ANGLE`: 0.5 s left twice the error)."""
 
 
 class CalibrateHandEye(Activity):

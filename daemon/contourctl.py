@@ -195,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     for verb in ("init", "teach", "calibrate"):
         verbs[verb].add_argument("--wait", action="store_true", help="return when it is done (back in idle)")
     verbs["calibrate"].add_argument("--hand-eye", action="store_true",
-                                    help="turn the camera about its own x and y axes (4 degrees each way) and "
+                                    help="turn the camera about its own x and y axes (up to 8 degrees and back) and "
                                          "correct the mount's rotation the daemon believes, until it restarts")
     verbs["move"].add_argument("to", nargs="?", metavar="NAME", help="a named configuration of the arm")
     verbs["move"].add_argument("--joints", metavar="Q,...", help="joint positions (rad), comma-separated")
@@ -391,7 +391,7 @@ def _follow_task(args: argparse.Namespace, inbox: queue.Queue[bytes], reply: m.R
                   "liveliness token): is contourd still running?", file=sys.stderr)
             return UNREACHABLE
         phase, is_event = data["phase"], "kind" in data
-        if is_event and data["kind"] == "info":  # what a step found (the mount's rotation, a template): said, not judged
+        if is_event and data["kind"] == "info":  # what a step found (a mount's rotation): said, not judged
             print(f"[{phase}] {data['message']}", file=sys.stderr)
             continue
         if is_event and data["kind"] not in ("transition", "fault"):

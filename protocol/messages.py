@@ -200,6 +200,8 @@ class Move(_Message):
 
 
 class Calibrate(_Message):
+    """The plane by the paper's translations, or, with ``hand_eye``, the camera's mount by turns."""
+
     hand_eye: bool = Field(False, description="measure the camera mount's rotation by turning the camera about its "
                                               "own axes, instead of the plane by translations")
 

@@ -75,10 +75,10 @@ def _run_one(job: tuple[int, str, str, DaemonConfig, SweepSettings]) -> dict[str
     index, start, goal, config, s = job
     logs.setup("error")  # a worker process: only what goes wrong
     scenario = PositionScenario(
-        start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, guess_error=s.guess_error,
-        hand_eye_error_deg=s.hand_eye_error_deg, hand_eye_check=s.hand_eye_check, seed=index, camera=s.camera, supersample=s.supersample,
-        exposure=s.exposure, config=config, teach_box=s.teach_box, teach_plain=s.teach_plain,
-        **SCENES[s.scene].scenario_options(index),
+        start=ViewSpec.parse(start), goal=ViewSpec.parse(goal), target=TARGET, seed=index, config=config,
+        guess_error=s.guess_error, hand_eye_error_deg=s.hand_eye_error_deg, hand_eye_check=s.hand_eye_check,
+        camera=s.camera, supersample=s.supersample, exposure=s.exposure, teach_box=s.teach_box,
+        teach_plain=s.teach_plain, **SCENES[s.scene].scenario_options(index),
     )
     try:
         report = asyncio.run(run_position(scenario))

@@ -30,7 +30,8 @@ from scipy.spatial.transform import Rotation
 FloatArray = NDArray[np.float64]
 
 
-def turn_between_views(before: ArrayLike, after: ArrayLike, centre: ArrayLike, f_guess: float) -> tuple[FloatArray, float]:
+def turn_between_views(before: ArrayLike, after: ArrayLike, centre: ArrayLike,
+                       f_guess: float) -> tuple[FloatArray, float]:
     """The rotation vector (3,) (rad, camera frame) the camera turned by between two views of the
     same points ``before`` and ``after`` (N, 2) px, and the focal length (px) that explains it,
     from a least-squares fit of ``K R^T K^-1`` with the principal point at ``centre``, started at

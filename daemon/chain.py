@@ -267,7 +267,8 @@ class Sequencer:
         axis = ", ".join(f"{v:.2f}" for v in measured.axis)
         rows = ", ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in fTc)
         s.emit("info", f"the camera mount was {measured.angle_deg:.2f} deg off about ({axis}) (the turns agree within "
-                       f"{measured.spread_deg:.2f} deg; focal length about {np.median(measured.focal_px):.0f} px); "
+                       f"{measured.spread_deg:.2f} deg; focal length about {measured.focal_px:.0f} px, "
+                       f"lens k1 about {measured.k1:.2f}); "
                        f"believed until restart: to keep it, [model] hand_eye = [{rows}]")
 
     def _taught(self, template: Template) -> None:

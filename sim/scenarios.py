@@ -36,7 +36,7 @@ from sim.service_rig import ServiceRig, service_rig
 from sim.spec import pose_errors
 from sim.vme.rig import VmeSettings
 from sim.scene import SceneConfig
-from sim.world import CAMERA, SUPERSAMPLE, WorldConfig
+from sim.world import CAMERA, SUPERSAMPLE, WorldConfig, rotation_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -291,9 +291,9 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
             rig.world.set_scene(scenario.scene)
         mount: dict[str, Any] = {}
         if scenario.hand_eye_check and failure is None:  # refused (no room to turn here), the run goes on without
-            mount = {"fRc_believed": rig.service.hand_eye[:3, :3].copy(), "t0": rig.clock.now()}
-            mount["failure"] = await _step(rig, "calibrate", {"hand_eye": True})
-            mount["s"] = rig.clock.now() - mount["t0"]
+            t0, believed = rig.clock.now(), rig.service.hand_eye[:3, :3].copy()
+            checked = await _step(rig, "calibrate", {"hand_eye": True})
+            mount = {"fRc_believed": believed, "failure": checked, "s": rig.clock.now() - t0}
         failure = failure or await _step(rig, "move", {"to": "view0"})
         if boxes is not None:  # found in the box, the position request goes on from that contour
             failure = failure or await _step(rig, "init", {"template": "goal", "box": person_box(rig, boxes)})
@@ -357,7 +357,7 @@ def _mount_report(mount: dict[str, Any], rig: ServiceRig) -> dict[str, Any]:
     """The hand-eye check against the truth: the mount's rotation error before and after it (deg),
     what it took (simulated s), and why it failed if it did."""
     def off(fRc: FloatArray) -> float:
-        return float(np.degrees(np.linalg.norm(Rotation.from_matrix(rig.world.fTc[:3, :3].T @ fRc).as_rotvec())))
+        return float(np.degrees(rotation_angle(rig.world.fTc[:3, :3].T @ fRc)))
     return {"error_before_deg": off(mount["fRc_believed"]), "error_after_deg": off(rig.service.hand_eye[:3, :3]),
             "s": mount["s"], "failure": mount["failure"]}
 

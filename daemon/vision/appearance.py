@@ -108,6 +108,11 @@ def _enlarged(grey: NDArray[np.uint8], k: int) -> NDArray[np.uint8]:
     return grey if k == 1 else cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
 
 
+def _to_enlarged(points: FloatArray, k: int) -> FloatArray:
+    """Pixel positions of the image in the image :func:`_enlarged` ``k`` times."""
+    return (points + 0.5) * k - 0.5
+
+
 def _from_enlarged(points: FloatArray, k: int) -> FloatArray:
     """Pixel positions in an image :func:`_enlarged` ``k`` times, back in the image's own pixels."""
     return (points + 0.5) / k - 0.5
@@ -160,7 +165,7 @@ class Appearance:
         points, descriptors = [], []
         for k in LEARN_SCALES:
             large = _enlarged(grey, k)
-            large_outline = ((outline + 0.5) * k - 0.5).astype(np.float32)  # pixel centres stay centres
+            large_outline = _to_enlarged(outline, k).astype(np.float32)
             for A in _simulated_views():
                 found, described = _keypoints_seen_through(A, large, large_outline, k * INSIDE_MARGIN_PX)
                 if not points and len(found) < MIN_KEYPOINTS:  # the first: the teach image itself, as it is

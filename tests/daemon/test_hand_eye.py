@@ -11,6 +11,7 @@ from daemon.control.hand_eye import corrected_hand_eye, measure_mount, mount_rot
 from protocol.frames import Intrinsics, inv_transform, project, transform
 from protocol.views import ViewSpec
 from sim.targets import make_target
+from sim.world import rotation_angle
 
 INTR = Intrinsics.from_fov(256, 256, 45.0)
 CORNERS = make_target("ell").outline
@@ -51,7 +52,7 @@ def test_two_turns_tell_the_mount_rotation_the_focal_length_and_the_lens(seed: i
         for sign in (1.0, -1.0):
             turns.append((sign * angle * e, seen(oTc, k1), seen(turned(oTc, sign * angle * (R @ e)), k1)))
     got = measure_mount(turns, INTR.centre, f_guess=500.0)  # the servo's rough focal length, 60 percent off
-    off = np.degrees(np.linalg.norm(Rotation.from_matrix(got.rotation @ R.T).as_rotvec()))
+    off = np.degrees(rotation_angle(got.rotation @ R.T))
     assert off < (0.02 if exact else 0.05) and got.spread_deg < (0.02 if exact else 0.05)
     assert got.angle_deg == pytest.approx(5.0, abs=0.02 if exact else 0.05)
     assert got.focal_px == pytest.approx(INTR.f, abs=0.05 if exact else 0.01 * INTR.f)

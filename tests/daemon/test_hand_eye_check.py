@@ -8,7 +8,6 @@ import asyncio
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from daemon.contourctl import _body, build_parser
 from protocol.config import load
@@ -17,11 +16,11 @@ from protocol.views import ViewSpec
 from sim.scenarios import perturbed_hand_eye
 from sim.service_rig import ServiceRig, service_rig
 from sim.spec import pose_errors
-from sim.world import WorldConfig
+from sim.world import WorldConfig, rotation_angle
 
 
 def mount_error_deg(rig: ServiceRig, fTc: np.ndarray) -> float:
-    return float(np.degrees(np.linalg.norm(Rotation.from_matrix(rig.world.fTc[:3, :3].T @ fTc[:3, :3]).as_rotvec())))
+    return float(np.degrees(rotation_angle(rig.world.fTc[:3, :3].T @ fTc[:3, :3])))
 
 
 async def teach_then_check(rig: ServiceRig) -> tuple[bool, str]:

@@ -76,6 +76,8 @@ TABLE_GREY, FACE_GREY = 205.0, 29.0
 """The plain simulated world's greys: its table top and its dark target's face, as its renderer lights them."""
 
 LOST_PX = 3.0
+TEACH_FRAMES = 16
+"""Frames the teach step averages (:class:`daemon.activities.Teach`)."""
 ERROR_SAMPLES = 200
 VISP_DIR = Path(__file__).resolve().parent / "visp"
 
@@ -110,9 +112,10 @@ class Clip:
     cTo: list[FloatArray]
     outline: FloatArray
     dt: float
-    taught: Frame
-    """Frame 0 as contourservo is taught it: the same view, on a plain table without clutter where
-    the scene's table is textured (the product refuses to teach on one), else frame 0 itself."""
+    taught: FloatArray
+    """Frame 0's view as contourservo is taught it: :data:`TEACH_FRAMES` frames of it averaged, as
+    the daemon's teach step does, on a plain table without clutter where the scene's table is
+    textured (the product refuses to teach on one)."""
 
     def outline_px(self, k: int) -> FloatArray:
         """The true outline (M, 2) of frame ``k`` in pixels."""
@@ -172,8 +175,9 @@ def render_sequence(scene: Scene, target: str, n_frames: int, seed: int = 0, dt:
 
     frames = [frame(k * dt, (table, *clutter), rng) for k in range(n_frames)]
     poses = [inv_transform(camera_pose(k * dt)) @ object_pose(k * dt) for k in range(n_frames)]
-    taught = frames[0] if scene.table is None else \
-        frame(0.0, (Plane(wTt, None, grey=TABLE_GREY),), np.random.default_rng(seed + 1))
+    teach_planes = (table, *clutter) if scene.table is None else (Plane(wTt, None, grey=TABLE_GREY),)
+    teach_noise = np.random.default_rng(seed + 1)
+    taught = np.mean([frame(0.0, teach_planes, teach_noise) for _ in range(TEACH_FRAMES)], axis=0)
     return Clip(frames, poses, outline, dt, taught)
 
 

@@ -69,7 +69,8 @@ def test_the_rendered_cover_fills_exactly_the_projected_polygon(target: str, pla
 
 def test_on_a_textured_table_the_tracker_is_taught_the_same_view_on_a_plain_one(plain_photos: tuple[str, str]) -> None:
     """As the product teaches where the table is textured (``--teach-plain``): frame 0's view, the
-    object as it lies there, the table and the clutter taken away."""
+    object as it lies there, the table and the clutter taken away; and on any table, 16 frames of
+    that view averaged, as the teach step does (a quarter of one frame's noise)."""
     white, black = plain_photos
     clip = render_sequence(Scene("check", cover=white, table=black, clutter=6), "ell", 2, noise_sigma=0.0)
     inside = np.zeros(clip.taught.shape, np.uint8)
@@ -79,8 +80,9 @@ def test_on_a_textured_table_the_tracker_is_taught_the_same_view_on_a_plain_one(
     assert np.all(clip.taught[inside] == clip.frames[0][inside])  # the object, where it lies
     assert np.all(np.abs(clip.taught[outside].astype(float) - TABLE_GREY) <= 0.5)  # a plain table
     assert np.mean(clip.frames[0][outside]) < 20.0  # where frame 0 has the black table
+    noiseless = render_sequence(Scene("uniform"), "ell", 1, noise_sigma=0.0).frames[0].astype(float)
     uniform = render_sequence(Scene("uniform"), "ell", 2)
-    assert uniform.taught is uniform.frames[0]
+    assert np.std(uniform.taught - noiseless) < 0.35 * np.std(uniform.frames[0] - noiseless)
 
 
 def test_the_error_of_an_outline_is_its_distance_to_the_truth() -> None:

@@ -9,7 +9,8 @@ alignment but recomputes the gradients every iteration: 4 to 5 ms an iteration o
 patch against a few tenths here.
 
 Iterations run first on both images blurred by :data:`COARSE_SIGMA` (a wider basin, for a start a
-few pixels off), then on the images themselves (the precision).
+few pixels off), then on the images themselves (the precision), each on the patch's pixels of the
+strongest gradient at that blur (:data:`MAX_PIXELS`).
 """
 
 from __future__ import annotations
@@ -26,16 +27,33 @@ COARSE_SIGMA = 1.5
 """Blur (px) of the first iterations: the basin of an alignment is about the texture's scale."""
 
 COARSE_ITERATIONS = 6
-FINE_ITERATIONS = 8
+FINE_ITERATIONS = 16
+"""At most; most alignments stop sooner (:data:`CONVERGED_PX`). At 8, a tenth of the tracking
+benchmark's alignments on gravel ended with the corners still moving 0.02 px, and at the printed
+scene's goal 0.98 m away the tracked contour rested 0.016 px off the template (0.010 at 16),
+where 1 mm of distance is 0.022 px."""
 
 CONVERGED_PX = 0.005
-"""The iterations stop once no corner of the patch moves more than this."""
+"""The fine iterations stop once no corner of the patch moves more than this."""
+
+COARSE_CONVERGED_PX = 0.05
+"""The coarse ones stop earlier: the fine level takes over from within a twentieth of a pixel."""
+
+MAX_PIXELS = 1000
+"""Pixels of the patch each level aligns with: those of the strongest gradient at that level's
+blur. A flat pixel adds nothing to the alignment's normal equations, only cost: on the tracking
+benchmark's printed covers (4500 to 7500 pixels in the mask) the error was the same to 0.01 px with
+500 to 2000 of them. The correlation that judges the result is over the whole mask."""
+
+ROI_MARGIN_PX = 8
+"""The view is blurred for the coarse level only around where the patch lands, this far beyond."""
 
 
 @dataclass(frozen=True)
 class _Level:
     """The patch at one blur: its greys at the masked pixels, and their steepest-descent images."""
 
+    xy: FloatArray  # (N, 2): the pixels aligned at this level
     greys: FloatArray  # (N,)
     descent: FloatArray  # (N, 10): the 8 warp parameters, the gain, the offset
     hessian_inverse: FloatArray  # (10, 10)
@@ -47,35 +65,40 @@ class PatchAligner:
 
     def __init__(self, patch: NDArray, mask: NDArray) -> None:
         self.shape = patch.shape
-        self._rows, self._cols = np.nonzero(mask)
-        self._xy = np.column_stack([self._cols, self._rows]).astype(np.float64)
-        self._levels = [self._level(cv2.GaussianBlur(patch.astype(np.float32), (0, 0), COARSE_SIGMA)),
-                        self._level(patch.astype(np.float32))]
+        rows, cols = np.nonzero(mask)
+        self._xy = np.column_stack([cols, rows]).astype(np.float64)
+        self._greys = patch.astype(np.float64)[rows, cols]
+        self._levels = [self._level(cv2.GaussianBlur(patch.astype(np.float32), (0, 0), COARSE_SIGMA), rows, cols),
+                        self._level(patch.astype(np.float32), rows, cols)]
 
-    def _level(self, image: NDArray[np.float32]) -> _Level:
-        gx = cv2.Sobel(image, cv2.CV_64F, 1, 0, ksize=3) / 8.0
-        gy = cv2.Sobel(image, cv2.CV_64F, 0, 1, ksize=3) / 8.0
-        x, y = self._xy[:, 0], self._xy[:, 1]
-        ix, iy = gx[self._rows, self._cols], gy[self._rows, self._cols]
-        greys = image.astype(np.float64)[self._rows, self._cols]
+    def _level(self, image: NDArray[np.float32], rows: NDArray[np.intp], cols: NDArray[np.intp]) -> _Level:
+        gx = cv2.Sobel(image, cv2.CV_64F, 1, 0, ksize=3)[rows, cols] / 8.0
+        gy = cv2.Sobel(image, cv2.CV_64F, 0, 1, ksize=3)[rows, cols] / 8.0
+        keep = np.argsort(-(gx * gx + gy * gy), kind="stable")[:MAX_PIXELS]
+        ix, iy, xy = gx[keep], gy[keep], self._xy[keep]
+        x, y = xy[:, 0], xy[:, 1]
+        greys = image.astype(np.float64)[rows[keep], cols[keep]]
         # d W / d p at the identity, for H = I + [[p0 p1 p2] [p3 p4 p5] [p6 p7 0]]
         descent = np.column_stack([ix * x, ix * y, ix, iy * x, iy * y, iy, -(ix * x + iy * y) * x,
                                    -(ix * x + iy * y) * y, greys, np.ones_like(greys)])
-        return _Level(greys, descent, np.linalg.pinv(descent.T @ descent))
+        return _Level(xy, greys, descent, np.linalg.pinv(descent.T @ descent))
 
     def align(self, view: NDArray, H0: FloatArray) -> tuple[FloatArray, float] | None:
         """The homography from patch pixels to ``view`` pixels that best aligns the patch with the
         view, started from ``H0``, and the zero-mean normalised correlation there; None if the warp
         degenerates."""
         image = np.asarray(view, dtype=np.float32)
-        coarse = cv2.GaussianBlur(image, (0, 0), COARSE_SIGMA)
         H = np.asarray(H0, dtype=np.float64) / H0[2, 2]
         h, w = self.shape
         corners = np.array([[0.0, 0.0, 1.0], [w, 0.0, 1.0], [w, h, 1.0], [0.0, h, 1.0]])
-        for level, source, n in ((self._levels[0], coarse, COARSE_ITERATIONS), (self._levels[1], image, FINE_ITERATIONS)):
+        coarse, origin = _blurred_around(image, corners @ H.T)
+        levels = ((self._levels[0], coarse, origin, COARSE_ITERATIONS, COARSE_CONVERGED_PX),
+                  (self._levels[1], image, (0, 0), FINE_ITERATIONS, CONVERGED_PX))
+        for level, source, (x0, y0), n, converged in levels:
+            to_source = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
             gain, offset = 1.0, 0.0
             for _ in range(n):
-                warped = self._sample(source, H)
+                warped = _sample(source, level.xy, to_source @ H)
                 if warped is None:
                     return None
                 residual = warped - (gain * level.greys + offset)
@@ -89,26 +112,39 @@ class PatchAligner:
                 H_next /= H_next[2, 2]
                 moved = _moved(H, H_next, corners)
                 H = H_next
-                if moved < CONVERGED_PX:
+                if moved < converged:
                     break
-        warped = self._sample(image, H)
+        warped = _sample(image, self._xy, H)
         if warped is None:
             return None
-        return H, _zncc(warped, self._levels[1].greys)  # the fine level is the patch itself
+        return H, _zncc(warped, self._greys)
 
-    def _sample(self, image: NDArray[np.float32], H: FloatArray) -> FloatArray | None:
-        """The view's greys at the patch's masked pixels mapped through ``H`` (bilinear); None if
-        any falls outside the view or behind the horizon."""
-        p = self._xy @ H[:2, :2].T + H[:2, 2]
-        wz = self._xy @ H[2, :2] + H[2, 2]
-        if np.any(wz <= 1e-9):
-            return None
-        p /= wz[:, None]
-        hgt, wid = image.shape
-        if np.any(p < 0) or np.any(p[:, 0] > wid - 1) or np.any(p[:, 1] > hgt - 1):
-            return None
-        m = p.astype(np.float32).reshape(-1, 1, 2)
-        return cv2.remap(image, m[..., 0], m[..., 1], cv2.INTER_LINEAR).reshape(-1).astype(np.float64)
+
+def _blurred_around(image: NDArray[np.float32], corners: FloatArray) -> tuple[NDArray[np.float32], tuple[int, int]]:
+    """The view blurred by :data:`COARSE_SIGMA` where the patch lands (its ``corners`` mapped into
+    the view, homogeneous (4, 3)), and the crop's origin (x, y) in the view."""
+    hgt, wid = image.shape
+    xy = corners[:, :2] / np.where(np.abs(corners[:, 2:]) > 1e-9, corners[:, 2:], 1e-9)
+    lo = np.clip(np.floor(xy.min(axis=0)) - ROI_MARGIN_PX, 0, [wid, hgt]).astype(int)
+    hi = np.clip(np.ceil(xy.max(axis=0)) + ROI_MARGIN_PX + 1, 0, [wid, hgt]).astype(int)
+    if np.any(hi - lo < 2):
+        return cv2.GaussianBlur(image, (0, 0), COARSE_SIGMA), (0, 0)
+    return cv2.GaussianBlur(image[lo[1]:hi[1], lo[0]:hi[0]], (0, 0), COARSE_SIGMA), (int(lo[0]), int(lo[1]))
+
+
+def _sample(image: NDArray[np.float32], xy: FloatArray, H: FloatArray) -> FloatArray | None:
+    """The image's greys at the patch pixels ``xy`` (N, 2) mapped through ``H`` (bilinear); None
+    if any falls outside the image or behind the horizon."""
+    p = xy @ H[:2, :2].T + H[:2, 2]
+    wz = xy @ H[2, :2] + H[2, 2]
+    if np.any(wz <= 1e-9):
+        return None
+    p /= wz[:, None]
+    hgt, wid = image.shape
+    if np.any(p < 0) or np.any(p[:, 0] > wid - 1) or np.any(p[:, 1] > hgt - 1):
+        return None
+    m = p.astype(np.float32).reshape(-1, 1, 2)
+    return cv2.remap(image, m[..., 0], m[..., 1], cv2.INTER_LINEAR).reshape(-1).astype(np.float64)
 
 
 def _moved(H0: FloatArray, H1: FloatArray, corners: FloatArray) -> float:

@@ -322,19 +322,38 @@ def anchored(located: Located, template: Contour, samples: Samples, edges: Edges
     the print near the outline cannot pull the contour either way. A homography that puts the
     outline further than ``reach`` px (the edge search's range) from the tracked one, in the
     median, is no view the tracker could have come to: ``edges`` stand as they are."""
-    placed = located.contour(template).sample(len(samples.points)).points
-    offsets = np.sum((placed - samples.points) * samples.normals, axis=1)
+    offsets = _offsets_to(located, template, samples)
     if float(np.median(np.abs(offsets))) > reach:
         return edges
     everywhere = np.ones(len(offsets), dtype=bool)
     if located.correlation is not None:  # aligned
-        return Edges(offsets=offsets, strength=np.zeros(len(offsets)), confidence=np.ones(len(offsets)),
-                     found=everywhere)
+        return _placed(offsets)
     agree = edges.found & (np.abs(np.nan_to_num(edges.offsets, nan=np.inf) - offsets) <= AGREE_PX)
     return Edges(offsets=np.where(agree, edges.offsets, offsets),
                  strength=np.where(agree, edges.strength, 0.0),
                  confidence=np.where(agree, edges.confidence, PRINT_CONFIDENCE),
                  found=everywhere)
+
+
+def placed_by_print(located: Located, template: Contour, samples: Samples, reach: float) -> Edges | None:
+    """What :func:`anchored` makes of any edges once the print is aligned (every sample placed by
+    it), without searching for them; None if ``located`` was not aligned or is further than
+    ``reach`` from the tracked contour."""
+    if located.correlation is None:
+        return None
+    offsets = _offsets_to(located, template, samples)
+    return _placed(offsets) if float(np.median(np.abs(offsets))) <= reach else None
+
+
+def _offsets_to(located: Located, template: Contour, samples: Samples) -> FloatArray:
+    """Where the template mapped through the located homography crosses each sample's normal."""
+    placed = located.contour(template).sample(len(samples.points)).points
+    return np.sum((placed - samples.points) * samples.normals, axis=1)
+
+
+def _placed(offsets: FloatArray) -> Edges:
+    n = len(offsets)
+    return Edges(offsets=offsets, strength=np.zeros(n), confidence=np.ones(n), found=np.ones(n, dtype=bool))
 
 
 def _simulated_views() -> list[FloatArray]:

@@ -1,10 +1,11 @@
 """The edges a tracker updates with where the host has the frame: chosen and anchored by appearance.
 
 One object per lock-on, so that the daemon's controller and the tracking benchmark run the same
-thing: each cycle, the gradient search's edges are re-chosen by each sample's profile across the
-outline (:mod:`daemon.vision.profiles`) and anchored by the template's print where it is found
-(:func:`daemon.vision.appearance.anchored`: the print aligned from where the tracker predicts it,
-or found again by its keypoints); after the update, the profiles are learnt (the first
+thing: each cycle, the template's print is aligned from where the tracker predicts it, and where
+it aligns it places every sample (:func:`daemon.vision.appearance.placed_by_print`); where it does
+not, the gradient search's edges are re-chosen by each sample's profile across the outline
+(:mod:`daemon.vision.profiles`) and anchored by the print found again by its keypoints, if it is
+(:func:`daemon.vision.appearance.anchored`). After the update, the profiles are learnt (the first
 frame) or adapted.
 """
 
@@ -14,7 +15,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from daemon.vision.appearance import Appearance, Located, anchored
+from daemon.vision.appearance import Appearance, Located, anchored, placed_by_print
 from daemon.vision.profiles import ProfileCorrespondence
 from drivers.edges import EdgeSearch, Edges
 from protocol.contour import Contour, Samples
@@ -38,13 +39,16 @@ class AppearanceEdges:
     def edges(self, image: NDArray, samples: Samples, gradient: Edges) -> Edges:
         """The edges along ``samples`` (the predicted contour's) in ``image``, from ``gradient``
         (the nearest strong maxima, searched on the same frame)."""
+        located = self._locate(image, samples) if self.appearance is not None else None
+        if located is not None:
+            placed = placed_by_print(located, self.template, samples, self.edge.search_range)
+            if placed is not None:  # aligned: the profiles' choice would not count
+                return placed
         edges = gradient
         if self._profiles is not None:
             edges = self._profiles.search(image, samples, self.edge, edges)
-        if self.appearance is not None:
-            located = self._locate(image, samples)
-            if located is not None:
-                edges = anchored(located, self.template, samples, edges, self.edge.search_range)
+        if located is not None:
+            edges = anchored(located, self.template, samples, edges, self.edge.search_range)
         return edges
 
     def _locate(self, image: NDArray, samples: Samples) -> Located | None:

@@ -15,7 +15,7 @@ import pytest
 
 from daemon.activities import template_from_image
 from daemon.settings import controller_config
-from daemon.vision.appearance import FIND_SCALES, PATCH_INSIDE_PX, Appearance, Located, anchored
+from daemon.vision.appearance import FIND_SCALES, PATCH_INSIDE_PX, Appearance, Located, anchored, placed_by_print
 from daemon.vision.profiles import ProfileCorrespondence
 from drivers.edges import EdgeSearch, search_edges
 from daemon.vision.silhouette import find_silhouette, register_template
@@ -373,3 +373,10 @@ def test_the_print_anchors_the_edges_on_a_table_of_stones() -> None:
     far = Located(np.array([[1.0, 0.0, 40.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ located.H, located.inliers,
                   located.matches)
     assert anchored(far, template, predicted, nearest, edge.search_range) is nearest
+    # Aligned, the print places every sample without a search: what anchoring any edges gives.
+    placed = placed_by_print(located, template, predicted, edge.search_range)
+    assert placed is not None and np.array_equal(placed.offsets, held.offsets) and placed.found.all()
+    far_aligned = Located(far.H, far.inliers, far.matches, located.correlation)
+    assert placed_by_print(far_aligned, template, predicted, edge.search_range) is None
+    keypoints_only = Located(located.H, located.inliers, located.matches)
+    assert placed_by_print(keypoints_only, template, predicted, edge.search_range) is None

@@ -16,10 +16,11 @@ Every tracker starts from the truth of frame 0 and sees the same frames:
   runs it: ``predict``, ``samples``, :func:`drivers.edges.search_edges`, ``update``, with
   ``contourd``'s default configuration (no file), in its projective and affine shape spaces, and
   with 40 control points. Its template is the spline fitted to the true first outline, moved to the
-  tracker's own fixed point on frame 0 by the teach step's fit (:func:`fit_template`). On a
-  textured table that frame is taught as the product teaches it there, with the table plain and
-  no clutter (``Clip.taught``, as ``--teach-plain``): the daemon refuses to teach on gravel, and
-  the fit there is pulled by stones (0.24 and 0.33 px before any tracking, the L and the book).
+  tracker's own fixed point by the teach step's fit (:func:`fit_template`) on frame 0's view, 16
+  frames of it averaged as the teach step does (``Clip.taught``). On a textured table that view is
+  taught as the product teaches it there, with the table plain and no clutter (as
+  ``--teach-plain``): the daemon refuses to teach on gravel, and the fit there is pulled by stones
+  (0.24 and 0.33 px before any tracking, the L and the book).
 - ``orb``, ``sift``: OpenCV keypoints of frame 0's object region matched in each frame (ratio
   test), a homography by ``cv2.findHomography`` with MAGSAC++, the first outline mapped through it.
 - ``ecc``: ``cv2.findTransformECCWithMask`` in ``MOTION_HOMOGRAPHY`` mode to frame 0, masked to

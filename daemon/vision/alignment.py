@@ -30,8 +30,8 @@ COARSE_ITERATIONS = 6
 FINE_ITERATIONS = 16
 """At most; most alignments stop sooner (:data:`CONVERGED_PX`). At 8, a tenth of the tracking
 benchmark's alignments on gravel ended with the corners still moving 0.02 px, and at the printed
-scene's goal 0.98 m away the tracked contour rested 0.016 px off the template (0.010 at 16),
-where 1 mm of distance is 0.022 px."""
+scene's goal 0.98 m away the tracked contour rested 0.016 to 0.019 px off the template on average
+over 50 frames (0.010 at 16), where 1 mm of distance is 0.022 px."""
 
 CONVERGED_PX = 0.005
 """The fine iterations stop once no corner of the patch moves more than this."""

@@ -352,6 +352,7 @@ def _offsets_to(located: Located, template: Contour, samples: Samples) -> FloatA
 
 
 def _placed(offsets: FloatArray) -> Edges:
+    """Every sample's edge at ``offsets``, with full confidence: where the aligned print puts it."""
     n = len(offsets)
     return Edges(offsets=offsets, strength=np.zeros(n), confidence=np.ones(n), found=np.ones(n, dtype=bool))
 

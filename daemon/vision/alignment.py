@@ -125,9 +125,11 @@ def _blurred_around(image: NDArray[np.float32], corners: FloatArray) -> tuple[ND
     the view, homogeneous (4, 3)), and the crop's origin (x, y) in the view."""
     hgt, wid = image.shape
     xy = corners[:, :2] / np.where(np.abs(corners[:, 2:]) > 1e-9, corners[:, 2:], 1e-9)
+    if not np.all(np.isfinite(xy)):
+        return cv2.GaussianBlur(image, (0, 0), COARSE_SIGMA), (0, 0)
     lo = np.clip(np.floor(xy.min(axis=0)) - ROI_MARGIN_PX, 0, [wid, hgt]).astype(int)
     hi = np.clip(np.ceil(xy.max(axis=0)) + ROI_MARGIN_PX + 1, 0, [wid, hgt]).astype(int)
-    if np.any(hi - lo < 2):
+    if np.any(hi - lo < 2):  # the patch lands off the view: the samples will say so
         return cv2.GaussianBlur(image, (0, 0), COARSE_SIGMA), (0, 0)
     return cv2.GaussianBlur(image[lo[1]:hi[1], lo[0]:hi[0]], (0, 0), COARSE_SIGMA), (int(lo[0]), int(lo[1]))
 
@@ -137,11 +139,11 @@ def _sample(image: NDArray[np.float32], xy: FloatArray, H: FloatArray) -> FloatA
     if any falls outside the image or behind the horizon."""
     p = xy @ H[:2, :2].T + H[:2, 2]
     wz = xy @ H[2, :2] + H[2, 2]
-    if np.any(wz <= 1e-9):
+    if not np.all(wz > 1e-9):  # behind the horizon, or no number at all
         return None
     p /= wz[:, None]
     hgt, wid = image.shape
-    if np.any(p < 0) or np.any(p[:, 0] > wid - 1) or np.any(p[:, 1] > hgt - 1):
+    if not (np.all(p >= 0) and np.all(p[:, 0] <= wid - 1) and np.all(p[:, 1] <= hgt - 1)):
         return None
     m = p.astype(np.float32).reshape(-1, 1, 2)
     return cv2.remap(image, m[..., 0], m[..., 1], cv2.INTER_LINEAR).reshape(-1).astype(np.float64)

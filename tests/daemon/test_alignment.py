@@ -47,3 +47,10 @@ def test_a_warp_that_leaves_the_view_is_refused() -> None:
     patch = _texture(2)[50:140, 60:150]
     mask = np.full(patch.shape, 255, np.uint8)
     assert PatchAligner(patch, mask).align(_texture(2), np.array([[1.0, 0.0, 200.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])) is None
+
+
+def test_a_start_that_is_not_a_homography_is_refused_not_raised() -> None:
+    """A start with NaNs in it (no view) aligns to nothing, and says so by None."""
+    patch = _texture(2)[50:140, 60:150]
+    mask = np.full(patch.shape, 255, np.uint8)
+    assert PatchAligner(patch, mask).align(_texture(2), np.full((3, 3), np.nan)) is None

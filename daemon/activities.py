@@ -449,7 +449,7 @@ class CalibrateHandEye(Activity):
     def __init__(self, t0: float, controller: VisualController, executor: Executor, d_guess: float,
                  size: tuple[int, int], speed: float = 0.1) -> None:
         super().__init__(t0)
-        self.controller, self.executor, self.d_guess, self.speed = controller, executor, d_guess, speed
+        self.controller, self.executor, self.speed = controller, executor, speed
         width, height = size
         self.centre = np.array([width / 2.0, height / 2.0])
         points = controller.tracker.contour.control_points
@@ -473,6 +473,7 @@ class CalibrateHandEye(Activity):
         self._cycle = 0
         self._views: list[tuple[FloatArray, FloatArray]] = []  # (control points, joints) at each turn's ends
         self._fit: Future[HandEyeMeasurement] | None = None
+        controller.provisional_plane = PlaneEstimate(0.0, 0.0, d_guess)  # the tracker's prediction
 
     @property
     def tracks(self) -> bool:
@@ -500,7 +501,6 @@ class CalibrateHandEye(Activity):
         i, self._cycle = self._cycle, self._cycle + 1
         if i in self._reads:
             self._views.append((sensed.track.contour.control_points.copy(), sensed.joints.position.copy()))
-        self.controller.provisional_plane = PlaneEstimate(0.0, 0.0, self.d_guess)  # the tracker's prediction
         turn = self._schedule[i]
         if turn is None:
             return Step(qdot=still)

@@ -260,10 +260,7 @@ class Sequencer:
         """Believe the mount the hand-eye check measured, and say how to keep it."""
         s = self.service
         fTc = corrected_hand_eye(s.hand_eye, measured.rotation)
-        s.hand_eye = fTc
-        s.guard.hand_eye = fTc
-        if self.controller is not None:
-            self.controller.set_hand_eye(fTc)
+        s.set_hand_eye(fTc)
         axis = ", ".join(f"{v:.2f}" for v in measured.axis)
         rows = ", ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in fTc)
         s.emit("info", f"the camera mount was {measured.angle_deg:.2f} deg off about ({axis}) (the turns agree within "

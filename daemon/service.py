@@ -158,6 +158,14 @@ class Service:
     def controller(self) -> VisualController | None:
         return self.sequencer.controller
 
+    def set_hand_eye(self, fTc: FloatArray) -> None:
+        """Believe the camera mount ``fTc`` from now on, everywhere the daemon uses it: the
+        controllers made from here on, the one in use, and the safety gate."""
+        self.hand_eye = np.asarray(fTc, dtype=float)
+        self.guard.hand_eye = self.hand_eye
+        if self.controller is not None:
+            self.controller.set_hand_eye(self.hand_eye)
+
     @property
     def template_name(self) -> str | None:
         """The template the controller was made for (None: a contour locked on as it was)."""

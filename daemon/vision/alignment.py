@@ -28,10 +28,9 @@ COARSE_SIGMA = 1.5
 
 COARSE_ITERATIONS = 6
 FINE_ITERATIONS = 16
-"""At most; most alignments stop sooner (:data:`CONVERGED_PX`). At 8, a tenth of the tracking
-benchmark's alignments on gravel ended with the corners still moving 0.02 px, and at the printed
-scene's goal 0.98 m away the tracked contour rested 0.016 to 0.019 px off the template on average
-over 50 frames (0.010 at 16), where 1 mm of distance is 0.022 px."""
+"""At most; they stop once converged (:data:`CONVERGED_PX`), in 4 or 5 on the tracking benchmark's
+prints. With ``cv2.remap`` as the sampler (1/32 px steps) a tenth of them on gravel ran to 16 with
+the corners still hopping 0.01 to 0.04 px (:func:`_sample`)."""
 
 CONVERGED_PX = 0.005
 """The fine iterations stop once no corner of the patch moves more than this."""
@@ -44,6 +43,12 @@ MAX_PIXELS = 1000
 blur. A flat pixel adds nothing to the alignment's normal equations, only cost: on the tracking
 benchmark's printed covers (4500 to 7500 pixels in the mask) the error was the same to 0.01 px with
 500 to 2000 of them. The correlation that judges the result is over the whole mask."""
+
+COARSE_INSET_PX = 3
+"""The coarse level aligns only the mask's pixels this far inside its border (2 ``COARSE_SIGMA``):
+nearer, the blur mixes in the teach image's background, which the view does not have, and the
+coarse result landed 0.4 to 0.8 px from the fine one on a print taught on a plain table and seen
+on gravel."""
 
 ROI_MARGIN_PX = 8
 """The view is blurred for the coarse level only around where the patch lands, this far beyond."""
@@ -68,13 +73,17 @@ class PatchAligner:
         rows, cols = np.nonzero(mask)
         self._xy = np.column_stack([cols, rows]).astype(np.float64)
         self._greys = patch.astype(np.float64)[rows, cols]
-        self._levels = [self._level(cv2.GaussianBlur(patch.astype(np.float32), (0, 0), COARSE_SIGMA), rows, cols),
-                        self._level(patch.astype(np.float32), rows, cols)]
+        inner = cv2.erode((np.asarray(mask) != 0).astype(np.uint8), np.ones((3, 3), np.uint8),
+                          iterations=COARSE_INSET_PX)[rows, cols] != 0
+        self._levels = [self._level(cv2.GaussianBlur(patch.astype(np.float32), (0, 0), COARSE_SIGMA), rows, cols, inner),
+                        self._level(patch.astype(np.float32), rows, cols, np.ones(len(rows), bool))]
 
-    def _level(self, image: NDArray[np.float32], rows: NDArray[np.intp], cols: NDArray[np.intp]) -> _Level:
+    def _level(self, image: NDArray[np.float32], rows: NDArray[np.intp], cols: NDArray[np.intp],
+               usable: NDArray[np.bool_]) -> _Level:
         gx = cv2.Sobel(image, cv2.CV_64F, 1, 0, ksize=3)[rows, cols] / 8.0
         gy = cv2.Sobel(image, cv2.CV_64F, 0, 1, ksize=3)[rows, cols] / 8.0
-        keep = np.argsort(-(gx * gx + gy * gy), kind="stable")[:MAX_PIXELS]
+        strength = np.where(usable, gx * gx + gy * gy, -1.0)
+        keep = np.argsort(-strength, kind="stable")[:min(MAX_PIXELS, max(int(np.count_nonzero(usable)), 1))]
         ix, iy, xy = gx[keep], gy[keep], self._xy[keep]
         x, y = xy[:, 0], xy[:, 1]
         greys = image.astype(np.float64)[rows[keep], cols[keep]]
@@ -135,18 +144,29 @@ def _blurred_around(image: NDArray[np.float32], corners: FloatArray) -> tuple[ND
 
 
 def _sample(image: NDArray[np.float32], xy: FloatArray, H: FloatArray) -> FloatArray | None:
-    """The image's greys at the patch pixels ``xy`` (N, 2) mapped through ``H`` (bilinear); None
-    if any falls outside the image or behind the horizon."""
+    """The image's greys at the patch pixels ``xy`` (N, 2) mapped through ``H``, bilinear in double
+    precision; None if any falls outside the image or behind the horizon.
+
+    Not ``cv2.remap``: it rounds the position to 1/32 px (``INTER_BITS``), which made the alignment's
+    objective a staircase: the fine iterations hopped 0.01 to 0.04 px between its steps until they
+    ran out, where the 1 mm of a goal 0.98 m away is 0.023 px."""
     p = xy @ H[:2, :2].T + H[:2, 2]
     wz = xy @ H[2, :2] + H[2, 2]
     if not np.all(wz > 1e-9):  # behind the horizon, or no number at all
         return None
     p /= wz[:, None]
     hgt, wid = image.shape
-    if not (np.all(p >= 0) and np.all(p[:, 0] <= wid - 1) and np.all(p[:, 1] <= hgt - 1)):
+    x, y = p[:, 0], p[:, 1]
+    if not (np.all(x >= 0) and np.all(x <= wid - 1) and np.all(y >= 0) and np.all(y <= hgt - 1)):
         return None
-    m = p.astype(np.float32).reshape(-1, 1, 2)
-    return cv2.remap(image, m[..., 0], m[..., 1], cv2.INTER_LINEAR).reshape(-1).astype(np.float64)
+    x0 = np.minimum(x.astype(np.intp), wid - 2)  # non-negative here: truncation is the floor
+    y0 = np.minimum(y.astype(np.intp), hgt - 2)
+    fx, fy = x - x0, y - y0
+    flat = image.reshape(-1)
+    i = y0 * wid + x0
+    top = flat[i] * (1.0 - fx) + flat[i + 1] * fx
+    bottom = flat[i + wid] * (1.0 - fx) + flat[i + wid + 1] * fx
+    return top * (1.0 - fy) + bottom * fy
 
 
 def _moved(H0: FloatArray, H1: FloatArray, corners: FloatArray) -> float:

@@ -11,7 +11,6 @@ frame) or adapted.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -35,6 +34,7 @@ class AppearanceEdges:
                  edge: EdgeSearch) -> None:
         self.template, self.appearance, self.taught, self.edge = template, appearance, taught, edge
         self._profiles: ProfileCorrespondence | None = None  # learnt from the first frame tracked
+        self._taught: dict[int, FloatArray] = {}  # the template's samples, by their number
 
     def edges(self, image: NDArray, samples: Samples, gradient: Edges) -> Edges:
         """The edges along ``samples`` (the predicted contour's) in ``image``, from ``gradient``
@@ -55,8 +55,11 @@ class AppearanceEdges:
         """The print in ``image``: aligned from where the predicted contour puts it (a few
         milliseconds), or else looked for by its keypoints around it (tens of milliseconds)."""
         assert self.appearance is not None
-        taught = self.template.sample(len(samples.points)).points
-        predicted, _ = cv2.findHomography(taught, samples.points, 0)
+        n = len(samples.points)
+        taught = self._taught.get(n)
+        if taught is None:
+            taught = self._taught[n] = self.template.sample(n).points
+        predicted = homography_between(taught, samples.points)
         if predicted is not None:
             aligned = self.appearance.align(predicted, image)
             if aligned is not None:
@@ -72,3 +75,35 @@ class AppearanceEdges:
             self._profiles = ProfileCorrespondence(image, updated, self.edge, self.taught)
         else:
             self._profiles.adapt(image, searched, edges)
+
+
+def homography_between(src: FloatArray, dst: FloatArray) -> FloatArray | None:
+    """The homography that maps ``src`` (N, 2) nearest to ``dst`` in the algebraic least squares
+    (the normalised DLT; Hartley and Zisserman, 4.4), or None where the points do not fix one. A
+    third of ``cv2.findHomography``'s time on the 80 samples of a contour, where it was a tenth of
+    a tracking cycle: the print's alignment refines the start anyway."""
+    if len(src) < 4:
+        return None
+    Ts, Td = _normalising(src), _normalising(dst)
+    if Ts is None or Td is None:
+        return None
+    a, b = src @ Ts[:2, :2].T + Ts[:2, 2], dst @ Td[:2, :2].T + Td[:2, 2]
+    x, y, u, v = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+    zero, one = np.zeros(len(a)), np.ones(len(a))
+    rows = np.vstack([np.column_stack([x, y, one, zero, zero, zero, -u * x, -u * y, -u]),
+                      np.column_stack([zero, zero, zero, x, y, one, -v * x, -v * y, -v])])
+    values, vectors = np.linalg.eigh(rows.T @ rows)
+    if values[1] <= 1e-12 * max(float(values[-1]), 1e-300):  # more than one solution: degenerate points
+        return None
+    H = np.linalg.solve(Td, vectors[:, 0].reshape(3, 3) @ Ts)
+    return H / H[2, 2] if abs(H[2, 2]) > 1e-12 else None
+
+
+def _normalising(points: FloatArray) -> FloatArray | None:
+    """The similarity that takes ``points`` to their centroid at the origin, sqrt(2) from it on average."""
+    centre = points.mean(axis=0)
+    spread = float(np.mean(np.linalg.norm(points - centre, axis=1)))
+    if not spread > 0.0:
+        return None
+    k = np.sqrt(2.0) / spread
+    return np.array([[k, 0.0, -k * centre[0]], [0.0, k, -k * centre[1]], [0.0, 0.0, 1.0]])

@@ -54,3 +54,23 @@ def test_a_start_that_is_not_a_homography_is_refused_not_raised() -> None:
     patch = _texture(2)[50:140, 60:150]
     mask = np.full(patch.shape, 255, np.uint8)
     assert PatchAligner(patch, mask).align(_texture(2), np.full((3, 3), np.nan)) is None
+
+
+def test_a_shift_of_a_hundredth_of_a_pixel_is_told_to_a_thousandth() -> None:
+    """A smooth scene given as a formula, sampled at the pixels for the patch and 0.014 px right and
+    0.021 px up for the view (no warping code involved): the aligned corners land within 0.002 px
+    of the true ones. A sampler that rounds positions to 1/32 px (``cv2.remap``) missed by 0.017."""
+    def scene(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return 60 * np.sin(0.31 * x + 0.17 * y) + 50 * np.cos(0.23 * x - 0.37 * y) + 30 * np.sin(0.1 * x + 0.41 * y)
+
+    yy, xx = np.mgrid[0:128, 0:128].astype(float)
+    shift = np.array([0.0137, -0.0213])
+    patch = scene(xx[20:110, 20:110], yy[20:110, 20:110]).astype(np.float32)
+    view = scene(xx - shift[0], yy - shift[1]).astype(np.float32)
+    mask = np.zeros(patch.shape, np.uint8)
+    cv2.circle(mask, (45, 45), 40, 255, -1)
+    found = PatchAligner(patch, mask).align(view, np.array([[1.0, 0.0, 20.3], [0.0, 1.0, 19.8], [0.0, 0.0, 1.0]]))
+    assert found is not None
+    corners = np.array([[[0.0, 0.0], [90.0, 0.0], [90.0, 90.0], [0.0, 90.0]]])
+    off = cv2.perspectiveTransform(corners, found[0]) - (corners + 20.0 + shift)
+    assert np.max(np.linalg.norm(off, axis=2)) < 0.002, off

@@ -186,6 +186,15 @@ def information(rows: FloatArray, offsets: FloatArray, weights: FloatArray) -> t
     return Hw.T @ rows, Hw.T @ offsets
 
 
+CHI2_1_MEDIAN = 0.4549
+"""The median of a chi-square variable with one degree of freedom: of a well-predicted edge's
+squared offset, in units of its predicted variance."""
+
+MAX_INFLATION = 100.0
+"""The most :attr:`TrackerConfig.inflate_at` scales the prediction's covariance by in one update
+(ten times its standard deviations)."""
+
+
 @dataclass(frozen=True, slots=True)
 class TrackerConfig:
     """Tuning of :class:`AffineTracker`.
@@ -201,6 +210,16 @@ class TrackerConfig:
     ``lost_quality`` fraction of samples accepted. ``projective`` tracks in the 8-D space of
     :class:`ProjectiveShapeSpace` (the two perspective terms take the translation's process noise
     per rms radius) instead of the 6-D affine one.
+
+    ``inflate_at``: where the found edges sit further from the prediction than its covariance
+    allows (their median squared offset, in units of the predicted variance, over this many times
+    the median of a chi-square with one degree of freedom), the prediction's whole covariance is
+    scaled up by that ratio (at most :data:`MAX_INFLATION`) before the gate: the adaptive fading of
+    a filter whose model misses a motion (covariance matching; Mehra 1972). What the model misses
+    here is what the believed mount and plane get wrong of the known motion (:meth:`AffineTracker.predict`):
+    at 0.5 m/s and 30 Hz, with the mount 5 degrees off, the outline ran 1 to 2 px a cycle ahead
+    of the prediction, the gate, sure of it, rejected the true edges, and 4 of the sweep's 29
+    contours were lost. 0 turns it off.
     """
 
     n_samples: int = 64
@@ -218,6 +237,7 @@ class TrackerConfig:
     reset_tolerance: float = 1.0
     lost_quality: float = 0.3
     lost_frames: int = 3
+    inflate_at: float = 2.0
 
     def __post_init__(self) -> None:
         if self.n_samples < 6:
@@ -226,7 +246,8 @@ class TrackerConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
-        for name in ("accel_translation", "accel_shape", "accel_perspective", "damping", "reset_velocity_sigma"):
+        for name in ("accel_translation", "accel_shape", "accel_perspective", "damping", "reset_velocity_sigma",
+                     "inflate_at"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must not be negative")
         if not 0 <= self.lost_quality <= 1 or self.lost_frames < 1:
@@ -360,6 +381,11 @@ class AffineTracker:
         # Validation gate: an edge further from the prediction than ``gate_sigmas`` standard deviations
         # of the predicted normal position (plus measurement noise) is clutter or an occluder.
         predicted_var = self._predicted_var(H, self._P) + cfg.measurement_sigma**2
+        if cfg.inflate_at > 0 and np.count_nonzero(found) >= N_SHAPE:
+            ratio = float(np.median(nu[found] ** 2 / predicted_var[found])) / CHI2_1_MEDIAN
+            if ratio > cfg.inflate_at:
+                self._P = self._P * min(ratio, MAX_INFLATION)
+                predicted_var = self._predicted_var(H, self._P) + cfg.measurement_sigma**2
         accepted = found & (nu**2 <= cfg.gate_sigmas**2 * predicted_var)
         n_accepted = int(np.count_nonzero(accepted))
         if n_accepted:

@@ -339,15 +339,17 @@ def test_projective_reset_places_a_projective_image() -> None:
 
 
 
-@pytest.mark.parametrize("told", [True, False])
-def test_a_fast_motion_told_to_the_prediction_is_followed_at_the_accuracy_of_slow_motion(told: bool) -> None:
+@pytest.mark.parametrize(("told", "inflate_at"), [(True, 2.0), (False, 0.0), (False, 2.0)])
+def test_a_fast_motion_told_to_the_prediction_is_followed_at_the_accuracy_of_slow_motion(told: bool,
+                                                                                         inflate_at: float) -> None:
     """10 px and 5 degrees a frame (the daemon's tracker: 80 samples, inertia 5, here affine). Told
     the motion (``known``: the state change a commanded camera motion makes), the tracker holds it
-    as it holds a still contour; left to its constant-velocity model, its velocity lags, the gate
-    rejects the true edges and the contour is lost. Ground truth: the arrow's outline moved by the
-    known map, drawn with area sampling; the error is that of the tracked control points from the
-    template's under the same map."""
-    config = replace(ControllerConfig().tracker, projective=False)
+    as it holds a still contour; left to its constant-velocity model, its velocity lags and the gate
+    rejects the true edges: without the covariance's inflation (``inflate_at`` 0) the contour is
+    lost; with it, it is caught within a few frames and then followed within half a pixel. Ground
+    truth: the arrow's outline moved by the known map, drawn with area sampling; the error is that
+    of the tracked control points from the template's under the same map."""
+    config = replace(ControllerConfig().tracker, projective=False, inflate_at=inflate_at)
     shape = arrow_polygon() + 128.0
     template = fit_control_points(shape, 20)
     c0 = template.centroid()
@@ -374,5 +376,8 @@ def test_a_fast_motion_told_to_the_prediction_is_followed_at_the_accuracy_of_slo
     if told:
         assert lost_at is None
         assert max(errors) < 0.3, errors
-    else:
+    elif inflate_at == 0.0:
         assert lost_at is not None
+    else:
+        assert lost_at is None
+        assert max(errors[-10:]) < 0.5, errors

@@ -357,6 +357,8 @@ class AffineTracker:
         self._x = F @ self._x
         if known is not None:
             self._x[:n] += np.asarray(known, dtype=float)
+        if n > N_SHAPE:  # the velocity may carry the perspective terms past folding, as an update may
+            self._limit_perspective()
         self._P = F @ self._P @ F.T + G @ G.T
 
     def samples(self) -> Samples:

@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose
 
 from daemon.controller import ControllerConfig
 from daemon.vision import AffineTracker, TrackerConfig, TrackResult, fit_affine
-from daemon.vision.tracker import state_of
+from daemon.vision.tracker import N_SHAPE, state_of
 from drivers.edges import Edges, search_edges
 from protocol.contour import Contour, fit_control_points
 from tests.synthetic import DARK, LIGHT, apply_affine, arrow_polygon, blob_polygon, motion, render, segment_distance
@@ -381,3 +381,17 @@ def test_a_fast_motion_told_to_the_prediction_is_followed_at_the_accuracy_of_slo
     else:
         assert lost_at is None
         assert max(errors[-10:]) < 0.5, errors
+
+
+def test_a_prediction_never_folds_a_projective_contour_over_its_horizon() -> None:
+    """The perspective terms' velocity (here far beyond any view's, as an inflated covariance can
+    let an update give it) carried over a long step would fold the contour; the prediction keeps
+    it at most a factor of 2 across, as an update does, so the next cycle's samples exist."""
+    tracker = AffineTracker(fit_control_points(arrow_polygon() + 128.0, 16), TrackerConfig(projective=True))
+    tracker._x[tracker._n + N_SHAPE:] = [40.0, -25.0]  # the perspective terms' velocity, per second
+    tracker.predict(1.0)
+    h = tracker.perspective
+    assert h is not None
+    reach = float(np.max(np.abs(tracker.space.offsets @ h))) / tracker.space.rms_radius
+    assert reach <= 0.5 + 1e-12
+    assert np.all(np.isfinite(tracker.samples().points))

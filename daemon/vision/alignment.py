@@ -50,6 +50,10 @@ nearer, the blur mixes in the teach image's background, which the view does not 
 coarse result landed 0.4 to 0.8 px from the fine one on a print taught on a plain table and seen
 on gravel."""
 
+MIN_COARSE_PIXELS = 30
+"""Fewer pixels than this inside :data:`COARSE_INSET_PX` (three for each of the level's ten
+parameters), and the coarse level takes the whole mask: a print too thin to inset."""
+
 ROI_MARGIN_PX = 8
 """The view is blurred for the coarse level only around where the patch lands, this far beyond."""
 
@@ -75,6 +79,8 @@ class PatchAligner:
         self._greys = patch.astype(np.float64)[rows, cols]
         inner = cv2.erode((np.asarray(mask) != 0).astype(np.uint8), np.ones((3, 3), np.uint8),
                           iterations=COARSE_INSET_PX)[rows, cols] != 0
+        if np.count_nonzero(inner) < MIN_COARSE_PIXELS:
+            inner = np.ones(len(rows), bool)
         self._levels = [self._level(cv2.GaussianBlur(patch.astype(np.float32), (0, 0), COARSE_SIGMA), rows, cols, inner),
                         self._level(patch.astype(np.float32), rows, cols, np.ones(len(rows), bool))]
 
@@ -83,7 +89,7 @@ class PatchAligner:
         gx = cv2.Sobel(image, cv2.CV_64F, 1, 0, ksize=3)[rows, cols] / 8.0
         gy = cv2.Sobel(image, cv2.CV_64F, 0, 1, ksize=3)[rows, cols] / 8.0
         strength = np.where(usable, gx * gx + gy * gy, -1.0)
-        keep = np.argsort(-strength, kind="stable")[:min(MAX_PIXELS, max(int(np.count_nonzero(usable)), 1))]
+        keep = np.argsort(-strength, kind="stable")[:min(MAX_PIXELS, int(np.count_nonzero(usable)))]
         ix, iy, xy = gx[keep], gy[keep], self._xy[keep]
         x, y = xy[:, 0], xy[:, 1]
         greys = image.astype(np.float64)[rows[keep], cols[keep]]

@@ -74,3 +74,24 @@ def test_a_shift_of_a_hundredth_of_a_pixel_is_told_to_a_thousandth() -> None:
     corners = np.array([[[0.0, 0.0], [90.0, 0.0], [90.0, 90.0], [0.0, 90.0]]])
     off = cv2.perspectiveTransform(corners, found[0]) - (corners + 20.0 + shift)
     assert np.max(np.linalg.norm(off, axis=2)) < 0.002, off
+
+
+def test_a_print_too_thin_to_inset_is_aligned_on_all_of_it() -> None:
+    """A strip 5 px wide keeps no pixel 3 px inside its border, where the coarse level works; that
+    level then takes the whole strip (not a single pixel, as it did), and a start 1.5 px off lands
+    within 0.2 px (a strip this thin pins the perspective terms loosely: 0.10 px at 8 px wide). The
+    warp is known by construction: a shift of a textured scene made by cv2.warpAffine."""
+    scene = _texture(5)
+    view = cv2.warpAffine(scene, np.array([[1.0, 0.0, 12.25], [0.0, 1.0, -7.5]]), (256, 256), flags=cv2.INTER_CUBIC)
+    x0, y0 = 60, 80
+    patch = scene[y0:y0 + 40, x0:x0 + 90]
+    mask = np.zeros(patch.shape, np.uint8)
+    mask[18:23, 5:85] = 255
+    aligner = PatchAligner(patch, mask)
+    assert len(aligner._levels[0].xy) == np.count_nonzero(mask)
+    H_true = np.array([[1.0, 0.0, x0 + 12.25], [0.0, 1.0, y0 - 7.5], [0.0, 0.0, 1.0]])
+    found = aligner.align(view, H_true + np.array([[0.0, 0.0, 1.2], [0.0, 0.0, -0.9], [0.0, 0.0, 0.0]]))
+    assert found is not None
+    corners = np.array([[[5.0, 18.0], [85.0, 18.0], [85.0, 23.0], [5.0, 23.0]]])
+    off = cv2.perspectiveTransform(corners, found[0]) - cv2.perspectiveTransform(corners, H_true)
+    assert np.max(np.linalg.norm(off, axis=2)) < 0.2, off

@@ -755,6 +755,12 @@ arrival. At 10 Hz the window is these 5 cycles
 0.4 s later in the median (5.7 against 5.3 s, 29 of 29 either way; 24 of 29 on the second set
 either way), 5 cycles (0.17 s) 0.3 s sooner but 0.09 degrees off in the median, not 0.04."""
 
+SETTLE_TREND_SIGMAS = 2.0
+"""A window's fall counts (:func:`settle_verdict` judges it at its last cycle) when its slope is
+beyond this many of its standard errors: a long window of a jittery contour resting 1.6
+tolerances off the goal, its noise read as a fall, was taken for arrived in 16 percent of the
+draws (under a tenth judged on its mean)."""
+
 SETTLE_CAP = 3.0
 """However much of it the jitter explains, a window whose mean shape error is above this many
 tolerances has not arrived."""
@@ -788,12 +794,22 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     noise. The tracker's filter smooths its jitter over cycles, so this reads ``sigma`` low, and
     the offset high: on the side of waiting. Arrived means both of:
 
-    - the systematic part ``sqrt(mean e^2 - 2 sigma^2)`` is under ``tolerance_px``;
+    - the systematic part ``sqrt(e^2 - 2 sigma^2)`` is under ``tolerance_px``, ``e^2`` where the
+      error has come to: the window's mean square, or where it falls over the window by more
+      than its jitter explains (:data:`SETTLE_TREND_SIGMAS`), its linear trend at the last cycle,
+      but never less than the last cycle's own square;
     - the mean error is under :data:`SETTLE_CAP` tolerances, however jittery the contour.
 
     A pose whose contour sits still off the goal has a systematic part the jitter does not explain,
-    so it is never taken for the goal; one still coming in is judged on the whole window, its
-    earlier, larger errors included. Waiting as well until the error no longer fell (its trend
+    so it is never taken for the goal. One still coming in is judged on where it has come to, not
+    on the window's average of where it was: on the mean square, a contour reaching the tolerance
+    was held 2 or 3 cycles after it got there. Judged on the trend, the sweep (10 Hz, 29 pairs)
+    holds 29 in 5.0 / 7.6 s (5.3 / 9.6), at 0.11 degrees and 0.18 mm in the median (0.07 and 0.08;
+    0.49 degrees and 0.55 mm at worst); the printed and cluttered scenes 29 in 4.9 and 4.8 s (29
+    and 28 in 5.4 and 5.15 s); the faulty camera 24 (23); the second set 26 in 6.55 s (26 in
+    6.9). Without the floor of the last cycle's
+    square the trend ran below zero on a steep fall, and the second set had two runs held 1.5 mm
+    and 1.0 degree off. Waiting as well until the error no longer fell (its trend
     over the window under 0.3 tolerances a second) made the sweep hold 0.5 s later in the median
     (5.8 against 5.3 s), the errors at arrival 0.024 degrees and 0.05 mm in the median against
     0.06 and 0.07, and no run more or fewer within 1 degree and 1 mm on any scene. That wait dates
@@ -810,7 +826,13 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     second = X[2:] - 2.0 * X[1:-1] + X[:-2]
     jitter2 = float(np.mean(np.sum(second**2, axis=2))) / 6.0  # 2 sigma^2: both coordinates of a point
     mean = float(np.mean(e))
-    systematic = float(np.sqrt(max(0.0, float(np.mean(e**2)) - jitter2)))
+    k = np.arange(n) - (n - 1) / 2.0
+    square = float(np.mean(e**2))
+    slope = float(np.sum(k * e**2) / np.sum(k * k))
+    spread = float(np.sqrt(np.sum((e**2 - square - slope * k) ** 2) / max(n - 2, 1) / np.sum(k * k)))
+    if slope < -SETTLE_TREND_SIGMAS * spread:  # a fall the jitter does not explain: judged where it has come to
+        square = min(square, max(square + slope * (n - 1) / 2.0, float(e[-1] ** 2)))
+    systematic = float(np.sqrt(max(0.0, square - jitter2)))
     arrived = systematic < tolerance_px and mean < SETTLE_CAP * tolerance_px
     return Settle(mean, float(np.sqrt(jitter2)), systematic, arrived, tolerance_px, n)
 

@@ -53,18 +53,23 @@ def test_a_contour_far_off_and_very_jittery_has_not_arrived() -> None:
     assert not settle_verdict(errors, points, TOLERANCE).arrived
 
 
-def test_a_contour_still_coming_in_is_judged_on_the_whole_window() -> None:
-    """Falling by 0.02 px a cycle to 0.01 px off the goal: over 15 cycles the window holds errors of
-    up to 0.29 px, and has not arrived; over the last 5 (0.09 px down to 0.01) it has, as it has at
-    rest 0.01 px off."""
+def test_a_contour_coming_in_is_judged_on_where_it_has_come_to() -> None:
+    """Falling by 0.02 px a cycle (its jitter 0.005 px, far under the fall) to 0.01 px off the goal:
+    the window's mean square is of errors up to 0.29 px, but the contour is within the tolerance
+    now, and has arrived over 15 cycles as over the last 5. Falling to 0.15 px off, it has not;
+    rising from 0.01 to 0.29 px (going away), it is judged on its mean square, and has not."""
     errors, points = window(0.01, 0.005, fall_per_cycle=0.02)
     assert errors[0] > 0.25 and errors[-1] < 0.02
+    assert float(np.sqrt(np.mean(np.square(errors)))) > TOLERANCE
+    assert settle_verdict(errors, points, TOLERANCE).arrived
+    assert settle_verdict(errors[-5:], points[-5:], TOLERANCE).arrived
+    errors, points = window(0.15, 0.005, fall_per_cycle=0.02)
+    assert not settle_verdict(errors, points, TOLERANCE).arrived
+    errors, points = window(0.29, 0.005, fall_per_cycle=-0.02)
+    assert errors[0] < 0.02 and errors[-1] > 0.25
     verdict = settle_verdict(errors, points, TOLERANCE)
     assert verdict.systematic > TOLERANCE
     assert not verdict.arrived
-    assert settle_verdict(errors[-5:], points[-5:], TOLERANCE).arrived
-    errors, points = window(0.01, 0.005)
-    assert settle_verdict(errors, points, TOLERANCE).arrived
 
 
 def common_jitter(n: int, offset: float, sigma: float, seed: int) -> tuple[list[float], list]:

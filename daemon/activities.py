@@ -807,9 +807,9 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     holds 29 in 5.0 / 7.6 s (5.3 / 9.6), at 0.11 degrees and 0.18 mm in the median (0.07 and 0.08;
     0.49 degrees and 0.55 mm at worst); the printed and cluttered scenes 29 in 4.9 and 4.8 s (29
     and 28 in 5.4 and 5.15 s); the faulty camera 24 (23); the second set 26 in 6.55 s (26 in
-    6.9). Without the floor of the last cycle's
-    square the trend ran below zero on a steep fall, and the second set had two runs held 1.5 mm
-    and 1.0 degree off. Waiting as well until the error no longer fell (its trend
+    6.9). Without the floor of the last cycle's square the trend ran below zero on a steep fall,
+    and the second set had two runs held 1.5 mm and 1.0 degree off. Waiting as well until the
+    error no longer fell (its trend
     over the window under 0.3 tolerances a second) made the sweep hold 0.5 s later in the median
     (5.8 against 5.3 s), the errors at arrival 0.024 degrees and 0.05 mm in the median against
     0.06 and 0.07, and no run more or fewer within 1 degree and 1 mm on any scene. That wait dates

@@ -74,9 +74,11 @@ class Edges:
 def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
     """Bilinear samples of a 2-D image at ``(..., 2)`` pixel positions; NaN outside the image.
 
-    Pixel ``(i, j)`` (row, column) has its centre at ``x = j, y = i``.
+    Pixel ``(i, j)`` (row, column) has its centre at ``x = j, y = i``. The four neighbours are
+    read in the image's own type and weighed in double precision: converting the whole 256 x 256
+    frame first made the edge search's 1840 samples 91 us, against 78.
     """
-    img = np.asarray(image, dtype=np.float64)
+    img = np.asarray(image)
     h, w = img.shape
     x = xy[..., 0]
     y = xy[..., 1]

@@ -155,7 +155,10 @@ def _sample(image: NDArray[np.float32], xy: FloatArray, H: FloatArray) -> FloatA
 
     Not ``cv2.remap``: it rounds the position to 1/32 px (``INTER_BITS``), which made the alignment's
     objective a staircase: the fine iterations hopped 0.01 to 0.04 px between its steps until they
-    ran out, where the 1 mm of a goal 0.98 m away is 0.023 px."""
+    ran out, where the 1 mm of a goal 0.98 m away is 0.023 px. The same weights as the edge
+    search's :func:`drivers.edges.bilinear`, which clips every position and marks those outside;
+    here they are checked once, all inside or None, and read by flat index: 60 to 70 us for 1000
+    pixels against 90 to 100 through ``bilinear``, and an alignment samples 8 times a cycle."""
     p = xy @ H[:2, :2].T + H[:2, 2]
     wz = xy @ H[2, :2] + H[2, 2]
     if not np.all(wz > 1e-9):  # behind the horizon, or no number at all

@@ -54,6 +54,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from daemon.activities import TEACH_FRAMES
 from daemon.settings import controller_config
 from daemon.vision.appearance import Appearance
 from daemon.vision.appearance_edges import AppearanceEdges
@@ -77,8 +78,6 @@ TABLE_GREY, FACE_GREY = 205.0, 29.0
 """The plain simulated world's greys: its table top and its dark target's face, as its renderer lights them."""
 
 LOST_PX = 3.0
-TEACH_FRAMES = 16
-"""Frames the teach step averages (:class:`daemon.activities.Teach`)."""
 ERROR_SAMPLES = 200
 VISP_DIR = Path(__file__).resolve().parent / "visp"
 

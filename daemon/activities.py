@@ -139,6 +139,10 @@ class Activity(abc.ABC):
         return ""
 
 
+TEACH_FRAMES = 16
+"""Frames :class:`Teach` averages by default."""
+
+
 class Teach(Activity):
     """The template: the silhouette found automatically in the current view (in ``box``, if a person
     drew one), as the tracker sees it, with the object's appearance inside it.
@@ -155,7 +159,7 @@ class Teach(Activity):
     tracks = False
 
     def __init__(self, t0: float, n_control: int, tracker: TrackerConfig, executor: Executor,
-                 n_frames: int = 16, box: Box | None = None) -> None:
+                 n_frames: int = TEACH_FRAMES, box: Box | None = None) -> None:
         super().__init__(t0)
         self.n_control, self.tracker, self.executor, self.n_frames = n_control, tracker, executor, n_frames
         self.box = box

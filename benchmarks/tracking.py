@@ -15,9 +15,10 @@ Every tracker starts from the truth of frame 0 and sees the same frames:
 - ``cs-*``: contourservo's own tracker (:class:`daemon.vision.tracker.AffineTracker`) as the daemon
   runs it: ``predict``, ``samples``, :func:`drivers.edges.search_edges`, ``update``, with
   ``contourd``'s default configuration (no file), in its projective and affine shape spaces, and
-  with 40 control points. Its template is the spline fitted to the true first outline, moved to the
-  tracker's own fixed point by the teach step's fit (:func:`fit_template`) on frame 0's view, 16
-  frames of it averaged as the teach step does (``Clip.taught``). On a textured table that view is
+  with 40 control points. Its template is the spline fitted to the true first outline, moved by
+  the teach step's fit (:func:`daemon.vision.silhouette.teach_fit`: to the tracker's own fixed point,
+  or onto the outline for a print the tracker aligns) on frame 0's view, 16 frames of it averaged
+  as the teach step does (``Clip.taught``). On a textured table that view is
   taught as the product teaches it there, with the table plain and no clutter (as
   ``--teach-plain``): the daemon refuses to teach on gravel, and the fit there is pulled by stones
   (0.24 and 0.33 px before any tracking, the L and the book).
@@ -56,10 +57,9 @@ from numpy.typing import NDArray
 
 from daemon.activities import TEACH_FRAMES
 from daemon.settings import controller_config
-from daemon.vision.appearance import Appearance
 from daemon.vision.appearance_edges import AppearanceEdges
 from daemon.vision.profiles import taught_profiles
-from daemon.vision.silhouette import fit_template
+from daemon.vision.silhouette import teach_fit
 from daemon.vision.tracker import AffineTracker, ProjectiveShapeSpace, ShapeSpace, TrackerConfig
 from drivers.edges import search_edges
 from protocol.config import load
@@ -228,10 +228,9 @@ def contourservo(config: TrackerConfig, n_control: int, by_appearance: bool = Fa
         outline0 = seq.outline_px(0)
         space = (ProjectiveShapeSpace if config.projective else ShapeSpace)(
             fit_control_points(sample_polygon(outline0, 40 * len(outline0)), n_control), config.n_samples)
-        X, _ = fit_template(space, np.zeros(space.dim), seq.taught, edge=config.edge)  # the teach step's fit
-        template = space.contour(X)
+        template, appearance = teach_fit(space, seq.taught, config.edge, by_print=by_appearance)  # the teach step's
         tracker = AffineTracker(template, config)
-        chooser = AppearanceEdges(template, Appearance.learn(seq.taught, template), taught_profiles(
+        chooser = AppearanceEdges(template, appearance, taught_profiles(
             seq.taught, template.sample(config.n_samples), config.edge), config.edge) if by_appearance else None
         points, lost, ms = [tracker.contour.points(ERROR_SAMPLES)], [False], [0.0]
         for frame in seq.frames[1:]:

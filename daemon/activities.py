@@ -36,9 +36,8 @@ from daemon.control.servo import centroid_rates
 from daemon.controller import CycleOutput, VisualController, shape_error_px
 from daemon.vision.affine import fit_affine, invariants_of
 from daemon.templates import Template
-from daemon.vision.appearance import Appearance
 from daemon.vision.profiles import taught_profiles
-from daemon.vision.silhouette import Box, check_outline, fit_template, init_contour, init_contours, register_template
+from daemon.vision.silhouette import Box, check_outline, init_contour, init_contours, register_template, teach_fit
 from daemon.vision.tracker import ProjectiveShapeSpace, ShapeSpace, TrackerConfig, TrackResult
 from drivers.base import Arm, Frame, FrameGrabber, JointState
 from protocol.contour import Contour
@@ -159,10 +158,10 @@ class Teach(Activity):
     tracks = False
 
     def __init__(self, t0: float, n_control: int, tracker: TrackerConfig, executor: Executor,
-                 n_frames: int = TEACH_FRAMES, box: Box | None = None) -> None:
+                 n_frames: int = TEACH_FRAMES, box: Box | None = None, by_print: bool = True) -> None:
         super().__init__(t0)
         self.n_control, self.tracker, self.executor, self.n_frames = n_control, tracker, executor, n_frames
-        self.box = box
+        self.box, self.by_print = box, by_print
         self._frames: list[NDArray[np.float64]] = []
         self._fit: Future[Template] | None = None
 
@@ -175,17 +174,18 @@ class Teach(Activity):
             self._frames.append(sensed.frame.image.astype(np.float64))
         if self._fit is None and len(self._frames) == self.n_frames:
             self._fit = self.executor.submit(template_from_image, np.mean(self._frames, axis=0), self.n_control,
-                                             self.tracker, self.box)
+                                             self.tracker, self.box, self.by_print)
         if self._fit is None or not self._fit.done():
             return Step()
         return Step(done=True, reason="taught", result=_outcome(self._fit, "no silhouette to teach"))
 
 
 def template_from_image(image: NDArray[np.float64], n_control: int, tracker: TrackerConfig,
-                        box: Box | None = None) -> Template:
-    """The silhouette in ``image`` moved to the tracker's own fixed point (see :class:`Teach`),
-    checked before it is taught (:func:`~daemon.vision.silhouette.check_outline`), with the
-    appearance inside it.
+                        box: Box | None = None, by_print: bool = True) -> Template:
+    """The silhouette in ``image`` moved to the tracker's own fixed point (see :class:`Teach`), or
+    for a print the tracker will align (``by_print``) onto its outline
+    (:func:`~daemon.vision.silhouette.teach_fit`), checked before it is taught
+    (:func:`~daemon.vision.silhouette.check_outline`), with the appearance inside it.
 
     Each segmentation's outline (:func:`~daemon.vision.silhouette.init_contours`, best first) is
     fitted and checked; the first that passes is taught. If none passes, the first one's reason is
@@ -193,16 +193,14 @@ def template_from_image(image: NDArray[np.float64], n_control: int, tracker: Tra
     space_kind = ProjectiveShapeSpace if tracker.projective else ShapeSpace
     reasons: list[str] = []
     for found in init_contours(image, n_control, box=box):
-        space = space_kind(found, tracker.n_samples)
-        X, _ = fit_template(space, np.zeros(space.dim), image, edge=tracker.edge)
-        contour = space.contour(X)
+        contour, appearance = teach_fit(space_kind(found, tracker.n_samples), image, tracker.edge, by_print)
         try:
             check_outline(contour, image, tracker.n_samples, box=box)
         except ValueError as err:
             reasons.append(str(err))
             continue
         profiles = taught_profiles(image, contour.sample(tracker.n_samples), tracker.edge)
-        return Template(contour, Appearance.learn(image, contour), profiles)
+        return Template(contour, appearance, profiles)
     raise ValueError(reasons[0])
 
 

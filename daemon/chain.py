@@ -110,9 +110,10 @@ class Sequencer:
         """Teach the current view (the object in ``box``, if given) as template ``name`` (saved, and
         locked on, once taught)."""
         config = self.service.config
+        by_print = config.vision.edges != "gradient" and not self.service.grabber.capabilities.onboard_edge_search
         self.queue(f"template {name!r}", [lambda: Teach(self.service.clock.now(), config.vision.control_points,
                                                         controller_config(config).tracker, self.service.executor,
-                                                        box=box)])
+                                                        box=box, by_print=by_print)])
         self._teaching = name
 
     def clear(self, unlock: bool) -> None:

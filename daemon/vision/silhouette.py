@@ -414,13 +414,14 @@ def fit_template(
     iterations: int = 20,
     edge: EdgeSearch = REGISTER_EDGES,
     gate: float = 3.0,
+    min_spread: float | None = None,
     tolerance: float = 1e-3,
 ) -> tuple[FloatArray, float]:
     """Gauss-Newton fit of the shape state ``X`` (``space.dim``,) to the image edges along the template's normals.
 
     Weighted least squares over the shape space (rows of :meth:`ShapeSpace.rows` at the current state);
-    an offset more than 3 robust standard deviations (1.4826 MAD, at least ``gate / 3`` px) from the
-    median is dropped. Stops when no control point moves more than ``tolerance`` px. Returns the state and its cost:
+    an offset more than 3 robust standard deviations (1.4826 MAD, at least ``min_spread`` px,
+    ``gate / 3`` unless given) from the median is dropped. Stops when no control point moves more than ``tolerance`` px. Returns the state and its cost:
     the mean over all samples of the squared edge offset truncated at ``gate`` px (a sample with no
     edge costs ``gate^2``), in px^2, so that fits of different starts compare.
     """
@@ -432,7 +433,8 @@ def fit_template(
         if np.count_nonzero(use) < 6:
             break
         nu = e.offsets[use]
-        spread = max(1.4826 * float(np.median(np.abs(nu - np.median(nu)))), gate / 3.0)
+        spread = max(1.4826 * float(np.median(np.abs(nu - np.median(nu)))),
+                     gate / 3.0 if min_spread is None else min_spread)
         keep = np.abs(nu - np.median(nu)) <= 3.0 * spread
         S, z = information(space.rows(s.normals, x)[use][keep], nu[keep], e.confidence[use][keep])
         before = space.control_points(x)
@@ -443,6 +445,33 @@ def fit_template(
     e = search_edges(image, s.points, s.normals, edge)
     cost = float(np.mean(np.minimum(np.where(e.found & np.isfinite(e.offsets), e.offsets, np.inf) ** 2, gate**2)))
     return x, cost
+
+
+PRINT_FIT_SPREAD_PX = 0.5
+"""The least robust spread (px) of :func:`teach_fit`'s second fit, on a print: its gate is 1.5 px."""
+
+
+def teach_fit(space: ShapeSpace, image: NDArray, edge: EdgeSearch,
+              by_print: bool = True) -> tuple[Contour, Appearance | None]:
+    """The teach step's contour: ``space``'s own fitted to the edges in ``image``, and the
+    appearance inside it (None for a uniform cover).
+
+    The template is what the tracker measures at the goal, so it is fitted as the tracker will
+    measure. Where the tracker's edges are the gradient's (a uniform cover, or not ``by_print``:
+    edges searched on board, or ``[vision] edges = "gradient"``), all of them weighed, the template
+    must be their fixed point: :func:`fit_template`'s gate as it is. On a print whose alignment
+    places every sample from the template itself, the template is best the true outline: a second
+    fit drops the edges more than 1.5 px from the others (:data:`PRINT_FIT_SPREAD_PX`), the print's
+    own near the outline (7 to 9 of 80 normals take one more than 2 px off on the tracking
+    benchmark's cover), which the first fit's 3 px keeps.
+    """
+    X, _ = fit_template(space, np.zeros(space.dim), image, edge=edge)
+    appearance = Appearance.learn(image, space.contour(X))
+    if appearance is None or not by_print:
+        return space.contour(X), appearance
+    X, _ = fit_template(space, X, image, edge=edge, min_spread=PRINT_FIT_SPREAD_PX)
+    contour = space.contour(X)
+    return contour, Appearance.learn(image, contour)
 
 
 def register_template(

@@ -18,7 +18,8 @@ from daemon.settings import controller_config
 from daemon.vision.appearance import FIND_SCALES, PATCH_INSIDE_PX, Appearance, Located, anchored, placed_by_print
 from daemon.vision.profiles import ProfileCorrespondence
 from drivers.edges import EdgeSearch, search_edges
-from daemon.vision.silhouette import find_silhouette, register_template
+from daemon.vision.silhouette import find_silhouette, fit_template, register_template, teach_fit
+from daemon.vision.tracker import ProjectiveShapeSpace
 from protocol.config import load
 from protocol.contour import Contour, Samples, fit_control_points
 from protocol.frames import inv_transform, project
@@ -103,6 +104,26 @@ def test_a_printed_cover_on_a_plain_table_is_taught_whole(printed_ell: list[View
     assert iou(taught.contour.points(400), teach.outline, shape) > 0.95
     assert np.median(off) < 0.3 and np.percentile(off, 90) < 1.5, np.percentile(off, [50, 90, 100])
     assert taught.appearance is not None and len(taught.appearance.points) >= 12
+
+
+def test_a_print_the_tracker_aligns_is_taught_on_its_outline_not_on_its_own_edges(printed_ell: list[View],
+                                                                                    tracker) -> None:
+    """Started from the true outline with 40 control points (few enough corners rounded that the
+    print's pull shows): the tracker's fixed point, which keeps edges within 3 px, is drawn onto
+    the print's own edges near the outline; for a print the tracker aligns (``by_print``), the
+    second fit at 1.5 px puts the template as near its true outline as a uniform cover's (0.12 px).
+    Measured 2026-12-18: 0.25 px and 0.13 px in the mean, 0.61 and 0.30 at the 90th percentile."""
+    teach = printed_ell[0]
+    space = ProjectiveShapeSpace(true_contour(teach.outline, 40), tracker.n_samples)
+    X, _ = fit_template(space, np.zeros(space.dim), teach.taught, edge=tracker.edge)
+    fixed_point = distance_to_outline(space.contour(X).points(400), teach.outline)
+    gradient, _ = teach_fit(space, teach.taught, tracker.edge, by_print=False)
+    aligned, appearance = teach_fit(space, teach.taught, tracker.edge)
+    on_outline = distance_to_outline(aligned.points(400), teach.outline)
+    assert appearance is not None
+    assert np.allclose(gradient.control_points, space.contour(X).control_points)
+    assert fixed_point.mean() > 0.2 and on_outline.mean() < 0.15, (fixed_point.mean(), on_outline.mean())
+    assert np.percentile(on_outline, 90) < 0.6 * np.percentile(fixed_point, 90)
 
 
 def test_a_printed_cover_is_taught_through_a_camera_that_vignettes_and_blurs(tracker) -> None:

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.edges import Edges
+from drivers.edges import Edges, bilinear
 from protocol.contour import Contour, Samples
 
 from .alignment import PatchAligner
@@ -93,7 +93,14 @@ still; 2 px, by 0.025 (the cover scene, sweep pair 22's goal). Over the sweep, t
 plain sheet: `printed` 29 of 29 held (28), `camera` 26 (25) and none of them held more than 1 mm
 off (2), `cluttered` 29 in 5.0 s median (5.3), `cover` 28. Not 1 px: there, under the `camera`
 preset's blur, the gravel beside the outline pulled the alignment, and 9 of its runs were held 1.1
-to 5.4 mm off (2 of 29 within 1 mm)."""
+to 5.4 mm off (2 of 29 within 1 mm). A camera that blurs more takes more (:func:`print_inset`)."""
+
+BLUR_REACH = 3.0
+"""Standard deviations of the outline's blur within which the alignment takes no print pixel:
+the table's share of a pixel that far inside is about a thousandth (:func:`print_inset`)."""
+
+BLUR_MIN_STEP = 30.0
+"""Grey levels a step across the outline needs to tell its blur (:func:`outline_blur`)."""
 
 
 def _detector() -> cv2.SIFT:
@@ -141,7 +148,7 @@ class Located:
 class Appearance:
     """SIFT keypoints (pixels of the teach image) and their descriptors inside the taught outline,
     and the print itself: the teach image's ``patch`` from pixel ``origin`` (x, y), with the
-    ``mask`` of its pixels inside the outline by :data:`PATCH_INSIDE_PX` (None in a template taught
+    ``mask`` of its pixels inside the outline by :func:`print_inset` (None in a template taught
     before the print was kept: then found by its keypoints alone)."""
 
     points: FloatArray  # (M, 2)
@@ -172,7 +179,7 @@ class Appearance:
                     return None  # a uniform cover: the teach image itself shows too little
                 points.append(_from_enlarged(found, k))
                 descriptors.append(described)
-        patch, mask, origin = _print_patch(grey, outline)
+        patch, mask, origin = _print_patch(grey, outline, print_inset(outline_blur(image, contour)))
         return cls(np.vstack(points), np.vstack(descriptors).astype(np.float32), patch, mask, origin)
 
     def locate(self, image: NDArray, box: tuple[float, float, float, float] | None = None,
@@ -287,16 +294,46 @@ def _patch_from_json(record: Any) -> tuple[NDArray[np.uint8] | None, NDArray[np.
     return grey.reshape(h, w).copy(), (bits[: h * w].reshape(h, w) * 255).astype(np.uint8), (x0, y0)
 
 
-def _print_patch(grey: NDArray[np.uint8], outline: NDArray[np.float32]
+def outline_blur(image: NDArray, contour: Contour, n_samples: int = 80) -> float | None:
+    """The blur (px, a Gaussian's standard deviation) of the step in grey across ``contour`` in
+    ``image``: the median over its samples of the step's height over its steepest slope, divided by
+    ``sqrt(2 pi)``; None where no sample steps by :data:`BLUR_MIN_STEP`. It includes the pixels' own
+    area: the simulated camera's sharp outline measures 0.5 px, with a blur of 1 px 1.05 to 1.1,
+    of 2 px 1.8 to 2.0 (on a print, at 0.5 and 0.98 m)."""
+    s = contour.sample(n_samples)
+    t = np.arange(-5.0, 5.0 + 1e-9, 0.25)
+    greys = bilinear(np.asarray(image, dtype=np.float64),
+                     (s.points[:, None, :] + t[None, :, None] * s.normals[:, None, :]).reshape(-1, 2))
+    greys = greys.reshape(n_samples, t.size)
+    step = greys[:, -4:].mean(axis=1) - greys[:, :4].mean(axis=1)
+    slope = np.max(np.abs(np.diff(greys, axis=1)), axis=1) / (t[1] - t[0])
+    clear = np.isfinite(step) & (np.abs(step) >= BLUR_MIN_STEP) & (slope > 0.0)
+    if not np.any(clear):
+        return None
+    return float(np.median(np.abs(step[clear]) / slope[clear])) / np.sqrt(2.0 * np.pi)
+
+
+def print_inset(blur: float | None) -> int:
+    """How far inside the outline (px) the alignment's print begins: :data:`PATCH_INSIDE_PX`, or
+    :data:`BLUR_REACH` times the outline's ``blur`` if that is further. Under the `camera` preset's
+    blur of 1 px (measured 1.05 px), taught on a plain sheet and seen on gravel at a goal 0.98 m
+    away, the print 2 px in placed the outline 0.058 px off (0.10 at worst), the gravel drawing it,
+    and the loop rested 5 to 8 mm off; 3 px in, 0.010 px."""
+    if blur is None:
+        return PATCH_INSIDE_PX
+    return max(PATCH_INSIDE_PX, int(round(BLUR_REACH * blur)))
+
+
+def _print_patch(grey: NDArray[np.uint8], outline: NDArray[np.float32], inside: int = PATCH_INSIDE_PX
                  ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], tuple[int, int]]:
     """The teach image's pixels around ``outline`` (its box and :data:`PATCH_MARGIN_PX`), the mask
-    of those inside it by :data:`PATCH_INSIDE_PX` (the rest hold the table), and the box's origin."""
+    of those ``inside`` it by that many pixels (the rest hold the table), and the box's origin."""
     h, w = grey.shape
     x0, y0 = (int(v) for v in np.clip(np.floor(outline.min(axis=0)) - PATCH_MARGIN_PX, 0, [w, h]))
     x1, y1 = (int(v) for v in np.clip(np.ceil(outline.max(axis=0)) + PATCH_MARGIN_PX + 1, 0, [w, h]))
     mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.fillPoly(mask, [np.round((outline - [x0, y0]) * 16).astype(np.int32)], 255, shift=4)
-    r = PATCH_INSIDE_PX
+    r = inside
     mask = cv2.erode(mask, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
     return np.ascontiguousarray(grey[y0:y1, x0:x1]), mask, (x0, y0)
 

@@ -15,7 +15,8 @@ import pytest
 
 from daemon.activities import template_from_image
 from daemon.settings import controller_config
-from daemon.vision.appearance import FIND_SCALES, PATCH_INSIDE_PX, Appearance, Located, anchored, placed_by_print
+from daemon.vision.appearance import (FIND_SCALES, PATCH_INSIDE_PX, Appearance, Located, anchored, outline_blur,
+                                     placed_by_print, print_inset)
 from daemon.vision.profiles import ProfileCorrespondence
 from drivers.edges import EdgeSearch, search_edges
 from daemon.vision.silhouette import find_silhouette, fit_template, register_template, teach_fit
@@ -254,6 +255,44 @@ def test_the_print_aligned_at_a_far_goal_places_the_outline_on_the_truth_and_jit
     assert np.max(np.linalg.norm(now.mean(axis=0) - outline, axis=1)) < 0.02
     assert jitter(now) < 0.03
     assert jitter(corners(3)) > jitter(now)
+
+
+@pytest.mark.parametrize("blur, low, high", [(0.0, 0.35, 0.7), (1.0, 0.9, 1.25), (2.0, 1.6, 2.2)])
+def test_the_outlines_blur_is_measured_from_the_teach_image(blur: float, low: float, high: float) -> None:
+    """Against the blur the simulated camera applies (its Gaussian's sigma, besides the pixels' own
+    area, about 0.5 px: a box of 1 px has a sigma of 0.29, and the renderer's supersampling adds
+    to it), on the printed L and on the uniform one."""
+    for cover in ("astronaut", None):
+        (frames, outline), = rendered("ell", SceneConfig(cover_texture=cover), [TEACH], n_frames=4,
+                                      blur_sigma=blur, noise_sigma=4.0)
+        measured = outline_blur(np.mean(frames, axis=0), true_contour(outline, 40))
+        assert measured is not None and low < measured < high, (cover, measured)
+
+
+def test_a_blurred_print_is_aligned_from_further_inside_so_the_table_does_not_draw_it(monkeypatch) -> None:
+    """The `camera` preset's lens (blur 1 px, noise 4, barrel distortion, vignetting) at the sweep's
+    pair 22 goal (0.98 m away): taught on a plain sheet, seen from the same pose on gravel. From
+    2 px inside the outline the blurred stones draw the print's homography off the identity (the
+    outline placed 0.058 px off on average, 0.10 at worst, measured 2026-12-18); from the 3 px the
+    measured blur asks for, 0.010 px."""
+    goal = ViewSpec.parse("d=0.98,slant=43.6,tilt=20.6,roll=0")
+    lens = dict(cover_texture="astronaut", distortion=(-0.12, 0.0), vignetting=0.2)
+    (plain, outline), = rendered("ell", SceneConfig(**lens), [goal], n_frames=16, blur_sigma=1.0, noise_sigma=4.0)
+    (gravel, _), = rendered("ell", SceneConfig(table_texture="gravel", **lens), [goal], n_frames=12,
+                            blur_sigma=1.0, noise_sigma=4.0)
+    taught = np.mean(plain, axis=0)
+    assert print_inset(outline_blur(taught, true_contour(outline, 40))) == 3
+
+    def bias(appearance: Appearance) -> float:
+        placed = [cv2.perspectiveTransform(outline[None], appearance.align(np.eye(3), np.rint(f).astype(np.uint8)).H)[0]
+                  for f in gravel]
+        return float(np.mean(np.linalg.norm(np.mean(placed, axis=0) - outline, axis=1)))
+
+    appearance = Appearance.learn(taught, true_contour(outline))
+    monkeypatch.setattr("daemon.vision.appearance.BLUR_REACH", 0.0)  # PATCH_INSIDE_PX's 2 px whatever the blur
+    two_px = Appearance.learn(taught, true_contour(outline))
+    assert appearance is not None and two_px is not None
+    assert bias(appearance) < 0.025 < 0.04 < bias(two_px)
 
 
 def test_a_printed_object_not_found_by_its_print_is_not_taken_from_a_silhouette_on_gravel() -> None:

@@ -324,7 +324,7 @@ def print_inset(blur: float | None) -> int:
     return max(PATCH_INSIDE_PX, int(round(BLUR_REACH * blur)))
 
 
-def _print_patch(grey: NDArray[np.uint8], outline: NDArray[np.float32], inside: int = PATCH_INSIDE_PX
+def _print_patch(grey: NDArray[np.uint8], outline: NDArray[np.float32], inside: int
                  ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], tuple[int, int]]:
     """The teach image's pixels around ``outline`` (its box and :data:`PATCH_MARGIN_PX`), the mask
     of those ``inside`` it by that many pixels (the rest hold the table), and the box's origin."""
@@ -333,8 +333,7 @@ def _print_patch(grey: NDArray[np.uint8], outline: NDArray[np.float32], inside: 
     x1, y1 = (int(v) for v in np.clip(np.ceil(outline.max(axis=0)) + PATCH_MARGIN_PX + 1, 0, [w, h]))
     mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.fillPoly(mask, [np.round((outline - [x0, y0]) * 16).astype(np.int32)], 255, shift=4)
-    r = inside
-    mask = cv2.erode(mask, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+    mask = cv2.erode(mask, np.ones((2 * inside + 1, 2 * inside + 1), np.uint8))
     return np.ascontiguousarray(grey[y0:y1, x0:x1]), mask, (x0, y0)
 
 

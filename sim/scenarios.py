@@ -298,6 +298,8 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         if boxes is not None:  # found in the box, the position request goes on from that contour
             failure = failure or await _step(rig, "init", {"template": "goal", "box": person_box(rig, boxes)})
         d_start = float(np.linalg.norm(rig.oTc()[:3, 3]))
+        camera_bound = camera_move_bound_s(rig.oTc()[:3, 3], oTc_taught[:3, 3],
+                                           rig.service.config.limits.max_linear_speed)
         since = len(rig.events)
         failure = failure or await _step(rig, "position", {"goal": "goal"}, _chain_cycles(config))
         if trace.recording:
@@ -336,6 +338,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         "time_to_hold_s": time_to_hold,
         "cycles_to_hold": cycles_to_hold,
         "joint_move_bound_s": bound,
+        "camera_move_bound_s": camera_bound,
         "setup_s": setup_s,
         "virtual_s": virtual_s,
         "wall_s": wall_s,
@@ -367,6 +370,14 @@ def joint_move_bound_s(q_start: FloatArray, q_goal: FloatArray, velocity_limits:
     goal's configuration at its rated speed, every joint at full speed from the first instant."""
     travel = np.abs(np.asarray(q_goal, dtype=float) - np.asarray(q_start, dtype=float))
     return float(np.max(travel / np.asarray(velocity_limits, dtype=float)))
+
+
+def camera_move_bound_s(c_start: FloatArray, c_goal: FloatArray, max_linear_speed: float) -> float:
+    """Another lower bound (s): the camera's straight line from the start's position to the goal's
+    (the object's frame) at the safety gate's camera speed limit (``[limits] max_linear_speed``),
+    at full speed from the first instant. At the default 0.25 m/s it is what a loop rate cannot
+    shorten."""
+    return float(np.linalg.norm(np.asarray(c_goal, dtype=float) - np.asarray(c_start, dtype=float)) / max_linear_speed)
 
 
 def _true_plane(oTc: FloatArray) -> PlaneEstimate:

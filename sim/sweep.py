@@ -111,13 +111,14 @@ def run_sweep(config: DaemonConfig, settings: SweepSettings = SweepSettings(), q
         sys.stdout.write("\n")
     else:
         print(f"{'#':>3} {'start':<34} {'goal':<32} {'ok':>3} {'orient':>7} {'roll':>6} {'dist':>6} {'hold':>5} "
-              f"{'cycles':>6} {'bound':>5}")
+              f"{'cycles':>6} {'bound':>5} {'cam':>5}")
         for r in rows:
             e = r.get("final_error", {})
             print(f"{r['index']:>3} {r['start']:<34} {r['goal']:<32} {'yes' if r['converged'] else 'NO':>3} "
                   f"{e.get('orientation_deg', float('nan')):>7.3f} {e.get('roll_deg', float('nan')):>6.3f} "
                   f"{e.get('distance_mm', float('nan')):>6.3f} {_number(r.get('time_to_hold_s')):>5.1f} "
-                  f"{_number(r.get('cycles_to_hold')):>6.0f} {_number(r.get('joint_move_bound_s')):>5.2f}"
+                  f"{_number(r.get('cycles_to_hold')):>6.0f} {_number(r.get('joint_move_bound_s')):>5.2f} "
+                  f"{_number(r.get('camera_move_bound_s')):>5.2f}"
                   + ("" if r["converged"] else f"  {r.get('reason', '')}"))
         print()
         for key, value in summary.items():
@@ -130,8 +131,8 @@ def _number(value: float | None) -> float:
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Success rate, median and worst final errors, time and cycles to hold and the joints' lower
-    bound on that time over the converged runs; how many converged within the target of 1 degree
+    """Success rate, median and worst final errors, time and cycles to hold and the joints' and the
+    camera's lower bounds on that time over the converged runs; how many converged within the target of 1 degree
     and 1 mm; the slowest run's speed. A pair no
     placement of the target lets the arm reach in both views is counted apart (``unreachable``):
     it says nothing of the loop."""
@@ -147,7 +148,8 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         if values.size:
             out[f"{key}_median"] = round(float(np.median(values)), 4)
             out[f"{key}_worst"] = round(float(np.max(values)), 4)
-    for key, digits in (("time_to_hold_s", 1), ("cycles_to_hold", 0), ("joint_move_bound_s", 2)):
+    for key, digits in (("time_to_hold_s", 1), ("cycles_to_hold", 0), ("joint_move_bound_s", 2),
+                        ("camera_move_bound_s", 2)):
         values = [r[key] for r in ok if r.get(key) is not None]
         if values:
             out[f"{key}_median"] = round(float(np.median(values)), digits)

@@ -7,7 +7,7 @@ import pytest
 import numpy as np
 
 from sim.__main__ import build_parser, main
-from sim.scenarios import joint_move_bound_s
+from sim.scenarios import camera_move_bound_s, joint_move_bound_s
 from sim.sweep import GUESS_ERROR, HAND_EYE_ERROR_DEG, N_PAIRS, SWEEP_SEED, summarize, sweep_pairs
 
 
@@ -58,6 +58,13 @@ def test_the_summary_gives_median_and_worst_time_and_cycles_to_hold_and_their_bo
     assert (summary["time_to_hold_s_median"], summary["time_to_hold_s_worst"]) == (4.0, 9.0)
     assert (summary["cycles_to_hold_median"], summary["cycles_to_hold_worst"]) == (40, 90)
     assert (summary["joint_move_bound_s_median"], summary["joint_move_bound_s_worst"]) == (0.5, 1.0)
+
+
+def test_the_camera_bound_is_its_straight_line_at_the_gates_speed() -> None:
+    assert camera_move_bound_s(np.array([0.0, 0.1, 0.5]), np.array([0.3, 0.5, 0.5]), 0.25) == pytest.approx(2.0)
+    rows = [_row(True, 0.1, 0.1, 20.0) | {"camera_move_bound_s": b} for b in (1.0, 2.0, 3.5)]
+    summary = summarize(rows)
+    assert (summary["camera_move_bound_s_median"], summary["camera_move_bound_s_worst"]) == (2.0, 3.5)
 
 
 def test_the_joint_bound_is_the_slowest_joints_travel_at_its_rated_speed() -> None:

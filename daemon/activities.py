@@ -348,11 +348,11 @@ class Calibrate(Activity):
                 return Step(qdot=np.zeros_like(sensed.joints.position))
             try:
                 estimate = self._fit.result()
-                if self.fallback:
-                    self._check(estimate)
+                self._check(estimate)
             except (ValueError, RuntimeError) as err:
                 if not self.fallback:
-                    raise TaskError(f"calibration: {err}") from err
+                    raise TaskError(f"calibration: {err}: the contour did not move as a plane's would; check that "
+                                    "it is on the object (init) and try again") from err
                 self.fell_back = str(err)
                 self.legs, self.fallback = self.legs + self.fallback, ()
                 self._fit, self._restart = None, True
@@ -386,7 +386,8 @@ class Calibrate(Activity):
 
     def _check(self, estimate: PlaneEstimate) -> None:
         """Raise ``ValueError`` for a fit pinned at the estimator's bounds: the moves did not tell
-        the plane (the fit stops at a bound it was not allowed past)."""
+        the plane (the fit stops at a bound it was not allowed past). The diagonal leg's fit falls
+        back to the axes' legs; theirs, or the full calibration's, is refused rather than believed."""
         limits = self.controller.config.estimator
         if not 1.05 * limits.d_min < estimate.d < 0.95 * limits.d_max or estimate.slant_deg > limits.max_slant_deg - 1.0:
             raise ValueError(f"the fit is pinned at a bound: d {estimate.d:.3f} m, slant {estimate.slant_deg:.1f} deg")

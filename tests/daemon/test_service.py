@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from daemon.control.estimator import PlaneEstimate
 from daemon.templates import TemplateStore
 from drivers.errors import DriverConnectionError, DriverTimeoutError
 from protocol.config import load
@@ -408,3 +409,37 @@ def test_positioning_calibrates_with_one_diagonal_leg_and_falls_back_to_the_axes
     monkeypatch.setattr(activities, "calibrate_plane", failing_first)
     assert asyncio.run(scenario(True)) > 7 * 0.4
     assert fits == [1, 7]
+
+
+def test_a_calibration_pinned_at_a_bound_after_the_axes_legs_is_refused_not_believed(tmp_path: Path,
+                                                                                    monkeypatch: Any) -> None:
+    """Both fits, the diagonal leg's and the one with the axes' legs added, stop at the estimator's
+    depth bound (forced here, as a contour off the object would make them): the positioning ends
+    with the reason and what to do, the arm still, instead of servoing from a plane 5 cm away."""
+    import daemon.activities as activities
+
+    fits: list[int] = []
+
+    def pinned(moves: Any, **kwargs: Any) -> PlaneEstimate:
+        fits.append(len(moves))
+        return PlaneEstimate(0.1, 0.0, kwargs["d_range"][0])
+
+    monkeypatch.setattr(activities, "calibrate_plane", pinned)
+
+    async def scenario() -> None:
+        async with running(tmp_path) as rig:
+            assert (await rig.send("teach", {"name": "goal"})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
+            assert (await rig.send("move", {"to": "view1"})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE)
+            assert (await rig.send("position", {"goal": "goal"})).ok
+            await wait(rig, lambda: rig.service.phase is Phase.IDLE and fits == [1, 7], cycles=1500)
+            said = [e.message for e in rig.events if "calibration:" in e.message]
+            assert said and "pinned at a bound: d 0.050 m" in said[-1] and "check that it is on the object" in said[-1]
+            assert not any(e.phase is Phase.POSITIONING for e in rig.events)
+            await wait(rig, lambda: np.max(np.abs(rig.service.joints.velocity)) < 1e-3, cycles=10)
+            await cycles(rig, 10)
+            assert np.max(np.abs(rig.service.joints.velocity)) < 1e-3  # and stays still
+            assert rig.service.phase is Phase.IDLE and fits == [1, 7]
+
+    asyncio.run(scenario())

@@ -50,6 +50,14 @@ async def teach_and_track(rig: ServiceRig) -> None:
     await wait(rig, lambda: rig.service.phase is Phase.TRACKING)
 
 
+async def teach_goal_and_move_to_start(rig: ServiceRig) -> None:
+    """Teach the current view as ``goal``, then move without vision to the start view ``view1``."""
+    assert (await rig.send("teach", {"name": "goal"})).ok
+    await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
+    assert (await rig.send("move", {"to": "view1"})).ok
+    await wait(rig, lambda: rig.service.phase is Phase.IDLE)
+
+
 def view_error(rig: ServiceRig, spec: str) -> dict[str, float]:
     return pose_errors(rig.oTc(), ViewSpec.parse(spec).oTc())
 
@@ -57,10 +65,7 @@ def view_error(rig: ServiceRig, spec: str) -> dict[str, float]:
 def test_teach_move_position_reaches_the_taught_view(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            assert (await rig.send("teach", {"name": "goal"})).ok
-            await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert (await rig.send("move", {"to": "view1"})).ok
-            await wait(rig, lambda: rig.service.phase is Phase.IDLE)
+            await teach_goal_and_move_to_start(rig)
             assert view_error(rig, GOAL)["orientation_deg"] > 10.0
             reply = await rig.send("position", {"goal": "goal", "duration": 10})
             assert reply.ok, reply
@@ -392,10 +397,7 @@ def test_positioning_calibrates_with_one_diagonal_leg_and_falls_back_to_the_axes
 
     async def scenario(fail: bool) -> float:
         async with running(tmp_path / str(fail)) as rig:
-            assert (await rig.send("teach", {"name": "goal"})).ok
-            await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert (await rig.send("move", {"to": "view1"})).ok
-            await wait(rig, lambda: rig.service.phase is Phase.IDLE)
+            await teach_goal_and_move_to_start(rig)
             assert (await rig.send("position", {"goal": "goal"})).ok
             await wait(rig, lambda: rig.service.phase is Phase.HOLDING, cycles=1500)
             error = view_error(rig, GOAL)
@@ -428,10 +430,7 @@ def test_a_calibration_pinned_at_a_bound_after_the_axes_legs_is_refused_not_beli
 
     async def scenario() -> None:
         async with running(tmp_path) as rig:
-            assert (await rig.send("teach", {"name": "goal"})).ok
-            await wait(rig, lambda: rig.service.phase is Phase.IDLE and rig.service.template_name == "goal")
-            assert (await rig.send("move", {"to": "view1"})).ok
-            await wait(rig, lambda: rig.service.phase is Phase.IDLE)
+            await teach_goal_and_move_to_start(rig)
             assert (await rig.send("position", {"goal": "goal"})).ok
             await wait(rig, lambda: rig.service.phase is Phase.IDLE and fits == [1, 7], cycles=1500)
             said = [e.message for e in rig.events if "calibration:" in e.message]

@@ -302,8 +302,7 @@ def outline_blur(image: NDArray, contour: Contour, n_samples: int = 80) -> float
     of 2 px 1.8 to 2.0 (on a print, at 0.5 and 0.98 m)."""
     s = contour.sample(n_samples)
     t = np.arange(-5.0, 5.0 + 1e-9, 0.25)
-    greys = bilinear(np.asarray(image, dtype=np.float64),
-                     (s.points[:, None, :] + t[None, :, None] * s.normals[:, None, :]).reshape(-1, 2))
+    greys = bilinear(image, (s.points[:, None, :] + t[None, :, None] * s.normals[:, None, :]).reshape(-1, 2))
     greys = greys.reshape(n_samples, t.size)
     step = greys[:, -4:].mean(axis=1) - greys[:, :4].mean(axis=1)
     slope = np.max(np.abs(np.diff(greys, axis=1)), axis=1) / (t[1] - t[0])

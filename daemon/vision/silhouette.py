@@ -463,15 +463,15 @@ def teach_fit(space: ShapeSpace, image: NDArray, edge: EdgeSearch,
     places every sample from the template itself, the template is best the true outline: a second
     fit drops the edges more than 1.5 px from the others (:data:`PRINT_FIT_SPREAD_PX`), the print's
     own near the outline (7 to 9 of 80 normals take one more than 2 px off on the tracking
-    benchmark's cover), which the first fit's 3 px keeps.
+    benchmark's cover), which the first fit's 3 px keeps. The print is learnt once, inside the
+    contour taught (half a second with a print; a uniform cover is told in its first detection).
     """
     X, _ = fit_template(space, np.zeros(space.dim), image, edge=edge)
-    appearance = Appearance.learn(image, space.contour(X))
-    if appearance is None or not by_print:
-        return space.contour(X), appearance
-    X, _ = fit_template(space, X, image, edge=edge, min_spread=PRINT_FIT_SPREAD_PX)
-    contour = space.contour(X)
-    return contour, Appearance.learn(image, contour)
+    if not by_print:
+        return space.contour(X), Appearance.learn(image, space.contour(X))
+    X_print, _ = fit_template(space, X, image, edge=edge, min_spread=PRINT_FIT_SPREAD_PX)
+    appearance = Appearance.learn(image, space.contour(X_print))
+    return (space.contour(X), None) if appearance is None else (space.contour(X_print), appearance)
 
 
 def register_template(

@@ -15,6 +15,7 @@ strongest gradient at that blur (:data:`MAX_PIXELS`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -62,9 +63,9 @@ ROI_MARGIN_PX = 8
 class _Level:
     """The patch at one blur: its greys at the masked pixels, and their steepest-descent images."""
 
-    xy: FloatArray  # (N, 2): the pixels aligned at this level
+    pixels: FloatArray  # (3, N): the pixels aligned at this level, homogeneous (x, y, 1) by rows
     greys: FloatArray  # (N,)
-    descent: FloatArray  # (N, 10): the 8 warp parameters, the gain, the offset
+    descent_t: FloatArray  # (10, N): the 8 warp parameters, the gain, the offset; by rows, for the matvec
     hessian_inverse: FloatArray  # (10, 10)
 
 
@@ -74,9 +75,14 @@ class PatchAligner:
 
     def __init__(self, patch: NDArray, mask: NDArray) -> None:
         self.shape = patch.shape
+        h, w = patch.shape
+        self._corners = np.array([[0.0, 0.0, 1.0], [w, 0.0, 1.0], [w, h, 1.0], [0.0, h, 1.0]])
         rows, cols = np.nonzero(mask)
         self._xy = np.column_stack([cols, rows]).astype(np.float64)
-        self._greys = patch.astype(np.float64)[rows, cols]
+        self._pixels = _homogeneous(self._xy)
+        greys = patch.astype(np.float64)[rows, cols]
+        self._centred = greys - greys.mean()  # the patch's side of the correlation, fixed
+        self._spread = float(np.sum(self._centred * self._centred))
         inner = cv2.erode((np.asarray(mask) != 0).astype(np.uint8), np.ones((3, 3), np.uint8),
                           iterations=COARSE_INSET_PX)[rows, cols] != 0
         if np.count_nonzero(inner) < MIN_COARSE_PIXELS:
@@ -96,7 +102,7 @@ class PatchAligner:
         # d W / d p at the identity, for H = I + [[p0 p1 p2] [p3 p4 p5] [p6 p7 0]]
         descent = np.column_stack([ix * x, ix * y, ix, iy * x, iy * y, iy, -(ix * x + iy * y) * x,
                                    -(ix * x + iy * y) * y, greys, np.ones_like(greys)])
-        return _Level(xy, greys, descent, np.linalg.pinv(descent.T @ descent))
+        return _Level(_homogeneous(xy), greys, np.ascontiguousarray(descent.T), np.linalg.pinv(descent.T @ descent))
 
     def align(self, view: NDArray, H0: FloatArray) -> tuple[FloatArray, float] | None:
         """The homography from patch pixels to ``view`` pixels that best aligns the patch with the
@@ -104,35 +110,67 @@ class PatchAligner:
         degenerates."""
         image = np.asarray(view, dtype=np.float32)
         H = np.asarray(H0, dtype=np.float64) / H0[2, 2]
-        h, w = self.shape
-        corners = np.array([[0.0, 0.0, 1.0], [w, 0.0, 1.0], [w, h, 1.0], [0.0, h, 1.0]])
-        coarse, origin = _blurred_around(image, corners @ H.T)
+        mapped = self._corners @ H.T
+        coarse, origin = _blurred_around(image, mapped)
+        placed = mapped[:, :2] / mapped[:, 2:]  # the corners, to tell when the iterations converge
         levels = ((self._levels[0], coarse, origin, COARSE_ITERATIONS, COARSE_CONVERGED_PX),
                   (self._levels[1], image, (0, 0), FINE_ITERATIONS, CONVERGED_PX))
         for level, source, (x0, y0), n, converged in levels:
             to_source = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
             gain, offset = 1.0, 0.0
             for _ in range(n):
-                warped = _sample(source, level.xy, to_source @ H)
+                warped = _sample(source, level.pixels, to_source @ H)
                 if warped is None:
                     return None
                 residual = warped - (gain * level.greys + offset)
-                step = level.hessian_inverse @ (level.descent.T @ residual)
-                dH = np.eye(3) + np.array([[step[0], step[1], step[2]], [step[3], step[4], step[5]], [step[6], step[7], 0.0]])
+                step = (level.hessian_inverse @ (level.descent_t @ residual)).tolist()
                 gain, offset = gain + step[8], offset + step[9]
-                try:
-                    H_next = H @ np.linalg.inv(dH)  # inverse compositional: W(p) o W(dp)^-1
-                except np.linalg.LinAlgError:
+                H_next = _composed_with_inverse(H, step)
+                if H_next is None:
                     return None
-                H_next /= H_next[2, 2]
-                moved = _moved(H, H_next, corners)
-                H = H_next
+                mapped = self._corners @ H_next.T
+                placed_next = mapped[:, :2] / mapped[:, 2:]
+                moved = _largest_distance(placed, placed_next)
+                H, placed = H_next, placed_next
                 if moved < converged:
                     break
-        warped = _sample(image, self._xy, H)
+        warped = _sample(image, self._pixels, H)
         if warped is None:
             return None
-        return H, _zncc(warped, self._greys)
+        return H, self._correlation(warped)
+
+    def _correlation(self, warped: FloatArray) -> float:
+        """The zero-mean normalised correlation of the ``warped`` view with the patch over its mask."""
+        centred = warped - warped.mean()
+        denominator = float(np.sqrt(np.sum(centred * centred) * self._spread))
+        return float(np.sum(centred * self._centred) / denominator) if denominator > 0 else 0.0
+
+
+def _homogeneous(xy: FloatArray) -> FloatArray:
+    """Points (N, 2) as the rows x, y, 1 (3, N): mapped by one product, each coordinate contiguous."""
+    return np.ascontiguousarray(np.vstack([xy.T, np.ones(len(xy))]))
+
+
+def _largest_distance(a: FloatArray, b: FloatArray) -> float:
+    """The largest distance between matching rows of ``a`` and ``b`` (M, 2): for the 4 corners, in
+    Python's floats a third of numpy's time."""
+    return max(math.sqrt(dx * dx + dy * dy) for dx, dy in (a - b).tolist())
+
+
+def _composed_with_inverse(H: FloatArray, step: list[float]) -> FloatArray | None:
+    """``H`` composed with the inverse of the warp ``step`` (its first 8 parameters; inverse
+    compositional: W(p) o W(dp)^-1), scaled to ``[2, 2] = 1``; None if that warp is singular. The
+    inverse is the adjugate, in closed form on Python's floats, since the scale goes anyway:
+    ``np.linalg.inv`` and building ``I + dp`` as arrays took a sixth of an iteration."""
+    a, b, c, d, e, f, g, k = step[0] + 1.0, step[1], step[2], step[3], step[4] + 1.0, step[5], step[6], step[7]
+    c00, c10, c20 = e - f * k, f * g - d, d * k - e * g  # the cofactors of the first row
+    if a * c00 + b * c10 + c * c20 == 0.0:  # the determinant
+        return None
+    adjugate = np.array([[c00, c * k - b, b * f - c * e],
+                         [c10, a - c * g, c * d - a * f],
+                         [c20, b * g - a * k, a * e - b * d]])
+    H_next = H @ adjugate
+    return H_next / H_next[2, 2]
 
 
 def _blurred_around(image: NDArray[np.float32], corners: FloatArray) -> tuple[NDArray[np.float32], tuple[int, int]]:
@@ -140,50 +178,43 @@ def _blurred_around(image: NDArray[np.float32], corners: FloatArray) -> tuple[ND
     the view, homogeneous (4, 3)), and the crop's origin (x, y) in the view."""
     hgt, wid = image.shape
     xy = corners[:, :2] / np.where(np.abs(corners[:, 2:]) > 1e-9, corners[:, 2:], 1e-9)
-    if not np.all(np.isfinite(xy)):
+    (x_min, y_min), (x_max, y_max) = xy.min(axis=0).tolist(), xy.max(axis=0).tolist()
+    if not all(math.isfinite(v) for v in (x_min, y_min, x_max, y_max)):
         return cv2.GaussianBlur(image, (0, 0), COARSE_SIGMA), (0, 0)
-    lo = np.clip(np.floor(xy.min(axis=0)) - ROI_MARGIN_PX, 0, [wid, hgt]).astype(int)
-    hi = np.clip(np.ceil(xy.max(axis=0)) + ROI_MARGIN_PX + 1, 0, [wid, hgt]).astype(int)
-    if np.any(hi - lo < 2):  # the patch lands off the view: the samples will say so
+    x0, y0 = (min(max(math.floor(v) - ROI_MARGIN_PX, 0), limit) for v, limit in ((x_min, wid), (y_min, hgt)))
+    x1, y1 = (min(max(math.ceil(v) + ROI_MARGIN_PX + 1, 0), limit) for v, limit in ((x_max, wid), (y_max, hgt)))
+    if x1 - x0 < 2 or y1 - y0 < 2:  # the patch lands off the view: the samples will say so
         return cv2.GaussianBlur(image, (0, 0), COARSE_SIGMA), (0, 0)
-    return cv2.GaussianBlur(image[lo[1]:hi[1], lo[0]:hi[0]], (0, 0), COARSE_SIGMA), (int(lo[0]), int(lo[1]))
+    return cv2.GaussianBlur(image[y0:y1, x0:x1], (0, 0), COARSE_SIGMA), (x0, y0)
 
 
-def _sample(image: NDArray[np.float32], xy: FloatArray, H: FloatArray) -> FloatArray | None:
-    """The image's greys at the patch pixels ``xy`` (N, 2) mapped through ``H``, bilinear in double
-    precision; None if any falls outside the image or behind the horizon.
+def _sample(image: NDArray[np.float32], pixels: FloatArray, H: FloatArray) -> FloatArray | None:
+    """The image's greys at the patch ``pixels`` (homogeneous, (3, N)) mapped through ``H``, bilinear
+    in double precision; None if any falls outside the image or behind the horizon.
 
     Not ``cv2.remap``: it rounds the position to 1/32 px (``INTER_BITS``), which made the alignment's
     objective a staircase: the fine iterations hopped 0.01 to 0.04 px between its steps until they
     ran out, where the 1 mm of a goal 0.98 m away is 0.023 px. The same weights as the edge
     search's :func:`drivers.edges.bilinear`, which clips every position and marks those outside;
     here they are checked once, all inside or None, and read by flat index: 60 to 70 us for 1000
-    pixels against 90 to 100 through ``bilinear``, and an alignment samples 8 times a cycle."""
-    p = xy @ H[:2, :2].T + H[:2, 2]
-    wz = xy @ H[2, :2] + H[2, 2]
-    if not np.all(wz > 1e-9):  # behind the horizon, or no number at all
+    pixels against 90 to 100 through ``bilinear``, and an alignment samples 8 times a cycle. The
+    pixels homogeneous by rows, mapped by one product and checked by their least and greatest
+    coordinates, took 0.6 of the time of mapping them as (N, 2) and comparing each pixel."""
+    x, y, wz = H @ pixels
+    if not wz.min() > 1e-9:  # behind the horizon, or no number at all
         return None
-    p /= wz[:, None]
+    x /= wz
+    y /= wz
     hgt, wid = image.shape
-    x, y = p[:, 0], p[:, 1]
-    if not (np.all(x >= 0) and np.all(x <= wid - 1) and np.all(y >= 0) and np.all(y <= hgt - 1)):
+    if not (x.min() >= 0 and x.max() <= wid - 1 and y.min() >= 0 and y.max() <= hgt - 1):
         return None
     x0 = np.minimum(x.astype(np.intp), wid - 2)  # non-negative here: truncation is the floor
     y0 = np.minimum(y.astype(np.intp), hgt - 2)
     fx, fy = x - x0, y - y0
+    gx = 1.0 - fx
     flat = image.reshape(-1)
     i = y0 * wid + x0
-    top = flat[i] * (1.0 - fx) + flat[i + 1] * fx
-    bottom = flat[i + wid] * (1.0 - fx) + flat[i + wid + 1] * fx
+    top = flat[i] * gx + flat[i + 1] * fx
+    i += wid
+    bottom = flat[i] * gx + flat[i + 1] * fx
     return top * (1.0 - fy) + bottom * fy
-
-
-def _moved(H0: FloatArray, H1: FloatArray, corners: FloatArray) -> float:
-    a, b = corners @ H0.T, corners @ H1.T
-    return float(np.max(np.linalg.norm(a[:, :2] / a[:, 2:] - b[:, :2] / b[:, 2:], axis=1)))
-
-
-def _zncc(a: FloatArray, b: FloatArray) -> float:
-    a, b = a - a.mean(), b - b.mean()
-    denominator = float(np.sqrt(np.sum(a * a) * np.sum(b * b)))
-    return float(np.sum(a * b) / denominator) if denominator > 0 else 0.0

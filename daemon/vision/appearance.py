@@ -239,11 +239,12 @@ class Appearance:
         ``keypoints``: what found ``H``."""
         if self._aligner is None:
             return None
-        to_teach = np.array([[1.0, 0.0, self.origin[0]], [0.0, 1.0, self.origin[1]], [0.0, 0.0, 1.0]])
+        x0, y0 = self.origin
+        to_teach = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
         found = self._aligner.align(image, np.asarray(H, dtype=float) @ to_teach)
         if found is None or not found[1] >= MIN_CORRELATION:
             return None
-        aligned = found[0] @ np.linalg.inv(to_teach)
+        aligned = found[0] @ np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])  # to_teach's inverse
         if not _is_a_view_of_a_plane(aligned, self.points):
             return None
         inliers, matches = (keypoints.inliers, keypoints.matches) if keypoints is not None else (0, 0)
@@ -382,7 +383,7 @@ def placed_by_print(located: Located, template: Contour, samples: Samples, reach
 
 def _offsets_to(located: Located, template: Contour, samples: Samples) -> FloatArray:
     """Where the template mapped through the located homography crosses each sample's normal."""
-    placed = located.contour(template).sample(len(samples.points)).points
+    placed = located.contour(template).points(len(samples.points))  # not .sample(): no normals needed
     return np.sum((placed - samples.points) * samples.normals, axis=1)
 
 
@@ -436,5 +437,5 @@ def _apply(H: FloatArray, points: FloatArray) -> FloatArray:
 def _is_a_view_of_a_plane(H: FloatArray, points: FloatArray) -> bool:
     """Whether ``H`` keeps the orientation over the taught keypoints and does not fold them over
     its horizon: a reflection or a fold is no camera's view of the plane."""
-    w = np.column_stack([points, np.ones(len(points))]) @ H[2]
+    w = points @ H[2, :2] + H[2, 2]
     return bool(np.all(w > 0) and np.linalg.det(H) > 0)  # the map's Jacobian determinant is det(H) / w^3

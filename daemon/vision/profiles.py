@@ -65,9 +65,8 @@ class ProfileCorrespondence:
         sample's best; ``gradient`` (the nearest strong maximum) where the profile cannot tell."""
         R = edge.search_range
         K = len(samples.points)
-        img = np.asarray(image, dtype=float)
         steps = np.arange(-R - HALF - 1, R + HALF + 2, dtype=float)
-        line = bilinear(img, samples.points[:, None, :] + steps[None, :, None] * samples.normals[:, None, :])
+        line = bilinear(image, samples.points[:, None, :] + steps[None, :, None] * samples.normals[:, None, :])
         # gradient maxima at offsets -R..R (index i of ``deriv`` is offset i - R)
         deriv = np.abs(0.5 * (line[:, HALF + 2:HALF + 3 + 2 * R] - line[:, HALF:HALF + 1 + 2 * R]))
         deriv = np.where(np.isfinite(deriv), deriv, -np.inf)
@@ -128,7 +127,8 @@ def _match(centred: FloatArray, spread: FloatArray, reference: FloatArray) -> Fl
 
 
 def _profiles(image: NDArray, samples: Samples, offsets: FloatArray) -> FloatArray:
-    """The greys at ``-HALF..HALF`` px along each normal around ``points + offsets * normals``."""
+    """The greys at ``-HALF..HALF`` px along each normal around ``points + offsets * normals``, read
+    in the frame's own type (:func:`bilinear`: a copy of the frame as floats took a seventh of this)."""
     steps = np.arange(-HALF, HALF + 1, dtype=float)
     centres = samples.points + offsets[:, None] * samples.normals
-    return bilinear(np.asarray(image, dtype=float), centres[:, None, :] + steps[None, :, None] * samples.normals[:, None, :])
+    return bilinear(image, centres[:, None, :] + steps[None, :, None] * samples.normals[:, None, :])

@@ -88,7 +88,7 @@ def test_a_print_too_thin_to_inset_is_aligned_on_all_of_it() -> None:
     mask = np.zeros(patch.shape, np.uint8)
     mask[18:23, 5:85] = 255
     aligner = PatchAligner(patch, mask)
-    assert len(aligner._levels[0].xy) == np.count_nonzero(mask)
+    assert len(aligner._levels[0].greys) == np.count_nonzero(mask)
     H_true = np.array([[1.0, 0.0, x0 + 12.25], [0.0, 1.0, y0 - 7.5], [0.0, 0.0, 1.0]])
     found = aligner.align(view, H_true + np.array([[0.0, 0.0, 1.2], [0.0, 0.0, -0.9], [0.0, 0.0, 0.0]]))
     assert found is not None

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from daemon.vision.appearance_edges import homography_between
+from daemon.vision.appearance_edges import HomographyFrom
 
 
 def _mapped(H: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -21,12 +21,12 @@ def test_it_recovers_a_homography_from_the_points_it_maps() -> None:
         H = np.eye(3) + np.diag([0.3, 0.3, 0.0]) @ rng.normal(size=(3, 3))
         H[:2, 2] = rng.uniform(-30, 30, 2)
         H[2, :2] = rng.normal(size=2) * 5e-4
-        found = homography_between(outline, _mapped(H, outline))
+        found = HomographyFrom(outline).to(_mapped(H, outline))
         assert found is not None
         assert np.max(np.abs(_mapped(found, outline) - _mapped(H, outline))) < 1e-8
 
 
 def test_points_on_a_line_fix_no_homography() -> None:
     line = np.column_stack([np.linspace(0, 100, 30), np.linspace(5, 55, 30)])
-    assert homography_between(line, line + 3.0) is None
-    assert homography_between(line[:3], line[:3]) is None
+    assert HomographyFrom(line).to(line + 3.0) is None
+    assert HomographyFrom(line[:3]).to(line[:3]) is None

@@ -63,14 +63,19 @@ plain table, seen on gravel), the print is found in 20 from the teach image alon
 these, and in all 29 with :data:`LEARN_SCALES` too."""
 
 
-FIND_SCALES = (1, 2)
+FIND_SCALES: tuple[float, ...] = (1, 2, 0.5)
 """The scales :meth:`Appearance.locate` looks at a view in when finding the object (``init``): as
-it is, then enlarged twice where that found nothing. A print seen a metre away spans 40 px, and
+it is, then enlarged twice where that found nothing, then reduced by half. A print seen a metre away spans 40 px, and
 its keypoints there are as few as the teach image's were before :data:`LEARN_SCALES`. On the
 printed sweep taught on a plain table (``--scene printed --teach-plain``) the view as it is left
 the print unfound in 2 start views 0.9 and 0.97 m away; enlarged, it is found in all 28 runs (printed
 28 of 29 held, up from 27; ``cluttered`` 28 from 27; ``camera`` 25 from 24, one view still
-unfound). The loop's quick re-find of a print lost while tracking looks at the view as it is: a
+unfound). That one is the other way round: a print taught small (0.97 m away, 40 px, through the
+`camera` preset's blur) seen 0.44 m away (90 px, sweep pair 20); the view reduced by half shows it
+at about the size and the blur it was taught at (anti-aliased as :func:`_enlarged` says), and
+its keypoints' descriptors then match the taught ones: on 13 renderings of that pair (other noise)
+10 to 15 matches agree, found and aligned in 12, against 5 to 9 as it is or enlarged, found in none.
+The loop's quick re-find of a print lost while tracking looks at the view as it is: a
 second look would take more of the cycle's budget."""
 
 
@@ -109,18 +114,25 @@ def _detector() -> cv2.SIFT:
     return cv2.SIFT_create(contrastThreshold=0.005)
 
 
-def _enlarged(grey: NDArray[np.uint8], k: int) -> NDArray[np.uint8]:
-    """``grey`` enlarged ``k`` times (bicubic; itself for 1), so that SIFT finds the keypoints of a
-    small print: pixel centre ``x`` lands on ``(x + 0.5) k - 0.5``."""
-    return grey if k == 1 else cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
+def _enlarged(grey: NDArray[np.uint8], k: float) -> NDArray[np.uint8]:
+    """``grey`` enlarged ``k`` times (bicubic; itself for 1; for ``k`` under 1 reduced, smoothed
+    first by a Gaussian of ``0.8 sqrt(1 / k^2 - 1)`` px, ASIFT's anti-aliasing as for the simulated
+    tilts), so that SIFT finds the keypoints of a small print, or of a large one at the scale it
+    was taught at: pixel centre ``x`` lands on ``(x + 0.5) k - 0.5``."""
+    if k == 1:
+        return grey
+    if k < 1:
+        smooth = cv2.GaussianBlur(grey, (0, 0), 0.8 * np.sqrt(1.0 / (k * k) - 1.0))
+        return cv2.resize(smooth, None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
 
 
-def _to_enlarged(points: FloatArray, k: int) -> FloatArray:
+def _to_enlarged(points: FloatArray, k: float) -> FloatArray:
     """Pixel positions of the image in the image :func:`_enlarged` ``k`` times."""
     return (points + 0.5) * k - 0.5
 
 
-def _from_enlarged(points: FloatArray, k: int) -> FloatArray:
+def _from_enlarged(points: FloatArray, k: float) -> FloatArray:
     """Pixel positions in an image :func:`_enlarged` ``k`` times, back in the image's own pixels."""
     return (points + 0.5) / k - 0.5
 
@@ -183,12 +195,12 @@ class Appearance:
         return cls(np.vstack(points), np.vstack(descriptors).astype(np.float32), patch, mask, origin)
 
     def locate(self, image: NDArray, box: tuple[float, float, float, float] | None = None,
-               scales: tuple[int, ...] = (1,)) -> Located | None:
+               scales: tuple[float, ...] = (1,)) -> Located | None:
         """The homography that brings the taught cover onto ``image`` (keypoints within ``box``, if
         given), aligned (:meth:`align`); None if too few matches agree on one, or if the print does
         not align there (with 6 inliers, two of the printed sweep's start views were "found" 53 px
         and further off by the keypoints alone). The view's keypoints are looked for at each of
-        ``scales`` in turn (the view enlarged so many times) until the print is found:
+        ``scales`` in turn (the view enlarged, or under 1 reduced, so many times) until the print is found:
         :data:`FIND_SCALES` where the cost of a second look does not matter (``init``)."""
         grey = _grey8(image)
         h, w = grey.shape
@@ -204,7 +216,7 @@ class Appearance:
                 return found
         return None
 
-    def _locate_in(self, image: NDArray, crop: NDArray[np.uint8], k: int, origin: tuple[int, int]) -> Located | None:
+    def _locate_in(self, image: NDArray, crop: NDArray[np.uint8], k: float, origin: tuple[int, int]) -> Located | None:
         """:meth:`locate` on ``crop``, the view's pixels from ``origin`` enlarged ``k`` times."""
         keypoints, descriptors = _detector().detectAndCompute(crop, None)
         if descriptors is None or len(keypoints) < MIN_INLIERS:
@@ -436,6 +448,14 @@ def _apply(H: FloatArray, points: FloatArray) -> FloatArray:
 
 def _is_a_view_of_a_plane(H: FloatArray, points: FloatArray) -> bool:
     """Whether ``H`` keeps the orientation over the taught keypoints and does not fold them over
-    its horizon: a reflection or a fold is no camera's view of the plane."""
+    its horizon: a reflection or a fold is no camera's view of the plane. ``H`` and ``-H`` are the
+    same map, and the estimator's scale (``H[2, 2] = 1``) says nothing of which side of its
+    horizon the print lies: the map's Jacobian determinant, ``det(H) / w^3``, must be positive at
+    every point, and ``w`` of one sign (else the points straddle the horizon). A homography from
+    keypoints in a narrow band (a print taught foreshortened, sweep pair 20 under `camera`: 15
+    matches agreeing, 2.5 px off along the outline in the median) may have its horizon between the
+    print and the teach image's corner, ``w`` then negative over the print; aligned, it is the
+    print's true place."""
     w = points @ H[2, :2] + H[2, 2]
-    return bool(np.all(w > 0) and np.linalg.det(H) > 0)  # the map's Jacobian determinant is det(H) / w^3
+    side = np.sign(np.linalg.det(H))
+    return bool(side != 0 and np.all(side * w > 0))  # the map's Jacobian determinant is det(H) / w^3

@@ -7,7 +7,7 @@ separately from anything the daemon computes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -25,7 +25,7 @@ from protocol.config import load
 from protocol.contour import Contour, Samples, fit_control_points
 from protocol.frames import inv_transform, project
 from protocol.views import ViewSpec
-from sim.scene import SceneConfig
+from sim.scene import SCENES, SceneConfig, distort_point
 from sim.world import World, WorldConfig
 
 TEACH = ViewSpec.parse("d=0.77,slant=14.2,tilt=88.8,roll=0")
@@ -440,3 +440,32 @@ def test_the_print_anchors_the_edges_on_a_table_of_stones() -> None:
     assert placed_by_print(far_aligned, template, predicted, edge.search_range) is None
     keypoints_only = Located(located.H, located.inliers, located.matches)
     assert placed_by_print(keypoints_only, template, predicted, edge.search_range) is None
+
+
+def test_a_print_taught_small_and_seen_near_is_found_in_the_view_reduced() -> None:
+    """Taught 0.97 m away at slant 45 through the `camera` preset (the print some 40 px across,
+    foreshortened), seen 0.44 m away at slant 16 on gravel (the sweep's pair 20): as it is or
+    enlarged, 5 to 9 matches agree; reduced by half (FIND_SCALES) 10 to 15 do, and the print
+    aligns where the rendered view has it (the polygon projected with the world's pose, through
+    the preset's lens)."""
+    goal = ViewSpec.parse("d=0.97,slant=44.9,tilt=279,roll=0")
+    start_view = ViewSpec.parse("d=0.44,slant=16.2,tilt=48.3,roll=-33.6")
+    preset = SCENES["camera"]
+    scene = preset.scenario_options(20)["scene"]
+    camera = {"blur_sigma": preset.blur_sigma, "noise_sigma": preset.noise_sigma}
+    teach, = views("ell", replace(scene, table_texture=None), [goal], **camera)
+    start, = views("ell", scene, [start_view], seed=10, **camera)  # 14 agree (10 to 14 over seeds 0 to 11)
+    with World(WorldConfig(seed=0, target="ell")) as world:
+        intrinsics = world.intrinsics
+
+    def lens(points: np.ndarray) -> np.ndarray:
+        return distort_point(points, *scene.distortion, intrinsics)
+
+    appearance = Appearance.learn(teach.taught, true_contour(teach.outline))
+    assert appearance is not None
+    assert appearance.locate(start.image, scales=(1, 2)) is None
+    located = appearance.locate(start.image, scales=FIND_SCALES)
+    assert located is not None and located.correlation is not None and located.inliers >= 10
+    mapped = cv2.perspectiveTransform(lens(teach.outline)[None], located.H)[0]
+    off = np.linalg.norm(mapped - lens(start.outline), axis=1)
+    assert np.max(off) < 2.5, off

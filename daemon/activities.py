@@ -641,6 +641,9 @@ class Position(_Servoing):
         """The settling window in cycles of the loop's period."""
         self._recent: deque[float] = deque(maxlen=SETTLE_MAX_WINDOW * self.settle_cycles)
         self._points: deque[FloatArray] = deque(maxlen=SETTLE_MAX_WINDOW * self.settle_cycles)
+        self._camera: deque[FloatArray] = deque(maxlen=SETTLE_MAX_WINDOW * self.settle_cycles)
+        """The camera's optical axis and position (rows of a (2, 3), the arm's base frame, m, as the
+        controller's model of the arm puts them) each cycle: :func:`still_along_axis`."""
         self.runaway = RunawayWatch()
         self.plan_t = 0.0
         """The plan's own clock (s): it runs at the pace the command was allowed last cycle, so a
@@ -672,7 +675,8 @@ class Position(_Servoing):
         self._t_last = t
         want = self.controller.plan_step(self.plan, self.initial, self.h_initial, self.plan_t)
         if want.settling > 0.0 and self.settle is not None:
-            want = replace(want, settling=want.settling * settle_gain_share(self.settle.jitter, self.settle.tolerance))
+            share, feedback = settle_gains(self.settle.jitter, self.settle.tolerance, self.settle.falling)
+            want = replace(want, settling=want.settling * share, feedback=feedback)
         out = self.controller.command(t, sensed.track, sensed.measured, sensed.joints.position, want)
         self._pace = out.speed_scale
         self._record(out)
@@ -681,6 +685,7 @@ class Position(_Servoing):
         self.progress = min(1.0, self.plan_t / T)
         self._recent.append(out.shape_error_px)
         self._points.append(sensed.track.contour.control_points)
+        self._camera.append(self.controller.kinematics.camera_pose(sensed.joints.position, self.controller.fTc)[:3, 2:4].T.copy())
         if self.plan_t >= T and self._ended is None:
             self._ended = t
         if self._ended is None:
@@ -692,7 +697,7 @@ class Position(_Servoing):
             if n > self.settle_cycles:
                 self.settle = self._judge(n, tolerance) if len(self._recent) >= n else replace(self.settle, arrived=False)
             if self.settle.arrived:
-                self.settled_px = self.settle.systematic
+                self.settled_px = self.settle.offset
                 return Step(qdot=out.qdot, out=out, done=True, reason="converged")
         if t >= self._ended + self.settings.settle_timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
@@ -701,9 +706,30 @@ class Position(_Servoing):
         return Step(qdot=out.qdot, out=out)
 
     def _judge(self, n: int, tolerance: float) -> Settle:
-        """:func:`settle_verdict` on the last ``n`` cycles."""
+        """:func:`settle_verdict` on the last ``n`` cycles; a window longer than the shortest is
+        judged by its mean contour too, if the camera has stayed still along its axis over it."""
         recent, points = list(self._recent)[-n:], list(self._points)[-n:]
-        return settle_verdict(recent, points, tolerance)
+        mm = self.settings.tolerance_mm
+        still = n > self.settle_cycles and mm is not None and still_along_axis(list(self._camera)[-n:], mm)
+        return settle_verdict(recent, points, tolerance, self.controller.goal.control_points if still else None)
+
+
+def still_along_axis(cameras: list[FloatArray], tolerance_mm: float) -> bool:
+    """Whether the camera has stayed within half of ``tolerance_mm`` of its mean place along its
+    optical axis over a window, and is there now: ``cameras`` are its axis and position (rows of a
+    (2, 3), m) each cycle. A window's mean contour says where the camera was on average; where the
+    loop feeds the contour's jitter back as motion it is somewhere else each cycle: on the printed
+    scene's goal 0.98 m away a mean contour within the tolerance was taken for held 1.4 mm off,
+    the camera moving 1 mm a cycle about it. Across the axis the motion is a turn about the object
+    at the fixation's distance (1 mm at 1 m is 0.06 degrees), which the distance to it does not see."""
+    track = np.asarray(cameras, dtype=float)
+    along = (track[:, 1] - track[:, 1].mean(axis=0)) @ track[-1, 0] * 1e3
+    return max(float(np.sqrt(np.mean(along**2))), abs(float(along[-1]))) < STILL_SHARE * tolerance_mm
+
+
+STILL_SHARE = 0.5
+"""The share of ``[task] tolerance_mm`` the camera may move along its axis over a settle window
+judged by its mean contour (:func:`still_along_axis`)."""
 
 
 def settle_window(jitter: float, tolerance: float, cycles: int) -> int:
@@ -719,17 +745,26 @@ def settle_window(jitter: float, tolerance: float, cycles: int) -> int:
     return int(min(SETTLE_MAX_WINDOW * cycles, np.ceil(cycles * ratio**2)))
 
 
-def settle_gain_share(jitter: float, tolerance: float) -> float:
-    """How much of the way from the plan's gains to the settle gains the feedback goes (0 to 1)
-    while the contour jitters by ``jitter`` (px, cycle to cycle) against ``tolerance`` (px): all
-    of it under the tolerance, ``tolerance / jitter`` above. A loop cannot correct what it cannot
-    resolve, and at the settle gains it feeds that jitter back as motion: on the printed cover's
-    goal 0.98 m away (jitter 0.037 px, tolerance 0.023) it wandered 5 to 10 mm about the goal. The
-    jitter includes the loop's own cycle-to-cycle wobble, which the lower gain damps: the sweep
-    held 29 of 29 in 5.8 s median (6.0), the second set 25 in 7.0 / 11.0 s (7.1 / 35.3)."""
+def settle_gains(jitter: float, tolerance: float, falling: bool) -> tuple[float, float]:
+    """How the feedback runs after the plan's end while the contour jitters by ``jitter`` (px,
+    cycle to cycle) against ``tolerance`` (px): the share of the way from the plan's gains to the
+    settle gains, and a factor on the shape and perspective gains (1 and 1 under the tolerance).
+
+    A loop cannot correct what it cannot resolve, and at the settle gains it feeds the jitter back
+    as motion: on the printed cover's goal 0.98 m away (jitter 0.037 px, tolerance 0.023) it
+    wandered 5 to 10 mm about the goal. While the error still ``falling`` beyond what the jitter
+    explains, the settle gains come in by ``tolerance / jitter`` (the sweep held 29 of 29 in 5.8 s
+    median, 6.0 at full gain). Once it no longer falls, what the gain still moves the camera by is
+    the jitter fed back: a loop that takes a share ``k`` of the error a cycle scatters about the
+    goal by ``jitter sqrt(k / (2 - k))``, so under the tolerance only at ``k`` of the order of
+    ``(tolerance / jitter)^2``, and the whole feedback is scaled by that. At the plan's gains
+    instead, the camera preset's goal 0.98 m away (jitter 0.11 px, tolerance 0.032) was moved
+    1.5 mm a cycle about it and timed out; scaled, it is held 0.3 mm off in 13 s. Scaled while
+    still falling, 20 of the printed sweep's 29 runs held 0.1 to 0.5 s later."""
     if tolerance <= 0.0 or jitter <= tolerance:
-        return 1.0
-    return tolerance / jitter
+        return 1.0, 1.0
+    ratio = tolerance / jitter
+    return (ratio, 1.0) if falling else (1.0, ratio**2)
 
 
 SETTLE_MAX_WINDOW = 8
@@ -782,12 +817,25 @@ class Settle:
     """The tolerance (px) the window was judged against."""
     cycles: int
     """The window's length (cycles): :func:`settle_window`."""
+    falling: bool = False
+    """Whether the error falls over the window by more than its jitter explains (:data:`SETTLE_TREND_SIGMAS`)."""
+    held: float | None = None
+    """The window's mean contour's RMS distance from the goal (px), where it was judged by it
+    (None elsewhere): the offset with the jitter averaged out, not subtracted."""
+
+    @property
+    def offset(self) -> float:
+        """The offset from the goal the verdict rests on (px): the smaller of the two readings."""
+        return self.systematic if self.held is None else min(self.systematic, self.held)
 
 
-def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: float) -> Settle:
+def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: float,
+                   goal: FloatArray | None = None) -> Settle:
     """Whether a positioning has arrived, judged on the last window's shape errors ``errors`` (px, the
     RMS control-point distance to the goal, cycle by cycle) and the tracked control points ``points``
-    ((N, 2) px each, the same cycles).
+    ((N, 2) px each, the same cycles); given the ``goal``'s control points, by the window's mean
+    contour as well (below: :meth:`Position._judge` gives them for a long window over which the
+    camera stayed still along its axis).
 
     The RMS error of a contour that jitters about the goal by ``sigma`` per coordinate is
     ``sqrt(offset^2 + 2 sigma^2)``, not its offset: a textured edge, which jitters more than a
@@ -820,6 +868,15 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     tolerances a second, was taken for held 1.33 mm off; the tolerance is now at most what 1 mm of
     distance makes (:func:`settle_tolerance`), and that goal holds 0.38 mm off without the wait. A
     user who wants the pose closer sets ``[task] tolerance_mm`` lower.
+
+    Where the contour jitters above the tolerance, the window is long (:func:`settle_window`) and
+    its own mean tells the offset directly: the mean contour's RMS distance from the ``goal``, whose
+    jitter falls as the square root of the window's length and only ever adds to it. A window
+    whose mean contour lies within the tolerance has arrived too, if its mean error is under
+    :data:`SETTLE_CAP` times the tolerance or the jitter, whichever is more. The subtraction above
+    reads a jitter correlated from cycle to cycle low: on the camera preset's goal 0.98 m away
+    (pair 22), 40 cycles 0.74 mm from the goal read 0.10 px of systematic error against a tolerance
+    of 0.032, their mean contour 0.024 px from the goal, and the run timed out.
     """
     e = np.asarray(errors, dtype=float)
     n = len(e)
@@ -833,11 +890,17 @@ def settle_verdict(errors: list[float], points: list[FloatArray], tolerance_px: 
     square = float(np.mean(e**2))
     slope = float(np.sum(k * e**2) / np.sum(k * k))
     spread = float(np.sqrt(np.sum((e**2 - square - slope * k) ** 2) / max(n - 2, 1) / np.sum(k * k)))
-    if slope < -SETTLE_TREND_SIGMAS * spread:  # a fall the jitter does not explain: judged where it has come to
+    falling = slope < -SETTLE_TREND_SIGMAS * spread
+    if falling:  # a fall the jitter does not explain: judged where it has come to
         square = min(square, max(square + slope * (n - 1) / 2.0, float(e[-1] ** 2)))
     systematic = float(np.sqrt(max(0.0, square - jitter2)))
+    jitter = float(np.sqrt(jitter2))
     arrived = systematic < tolerance_px and mean < SETTLE_CAP * tolerance_px
-    return Settle(mean, float(np.sqrt(jitter2)), systematic, arrived, tolerance_px, n)
+    held = None
+    if goal is not None:
+        held = float(np.sqrt(np.mean(np.sum((X.mean(axis=0) - goal) ** 2, axis=1))))
+        arrived = arrived or (held < tolerance_px and mean < SETTLE_CAP * max(tolerance_px, jitter))
+    return Settle(mean, jitter, systematic, arrived, tolerance_px, n, falling, held)
 
 
 class Track(_Servoing):

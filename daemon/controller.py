@@ -94,6 +94,9 @@ class PlanPoint:
     settling: float = 0.0
     """How far the servo's settle gains have taken over from the plan's (:class:`~daemon.control.servo.ServoConfig`):
     0 until the plan ends, 1 from ``settle_blend`` s after."""
+    feedback: float = 1.0
+    """The factor on the shape and perspective feedback gains: under 1 where a contour at rest after
+    the plan jitters more than the settle tolerance (:func:`daemon.activities.settle_gains`)."""
 
 
 def shape_error_px(current: Contour, goal: Contour) -> float:
@@ -261,7 +264,7 @@ class VisualController:
         )
         out = self.servo.command(
             result.contour, want.contour, want.M, (plane.p, plane.q, plane.d), want.contour.centroid(), perspective,
-            want.settling,
+            want.settling, want.feedback,
         )
         qdot, info = self.rate_control.joint_velocities(q, out.V, out.W)
         return CycleOutput(

@@ -272,7 +272,8 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
                 verdict = activity.settle
                 plan["settle"] = {"mean_px": verdict.mean, "jitter_px": verdict.jitter,
                                   "systematic_px": verdict.systematic, "arrived": verdict.arrived,
-                                  "tolerance_px": verdict.tolerance, "cycles": verdict.cycles}
+                                  "held_px": verdict.held, "tolerance_px": verdict.tolerance,
+                                  "cycles": verdict.cycles}
             if state.invariants_planned is not None:
                 trace.record(state, rig.oTc(), oTc_taught)
                 if hook is not None:

@@ -170,6 +170,7 @@ class ServoLaw:
         centroid_target: ArrayLike,
         perspective: PerspectiveTarget | None = None,
         settling: float = 0.0,
+        feedback: float = 1.0,
     ) -> ServoOutput:
         """The twist for this cycle.
 
@@ -181,6 +182,8 @@ class ServoLaw:
         fronto-parallel plane, and against poses whose affine image matches the plan's but whose
         perspective does not. ``settling`` in ``[0, 1]`` is how far the settle gains have taken over
         from the plan's (1: the plan has ended ``settle_blend`` s ago or more).
+        ``feedback`` scales the shape and perspective gains (a contour that jitters more than the
+        settle tolerance, :func:`daemon.activities.settle_gains`).
 
         The twist is saturated by one common factor for ``V`` and ``W``, so that its direction, and with
         it the fixation relation (5) between ``V`` and ``(Wx, Wy)``, is kept.
@@ -193,6 +196,7 @@ class ServoLaw:
             following + w * (settle - following) for following, settle in (
                 (cfg.servo_gain, cfg.settle_gain), (cfg.perspective_gain, cfg.settle_perspective_gain),
                 (cfg.centroid_gain, cfg.settle_centroid_gain)))
+        gain, perspective_gain = gain * feedback, perspective_gain * feedback
         M_s = servo_matrix(current, planned, gain)
         inv_total = invariants_of(M_p + M_s)
         steer = None

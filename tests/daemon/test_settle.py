@@ -6,7 +6,7 @@ import numpy as np
 
 import pytest
 
-from daemon.activities import settle_gain_share, settle_tolerance, settle_verdict, settle_window
+from daemon.activities import settle_gains, settle_tolerance, settle_verdict, settle_window, still_along_axis
 from protocol.contour import Contour
 from tests import perspective as ps
 
@@ -110,13 +110,76 @@ def test_a_window_as_long_as_the_jitter_needs_tells_an_offset_from_it() -> None:
 
 
 def test_the_settle_gains_give_way_to_the_plans_as_the_jitter_passes_the_tolerance() -> None:
-    """All the way to the settle gains while the jitter is under the tolerance; above it, the share
-    falls as the tolerance over the jitter, to the plan's gains in the limit."""
-    assert settle_gain_share(0.01, 0.025) == 1.0
-    assert settle_gain_share(0.025, 0.025) == 1.0
-    assert settle_gain_share(0.05, 0.025) == pytest.approx(0.5)
-    assert settle_gain_share(2.5, 0.025) == pytest.approx(0.01)
-    assert settle_gain_share(0.05, 0.0) == 1.0
+    """Under the tolerance, the settle gains in full. Above it, while the error still falls, the
+    share of the way to them falls as the tolerance over the jitter; at rest, the whole feedback
+    is scaled by its square, what keeps the jitter fed back as motion under the tolerance."""
+    assert settle_gains(0.01, 0.025, falling=False) == (1.0, 1.0)
+    assert settle_gains(0.025, 0.025, falling=True) == (1.0, 1.0)
+    assert settle_gains(0.05, 0.025, falling=True) == pytest.approx((0.5, 1.0))
+    assert settle_gains(0.05, 0.025, falling=False) == pytest.approx((1.0, 0.25))
+    assert settle_gains(2.5, 0.025, falling=False) == pytest.approx((1.0, 1e-4))
+    assert settle_gains(0.05, 0.0, falling=False) == (1.0, 1.0)
+
+
+def correlated_window(n: int, offset: float, sigma: float, rho: float, seed: int) -> tuple[list[float], list]:
+    """``n`` cycles of the goal moved by ``offset`` px, the whole contour wandering together by
+    ``sigma`` px per coordinate, each cycle's wander ``rho`` of the last one's plus fresh noise
+    (a first-order autoregression): a jitter the second differences read low."""
+    rng = np.random.default_rng(seed)
+    wander = rng.normal(0.0, sigma, 2)
+    points, errors = [], []
+    for _ in range(n):
+        wander = rho * wander + np.sqrt(1.0 - rho * rho) * rng.normal(0.0, sigma, 2)
+        X = GOAL + np.array([offset, 0.0]) + wander
+        points.append(X)
+        errors.append(float(np.sqrt(np.mean(np.sum((X - GOAL) ** 2, axis=1)))))
+    return errors, points
+
+
+def test_a_long_window_s_mean_contour_tells_the_goal_through_a_correlated_jitter() -> None:
+    """On the goal, the contour wandering by 1.2 tolerances per coordinate with half of each
+    cycle's wander carried to the next: the jitter read from second differences is too low, and the
+    systematic part stays above the tolerance in most of 40-cycle windows. Their mean contour is
+    within it, and judged by it (the goal given) they arrive. Resting 1.6 tolerances off, the mean
+    contour is that far off, and the window's own noise takes it for arrived in 4 percent of the
+    draws (2 by the systematic part alone); 2 tolerances off, in 1 percent, as without it."""
+    tol, seeds = 0.025, range(200)
+
+    def share(offset: float, by_mean: bool) -> float:
+        arrived = 0
+        for seed in seeds:
+            errors, points = correlated_window(40, offset, 0.03, 0.5, seed)
+            arrived += settle_verdict(errors, points, tol, GOAL if by_mean else None).arrived
+        return arrived / len(seeds)
+
+    assert share(0.0, by_mean=False) < 0.3
+    assert share(0.0, by_mean=True) > 0.95
+    assert share(0.04, by_mean=True) < 0.06
+    assert share(0.05, by_mean=True) < 0.03
+    errors, points = correlated_window(40, 0.0, 0.03, 0.5, 0)
+    verdict = settle_verdict(errors, points, tol, GOAL)
+    expected = float(np.sqrt(np.mean(np.sum((np.mean(points, axis=0) - GOAL) ** 2, axis=1))))
+    assert verdict.held == pytest.approx(expected)
+
+
+def camera_track(along_mm: list[float], across_mm: list[float]) -> list[np.ndarray]:
+    """A camera looking along z (tilted 30 degrees about x) moved by ``along_mm`` along that axis
+    and ``across_mm`` across it, cycle by cycle: its axis and position (rows, m)."""
+    axis = np.array([0.0, -np.sin(np.radians(30.0)), np.cos(np.radians(30.0))])
+    across = np.array([1.0, 0.0, 0.0])
+    start = np.array([0.1, 0.2, 0.6])
+    return [np.vstack([axis, start + 1e-3 * (a * axis + b * across)]) for a, b in zip(along_mm, across_mm)]
+
+
+def test_a_camera_moving_along_its_axis_is_not_still_and_one_turning_about_the_object_is() -> None:
+    """Half the tolerance is the bound: still, or moving 2 mm across the axis, it is still; moving
+    0.6 mm back and forth along it, or resting 0.4 mm but now 0.6 mm from its mean place, it is not."""
+    n = 20
+    assert still_along_axis(camera_track([0.0] * n, [0.0] * n), 1.0)
+    assert still_along_axis(camera_track([0.0] * n, list(np.linspace(-1.0, 1.0, n))), 1.0)
+    assert not still_along_axis(camera_track([0.6 * (-1) ** k for k in range(n)], [0.0] * n), 1.0)
+    assert not still_along_axis(camera_track([0.0] * (n - 1) + [0.63], [0.0] * n), 1.0)
+    assert still_along_axis(camera_track([0.6 * (-1) ** k for k in range(n)], [0.0] * n), 2.0)
 
 
 def test_the_tolerance_of_a_far_goal_is_the_shape_error_a_millimetre_makes_there() -> None:

@@ -685,7 +685,8 @@ class Position(_Servoing):
         self.progress = min(1.0, self.plan_t / T)
         self._recent.append(out.shape_error_px)
         self._points.append(sensed.track.contour.control_points)
-        self._camera.append(self.controller.kinematics.camera_pose(sensed.joints.position, self.controller.fTc)[:3, 2:4].T.copy())
+        pose = self.controller.kinematics.camera_pose(sensed.joints.position, self.controller.fTc)
+        self._camera.append(pose[:3, 2:4].T.copy())  # its optical axis, its position
         if self.plan_t >= T and self._ended is None:
             self._ended = t
         if self._ended is None:
@@ -752,15 +753,15 @@ def settle_gains(jitter: float, tolerance: float, falling: bool) -> tuple[float,
 
     A loop cannot correct what it cannot resolve, and at the settle gains it feeds the jitter back
     as motion: on the printed cover's goal 0.98 m away (jitter 0.037 px, tolerance 0.023) it
-    wandered 5 to 10 mm about the goal. While the error still ``falling`` beyond what the jitter
-    explains, the settle gains come in by ``tolerance / jitter`` (the sweep held 29 of 29 in 5.8 s
-    median, 6.0 at full gain). Once it no longer falls, what the gain still moves the camera by is
+    wandered 5 to 10 mm about the goal. While the error is still ``falling`` beyond what the
+    jitter explains, the settle gains come in by ``tolerance / jitter`` (the sweep held 29 of 29 in
+    5.8 s median, 6.0 at full gain). Once it no longer falls, what the gain still moves the camera by is
     the jitter fed back: a loop that takes a share ``k`` of the error a cycle scatters about the
     goal by ``jitter sqrt(k / (2 - k))``, so under the tolerance only at ``k`` of the order of
     ``(tolerance / jitter)^2``, and the whole feedback is scaled by that. At the plan's gains
     instead, the camera preset's goal 0.98 m away (jitter 0.11 px, tolerance 0.032) was moved
-    1.5 mm a cycle about it and timed out; scaled, it is held 0.3 mm off in 13 s. Scaled while
-    still falling, 20 of the printed sweep's 29 runs held 0.1 to 0.5 s later."""
+    1.5 mm a cycle about it and timed out; scaled, the sweep holds it 0.08 mm off in 21.4 s.
+    Scaled while still falling, 20 of the printed sweep's 29 runs held 0.1 to 0.5 s later."""
     if tolerance <= 0.0 or jitter <= tolerance:
         return 1.0, 1.0
     ratio = tolerance / jitter
@@ -818,7 +819,8 @@ class Settle:
     cycles: int
     """The window's length (cycles): :func:`settle_window`."""
     falling: bool = False
-    """Whether the error falls over the window by more than its jitter explains (:data:`SETTLE_TREND_SIGMAS`)."""
+    """Whether the error falls over the window by more than its jitter explains
+    (:data:`SETTLE_TREND_SIGMAS`)."""
     held: float | None = None
     """The window's mean contour's RMS distance from the goal (px), where it was judged by it
     (None elsewhere): the offset with the jitter averaged out, not subtracted."""

@@ -6,7 +6,8 @@ import numpy as np
 
 import pytest
 
-from daemon.activities import settle_gains, settle_tolerance, settle_verdict, settle_window, still_along_axis
+from daemon.activities import (settle_gains, settle_tolerance, settle_verdict, settle_window,
+                               still_along_axis)
 from protocol.contour import Contour
 from tests import perspective as ps
 

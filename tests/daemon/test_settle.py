@@ -113,7 +113,7 @@ def test_a_window_as_long_as_the_jitter_needs_tells_an_offset_from_it() -> None:
 def test_the_settle_gains_give_way_to_the_plans_as_the_jitter_passes_the_tolerance() -> None:
     """Under the tolerance, the settle gains in full. Above it, while the error still falls, the
     share of the way to them falls as the tolerance over the jitter; at rest, the whole feedback
-    is scaled by its square, what keeps the jitter fed back as motion under the tolerance."""
+    is scaled by its square, which keeps the jitter fed back as motion under the tolerance."""
     assert settle_gains(0.01, 0.025, falling=False) == (1.0, 1.0)
     assert settle_gains(0.025, 0.025, falling=True) == (1.0, 1.0)
     assert settle_gains(0.05, 0.025, falling=True) == pytest.approx((0.5, 1.0))
@@ -174,7 +174,7 @@ def camera_track(along_mm: list[float], across_mm: list[float]) -> list[np.ndarr
 
 def test_a_camera_moving_along_its_axis_is_not_still_and_one_turning_about_the_object_is() -> None:
     """Half the tolerance is the bound: still, or moving 2 mm across the axis, it is still; moving
-    0.6 mm back and forth along it, or resting 0.4 mm but now 0.6 mm from its mean place, it is not."""
+    0.6 mm back and forth along it, or resting but now 0.6 mm from its mean place, it is not."""
     n = 20
     assert still_along_axis(camera_track([0.0] * n, [0.0] * n), 1.0)
     assert still_along_axis(camera_track([0.0] * n, list(np.linspace(-1.0, 1.0, n))), 1.0)

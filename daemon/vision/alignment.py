@@ -74,7 +74,6 @@ class PatchAligner:
     aligned with views by :meth:`align`."""
 
     def __init__(self, patch: NDArray, mask: NDArray) -> None:
-        self.shape = patch.shape
         h, w = patch.shape
         self._corners = np.array([[0.0, 0.0, 1.0], [w, 0.0, 1.0], [w, h, 1.0], [0.0, h, 1.0]])
         rows, cols = np.nonzero(mask)

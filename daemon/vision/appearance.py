@@ -116,15 +116,20 @@ def _detector() -> cv2.SIFT:
 
 def _enlarged(grey: NDArray[np.uint8], k: float) -> NDArray[np.uint8]:
     """``grey`` enlarged ``k`` times (bicubic; itself for 1; for ``k`` under 1 reduced, smoothed
-    first by a Gaussian of ``0.8 sqrt(1 / k^2 - 1)`` px, ASIFT's anti-aliasing as for the simulated
-    tilts), so that SIFT finds the keypoints of a small print, or of a large one at the scale it
-    was taught at: pixel centre ``x`` lands on ``(x + 0.5) k - 0.5``."""
+    first as the simulated tilts are, :func:`_anti_aliased`), so that SIFT finds the keypoints of a
+    small print, or of a large one at the scale it was taught at: pixel centre ``x`` lands on
+    ``(x + 0.5) k - 0.5``."""
     if k == 1:
         return grey
     if k < 1:
-        smooth = cv2.GaussianBlur(grey, (0, 0), 0.8 * np.sqrt(1.0 / (k * k) - 1.0))
-        return cv2.resize(smooth, None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
+        return cv2.resize(_anti_aliased(grey, 1.0 / k), None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
     return cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
+
+
+def _anti_aliased(grey: NDArray[np.uint8], reduction: float) -> NDArray[np.uint8]:
+    """``grey`` smoothed before it is shrunk ``reduction`` times (along one direction or all):
+    ASIFT's Gaussian of ``0.8 sqrt(reduction^2 - 1)`` px; itself for no reduction."""
+    return grey if reduction == 1.0 else cv2.GaussianBlur(grey, (0, 0), 0.8 * np.sqrt(reduction * reduction - 1.0))
 
 
 def _to_enlarged(points: FloatArray, k: float) -> FloatArray:
@@ -428,8 +433,7 @@ def _keypoints_seen_through(A: FloatArray, grey: NDArray[np.uint8], outline: NDA
     size = tuple(int(v) for v in np.ceil(corners.max(axis=0) + offset))
     M = np.hstack([A, offset[:, None]])
     tilt = 1.0 / float(np.linalg.svd(A, compute_uv=False).min())
-    source = grey if tilt == 1.0 else cv2.GaussianBlur(grey, (0, 0), 0.8 * np.sqrt(tilt * tilt - 1.0))
-    view = cv2.warpAffine(source, M, size, flags=cv2.INTER_LINEAR)
+    view = cv2.warpAffine(_anti_aliased(grey, tilt), M, size, flags=cv2.INTER_LINEAR)
     seen = (outline @ A.T + offset).astype(np.float32)
     mask = np.zeros(view.shape, np.uint8)
     cv2.fillPoly(mask, [np.round(seen * 16).astype(np.int32)], 255, shift=4)

@@ -40,6 +40,7 @@ process (ViSP's: of its ``track()`` call), the rendering not counted.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import subprocess
@@ -237,9 +238,8 @@ def contourservo(config: TrackerConfig, n_control: int, by_appearance: bool = Fa
             t0 = time.perf_counter()
             tracker.predict(seq.dt)
             s = tracker.samples()
-            edges = search_edges(frame, s.points, s.normals, config.edge)
-            if chooser is not None:
-                edges = chooser.edges(frame, s, edges)
+            gradient = functools.partial(search_edges, frame, s.points, s.normals, config.edge)  # run where used
+            edges = chooser.edges(frame, s, gradient) if chooser is not None else gradient()
             result = tracker.update(edges)
             if chooser is not None:
                 chooser.learn(frame, tracker.samples(), s, edges)

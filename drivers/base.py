@@ -189,16 +189,30 @@ class Frame:
         object.__setattr__(self, "image", view)
 
 
-@dataclass(frozen=True, slots=True, eq=False)
 class EdgeReport:
     """Edges found along the normals of ``K`` contour samples (:class:`drivers.edges.Edges`), in the
     frame exposed at ``timestamp`` (s) with sequence number ``seq``. ``frame`` is that frame when the
-    host searched it (free to record); a board that searches on board sends no frame."""
+    host searched it (free to record); a board that searches on board sends no frame.
 
-    edges: edge_kernel.Edges
-    timestamp: float
-    seq: int
-    frame: Frame | None = None
+    ``edges`` may be given as the search itself (a callable), run when they are first read: where
+    the host searches a frame whose print the daemon aligns, every sample is placed by the print
+    and the search's edges go unread (0.3 ms of the tracking benchmark's 2.5 ms cycle)."""
+
+    __slots__ = ("_edges", "frame", "seq", "timestamp")
+
+    def __init__(self, edges: edge_kernel.Edges | Callable[[], edge_kernel.Edges], timestamp: float, seq: int,
+                 frame: Frame | None = None) -> None:
+        self._edges = edges
+        self.timestamp = timestamp
+        self.seq = seq
+        self.frame = frame
+
+    @property
+    def edges(self) -> edge_kernel.Edges:
+        """The edges, searched now if they were not yet."""
+        if not isinstance(self._edges, edge_kernel.Edges):
+            self._edges = self._edges()
+        return self._edges
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -489,8 +503,8 @@ class FrameGrabber(Driver):
             raise DriverConfigError("sample points and normals must be finite")
         if not self.capabilities.onboard_edge_search:
             frame = await self.read_frame()
-            found = edge_kernel.search_edges(frame.image, points, normals, params)
-            return EdgeReport(edges=found, timestamp=frame.timestamp, seq=frame.seq, frame=frame)
+            return EdgeReport(edges=lambda: edge_kernel.search_edges(frame.image, points, normals, params),
+                              timestamp=frame.timestamp, seq=frame.seq, frame=frame)
         found, timestamp = self._pair(
             "search_edges", await self._call("search_edges", _READABLE, self._search_edges, Samples(points, normals), params)
         )

@@ -11,6 +11,8 @@ frame) or adapted.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -36,15 +38,16 @@ class AppearanceEdges:
         self._profiles: ProfileCorrespondence | None = None  # learnt from the first frame tracked
         self._from_taught: dict[int, HomographyFrom] = {}  # from the template's samples, by their number
 
-    def edges(self, image: NDArray, samples: Samples, gradient: Edges) -> Edges:
+    def edges(self, image: NDArray, samples: Samples, gradient: Callable[[], Edges]) -> Edges:
         """The edges along ``samples`` (the predicted contour's) in ``image``, from ``gradient``
-        (the nearest strong maxima, searched on the same frame)."""
+        (the search for the nearest strong maxima on the same frame, run only where the print does
+        not place every sample)."""
         located = self._locate(image, samples) if self.appearance is not None else None
         if located is not None:
             placed = placed_by_print(located, self.template, samples, self.edge.search_range)
             if placed is not None:  # aligned: the profiles' choice would not count
                 return placed
-        edges = gradient
+        edges = gradient()
         if self._profiles is not None:
             edges = self._profiles.search(image, samples, self.edge, edges)
         if located is not None:

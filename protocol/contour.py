@@ -68,7 +68,10 @@ def signed_area(points: ArrayLike) -> float:
     """
     P = np.asarray(points, dtype=float)
     x, y = P[:, 0], P[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    cross = np.empty(len(P))  # x_i y_(i+1) - x_(i+1) y_i by slices: np.roll's copies took two thirds of the time
+    cross[:-1] = x[:-1] * y[1:] - x[1:] * y[:-1]
+    cross[-1] = x[-1] * y[0] - x[0] * y[-1]
+    return 0.5 * float(np.sum(cross))
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,14 +119,14 @@ class Contour:
         U, dU = _basis(self.n, n_samples)
         pts = U @ self.control_points
         tangent = dU @ self.control_points
-        norm = np.linalg.norm(tangent, axis=1, keepdims=True)
-        if np.any(norm < 1e-12):
+        norm = np.sqrt(tangent[:, 0] * tangent[:, 0] + tangent[:, 1] * tangent[:, 1])
+        if norm.min() < 1e-12:
             raise ValueError("degenerate contour: zero tangent at a sample")
-        tangent = tangent / norm
+        tangent /= norm[:, None]
         # For a loop clockwise on screen (y down), the outward normal is the tangent turned by
         # -90 degrees on screen: (tx, ty) -> (ty, -tx).
         sign = float(self.orientation())
-        normals = sign * np.column_stack([tangent[:, 1], -tangent[:, 0]])
+        normals = tangent[:, ::-1] * np.array([sign, -sign])
         return Samples(points=pts, normals=normals)
 
     def transformed(self, A: ArrayLike, t: ArrayLike = (0.0, 0.0), about: ArrayLike | None = None) -> Contour:

@@ -287,6 +287,12 @@ class AffineTracker:
         self._x = np.zeros(2 * n)
         self._P = np.zeros((2 * n, 2 * n))
         self._low_quality_updates = 0
+        self._accel = np.array(
+            [config.accel_translation] * 2 + [config.accel_shape] * (N_SHAPE - 2)
+            + [config.accel_perspective] * (n - N_SHAPE)
+        ) * self._unit / config.inertia
+        self._shape: tuple[bytes, Contour, Samples] | None = None  # of the last shape state sampled
+        self._motion: tuple[float, FloatArray, FloatArray] | None = None  # the last dt's (F, noise)
         self.reset(template)
 
     @property
@@ -306,7 +312,7 @@ class AffineTracker:
     @property
     def contour(self) -> Contour:
         """The current contour (predicted or updated, whichever came last)."""
-        return self.space.contour(self._x[: self._n])
+        return self._sampled()[0]
 
     @property
     def affine(self) -> tuple[FloatArray, FloatArray]:
@@ -344,26 +350,54 @@ class AffineTracker:
         commanded motion is not left to the random accelerations of an inert contour to catch."""
         if dt < 0:
             raise ValueError("dt must not be negative")
-        cfg = self.config
-        decay = np.exp(-cfg.damping * dt)
-        drift = dt if cfg.damping == 0 else (1.0 - decay) / cfg.damping
         n = self._n
-        eye = np.eye(n)
-        F = np.block([[eye, drift * eye], [np.zeros((n, n)), decay * eye]])
-        accel = np.array(
-            [cfg.accel_translation] * 2 + [cfg.accel_shape] * (N_SHAPE - 2) + [cfg.accel_perspective] * (n - N_SHAPE)
-        ) * self._unit / cfg.inertia
-        G = np.concatenate([0.5 * dt**2 * np.diag(accel), dt * np.diag(accel)])  # (2n, n)
+        F, noise = self._dynamics(dt)
         self._x = F @ self._x
         if known is not None:
             self._x[:n] += np.asarray(known, dtype=float)
         if n > N_SHAPE:  # the velocity may carry the perspective terms past folding, as an update may
             self._limit_perspective()
-        self._P = F @ self._P @ F.T + G @ G.T
+        self._P = F @ self._P @ F.T + noise
+
+    def _dynamics(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        """The transition ``F`` over ``dt`` s and the process noise ``G G^T``, ``G = [dt^2/2; dt] diag(accel)``
+        the random accelerations' effect: built from their diagonals (``np.block`` and the products
+        of the full matrices took most of :meth:`predict`), to the same numbers; kept for the next
+        cycle, which often has the same ``dt``."""
+        if self._motion is not None and self._motion[0] == dt:
+            return self._motion[1], self._motion[2]
+        decay = np.exp(-self.config.damping * dt)
+        drift = dt if self.config.damping == 0 else (1.0 - decay) / self.config.damping
+        n = self._n
+        i = np.arange(n)
+        F = np.eye(2 * n)
+        F[i, n + i] = drift
+        F[n + i, n + i] = decay
+        position, velocity = 0.5 * dt**2 * self._accel, dt * self._accel  # G's two diagonals
+        noise = np.zeros((2 * n, 2 * n))
+        noise[i, i] = position * position
+        noise[i, n + i] = noise[n + i, i] = position * velocity
+        noise[n + i, n + i] = velocity * velocity
+        self._motion = (dt, F, noise)
+        return F, noise
 
     def samples(self) -> Samples:
         """The ``K`` points and outward normals of the current contour: where edges are to be searched."""
-        return self.contour.sample(self.config.n_samples)
+        return self._sampled()[1]
+
+    def _sampled(self) -> tuple[Contour, Samples]:
+        """The current contour and its samples, computed once per shape state: a cycle asks for the
+        predicted ones twice (the search, :meth:`update`) and for the updated ones twice (its result,
+        learning the profiles). The samples' arrays are read-only, being shared."""
+        X = self._x[: self._n]
+        key = X.tobytes()
+        if self._shape is None or self._shape[0] != key:
+            contour = self.space.contour(X)
+            samples = contour.sample(self.config.n_samples)
+            samples.points.setflags(write=False)
+            samples.normals.setflags(write=False)
+            self._shape = (key, contour, samples)
+        return self._shape[1], self._shape[2]
 
     def update(self, edges: Edges) -> TrackResult:
         """Correct the state with edges searched along :meth:`samples` of the current contour.

@@ -26,6 +26,7 @@ from drivers.edges import Edges, bilinear
 from protocol.contour import Contour, Samples
 
 from .alignment import PatchAligner
+from .tracker import median
 
 FloatArray = NDArray[np.float64]
 
@@ -376,7 +377,7 @@ def anchored(located: Located, template: Contour, samples: Samples, edges: Edges
     outline further than ``reach`` px (the edge search's range) from the tracked one, in the
     median, is no view the tracker could have come to: ``edges`` stand as they are."""
     offsets = _offsets_to(located, template, samples)
-    if float(np.median(np.abs(offsets))) > reach:
+    if median(np.abs(offsets)) > reach:
         return edges
     everywhere = np.ones(len(offsets), dtype=bool)
     if located.correlation is not None:  # aligned
@@ -395,7 +396,7 @@ def placed_by_print(located: Located, template: Contour, samples: Samples, reach
     if located.correlation is None:
         return None
     offsets = _offsets_to(located, template, samples)
-    return _placed(offsets) if float(np.median(np.abs(offsets))) <= reach else None
+    return _placed(offsets) if median(np.abs(offsets)) <= reach else None
 
 
 def _offsets_to(located: Located, template: Contour, samples: Samples) -> FloatArray:

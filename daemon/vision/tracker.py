@@ -179,6 +179,14 @@ _POINT_FIT_ITERATIONS = 20
 perspective (``|h|`` up to about 0.3) converges to 1e-9 px in a handful."""
 
 
+def median(values: FloatArray) -> float:
+    """``np.median`` of finite ``values`` (1-D), to the same number, by a sort: a tenth of its time on a
+    cycle's 80 samples, where :meth:`AffineTracker.update` and the print's placement take one each."""
+    ordered = np.sort(values)
+    half = len(ordered) // 2
+    return float(ordered[half]) if len(ordered) % 2 else 0.5 * float(ordered[half - 1] + ordered[half])
+
+
 def information(rows: FloatArray, offsets: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``(S, z) = (sum w_k h_k^T h_k, sum w_k h_k^T nu_k)``: the 6x6 information matrix and vector of
     ``K`` normal offsets ``nu_k`` (px) with weights ``w_k`` (1/px^2)."""
@@ -418,7 +426,7 @@ class AffineTracker:
         # of the predicted normal position (plus measurement noise) is clutter or an occluder.
         predicted_var = self._predicted_var(H, self._P) + cfg.measurement_sigma**2
         if cfg.inflate_at > 0 and np.count_nonzero(found) >= N_SHAPE:
-            ratio = float(np.median(nu[found] ** 2 / predicted_var[found])) / CHI2_1_MEDIAN
+            ratio = median(nu[found] ** 2 / predicted_var[found]) / CHI2_1_MEDIAN
             if ratio > cfg.inflate_at:
                 self._P = self._P * min(ratio, MAX_INFLATION)
                 predicted_var = self._predicted_var(H, self._P) + cfg.measurement_sigma**2

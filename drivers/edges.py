@@ -85,12 +85,17 @@ def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
     inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
     xc = np.clip(x, 0, w - 1)
     yc = np.clip(y, 0, h - 1)
-    x0 = np.minimum(np.floor(xc).astype(np.intp), w - 2)
-    y0 = np.minimum(np.floor(yc).astype(np.intp), h - 2)
+    x0 = np.minimum(xc.astype(np.intp), w - 2)  # non-negative: truncation is the floor
+    y0 = np.minimum(yc.astype(np.intp), h - 2)
     fx = xc - x0
     fy = yc - y0
-    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
-    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    gx = 1 - fx
+    # read by flat index, each weight once: two-index reads and 1 - fx twice were a third of the time
+    flat = img.reshape(-1)
+    i = y0 * w + x0
+    top = flat[i] * gx + flat[i + 1] * fx
+    i += w
+    bottom = flat[i] * gx + flat[i + 1] * fx
     out = top * (1 - fy) + bottom * fy
     return np.where(inside, out, np.nan)
 

@@ -36,8 +36,13 @@ the corners still hopping 0.01 to 0.04 px (:func:`_sample`)."""
 CONVERGED_PX = 0.005
 """The fine iterations stop once no corner of the patch moves more than this."""
 
-COARSE_CONVERGED_PX = 0.05
-"""The coarse ones stop earlier: the fine level takes over from within a twentieth of a pixel."""
+COARSE_CONVERGED_PX = 0.5
+"""The coarse ones stop once a step moves no corner more than half a pixel: the blur shifts the
+optimum, and the fine level's first step moved the corners 0.15 to 0.28 px from the coarse one
+converged to a twentieth of a pixel (0.05, as it was), well within its basin. On the tracking
+benchmark's prints that spared the coarse level's second iteration in nearly every cycle (8.0 to
+7.05 views sampled an alignment); the tracked points moved 0.0013 px at most, and the median
+errors stayed the same to 1e-4 px."""
 
 MAX_PIXELS = 1000
 """Pixels of the patch each level aligns with: those of the strongest gradient at that level's

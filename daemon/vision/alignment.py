@@ -83,7 +83,9 @@ class PatchAligner:
         self._corners = np.array([[0.0, 0.0, 1.0], [w, 0.0, 1.0], [w, h, 1.0], [0.0, h, 1.0]])
         rows, cols = np.nonzero(mask)
         self._xy = np.column_stack([cols, rows]).astype(np.float64)
-        self._pixels = _homogeneous(self._xy)
+        self._size = (w, h)  # the patch's box, as cv2.warpPerspective takes it
+        self._flat = rows * w + cols  # the mask's pixels in the box, by flat index
+        self._hull = _homogeneous(cv2.convexHull(np.column_stack([cols, rows]).astype(np.int32)).reshape(-1, 2))
         greys = patch.astype(np.float64)[rows, cols]
         self._centred = greys - greys.mean()  # the patch's side of the correlation, fixed
         self._spread = float(np.sum(self._centred * self._centred))
@@ -138,10 +140,24 @@ class PatchAligner:
                 H, placed = H_next, placed_next
                 if moved < converged:
                     break
-        warped = _sample(image, self._pixels, H)
+        warped = self._over_mask(image, H)
         if warped is None:
             return None
         return H, self._correlation(warped)
+
+    def _over_mask(self, image: NDArray[np.float32], H: FloatArray) -> FloatArray | None:
+        """The view's greys at every pixel of the mask mapped through ``H``, for the correlation that
+        judges the alignment; None if any falls outside the view or behind the horizon. Warped over
+        the patch's box by ``cv2.warpPerspective``: on the tracking benchmark's masks (4500 and 7500
+        pixels) 84 and 91 us against 118 and 174 by :func:`_sample`. Its positions rounded to 1/32 px
+        (:func:`_sample` says why the iterations do not take it) moved the correlation by 8e-5 at
+        most over the benchmark's 894 alignments (all 0.987 or more), against a threshold of 0.9.
+        Whether all the pixels land inside is told by the corners of their convex hull: a homography
+        with its horizon beyond them maps the hull onto the hull of the mapped pixels."""
+        if _inside(image, self._hull, H) is None:
+            return None
+        warped = cv2.warpPerspective(image, H, self._size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        return warped.reshape(-1)[self._flat].astype(np.float64)
 
     def _correlation(self, warped: FloatArray) -> float:
         """The zero-mean normalised correlation of the ``warped`` view with the patch over its mask."""
@@ -192,6 +208,20 @@ def _blurred_around(image: NDArray[np.float32], corners: FloatArray) -> tuple[ND
     return cv2.GaussianBlur(image[y0:y1, x0:x1], (0, 0), COARSE_SIGMA), (x0, y0)
 
 
+def _inside(image: NDArray, pixels: FloatArray, H: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+    """The ``pixels`` (homogeneous, (3, N)) mapped through ``H``, their x and y, if all land inside
+    ``image`` in front of the horizon; else None."""
+    x, y, wz = H @ pixels
+    if not wz.min() > 1e-9:  # behind the horizon, or no number at all
+        return None
+    x /= wz
+    y /= wz
+    hgt, wid = image.shape
+    if not (x.min() >= 0 and x.max() <= wid - 1 and y.min() >= 0 and y.max() <= hgt - 1):
+        return None
+    return x, y
+
+
 def _sample(image: NDArray[np.float32], pixels: FloatArray, H: FloatArray) -> FloatArray | None:
     """The image's greys at the patch ``pixels`` (homogeneous, (3, N)) mapped through ``H``, bilinear
     in double precision; None if any falls outside the image or behind the horizon.
@@ -204,14 +234,11 @@ def _sample(image: NDArray[np.float32], pixels: FloatArray, H: FloatArray) -> Fl
     pixels against 90 to 100 through ``bilinear``, and an alignment samples 8 times a cycle. The
     pixels homogeneous by rows, mapped by one product and checked by their least and greatest
     coordinates, took 0.6 of the time of mapping them as (N, 2) and comparing each pixel."""
-    x, y, wz = H @ pixels
-    if not wz.min() > 1e-9:  # behind the horizon, or no number at all
+    mapped = _inside(image, pixels, H)
+    if mapped is None:
         return None
-    x /= wz
-    y /= wz
+    x, y = mapped
     hgt, wid = image.shape
-    if not (x.min() >= 0 and x.max() <= wid - 1 and y.min() >= 0 and y.max() <= hgt - 1):
-        return None
     x0 = np.minimum(x.astype(np.intp), wid - 2)  # non-negative here: truncation is the floor
     y0 = np.minimum(y.astype(np.intp), hgt - 2)
     fx, fy = x - x0, y - y0

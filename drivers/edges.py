@@ -82,9 +82,11 @@ def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
     h, w = img.shape
     x = xy[..., 0]
     y = xy[..., 1]
-    inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
-    xc = np.clip(x, 0, w - 1)
-    yc = np.clip(y, 0, h - 1)
+    # clipped by np.minimum and np.maximum (np.clip's dispatch cost as much), inside where that left
+    # them as they were (NaN equals nothing): four comparisons of strided views took a fifth of the time
+    xc = np.minimum(np.maximum(x, 0), w - 1)
+    yc = np.minimum(np.maximum(y, 0), h - 1)
+    inside = (xc == x) & (yc == y)
     x0 = np.minimum(xc.astype(np.intp), w - 2)  # non-negative: truncation is the floor
     y0 = np.minimum(yc.astype(np.intp), h - 2)
     fx = xc - x0

@@ -58,6 +58,7 @@ class ProfileCorrespondence:
         self.taught = taught if taught is not None and taught.shape == self.reference.shape else None
         """The profiles seen when the template was taught, never adapted: at the goal they pick the
         edges the template itself lies on, whatever way the contour came."""
+        self._taught_centred = None if self.taught is None else _centred(self.taught)  # fixed: once, not every search
 
     def search(self, image: NDArray, samples: Samples, edge: EdgeSearch, gradient: Edges) -> Edges:
         """The edges along ``samples``' normals: of the gradient maxima within the search range (each
@@ -76,9 +77,9 @@ class ProfileCorrespondence:
         windows = np.lib.stride_tricks.sliding_window_view(line[:, 1:-1], width, axis=1)  # offsets -R..R
         centred = windows - windows.mean(axis=2, keepdims=True)
         spread = np.sqrt(np.mean(centred**2, axis=2))
-        score = _match(centred, spread, self.reference)
-        if self.taught is not None:
-            score = np.maximum(score, _match(centred, spread, self.taught))
+        score = _match(centred, spread, _centred(self.reference))
+        if self._taught_centred is not None:
+            score = np.maximum(score, _match(centred, spread, self._taught_centred))
         score = np.where(peaks, score[:, 1:-1], -np.inf)  # at the maxima, offsets -R+1..R-1
         distance = np.abs(np.arange(1, 2 * R) - R)
         key = np.where(score >= MIN_SCORE, -score + 1e-3 * distance, np.inf)  # best match; equal ones: nearest
@@ -114,13 +115,19 @@ def taught_profiles(image: NDArray, samples: Samples, edge: EdgeSearch) -> Float
     return _profiles(image, samples, np.where(e.found & np.isfinite(e.offsets), e.offsets, 0.0))
 
 
-def _match(centred: FloatArray, spread: FloatArray, reference: FloatArray) -> FloatArray:
-    """Normalized cross-correlation (K, offsets) of the image's windows with each sample's
-    reference, -inf where the contrast test fails or a profile is missing."""
+def _centred(reference: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Each sample's reference profile less its mean (0 where missing), and its standard deviation
+    (NaN where missing): the reference's side of :func:`_match`."""
     ref = reference - np.nanmean(reference, axis=1, keepdims=True)
-    ref_spread = np.sqrt(np.nanmean(ref**2, axis=1))
+    return np.nan_to_num(ref), np.sqrt(np.nanmean(ref**2, axis=1))
+
+
+def _match(centred: FloatArray, spread: FloatArray, reference: tuple[FloatArray, FloatArray]) -> FloatArray:
+    """Normalized cross-correlation (K, offsets) of the image's windows with each sample's
+    reference (:func:`_centred`), -inf where the contrast test fails or a profile is missing."""
+    ref, ref_spread = reference
     with np.errstate(invalid="ignore", divide="ignore"):
-        score = np.einsum("kow,kw->ko", centred, np.nan_to_num(ref)) / (centred.shape[2] * spread * ref_spread[:, None])
+        score = np.einsum("kow,kw->ko", centred, ref) / (centred.shape[2] * spread * ref_spread[:, None])
         ratio = spread / ref_spread[:, None]
     good = np.isfinite(score) & (ratio >= CONTRAST_RANGE[0]) & (ratio <= CONTRAST_RANGE[1])
     return np.where(good, score, -np.inf)

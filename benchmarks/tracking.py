@@ -239,7 +239,7 @@ def contourservo(config: TrackerConfig, n_control: int, by_appearance: bool = Fa
             tracker.predict(seq.dt)
             s = tracker.samples()
             gradient = functools.partial(search_edges, frame, s.points, s.normals, config.edge)  # run where used
-            edges = chooser.edges(frame, s, gradient) if chooser is not None else gradient()
+            edges = chooser.edges(frame, s, gradient, tracker.homography) if chooser is not None else gradient()
             result = tracker.update(edges)
             if chooser is not None:
                 chooser.learn(frame, tracker.samples(), s, edges)

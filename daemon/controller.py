@@ -210,7 +210,7 @@ class VisualController:
         :attr:`ControllerConfig.edges` asks for appearance, those of :class:`AppearanceEdges`."""
         if report.frame is None or self._appearance_edges is None:
             return report.edges
-        return self._appearance_edges.edges(report.frame.image, samples, lambda: report.edges)
+        return self._appearance_edges.edges(report.frame.image, samples, lambda: report.edges, self.tracker.homography)
 
     def learn_appearance(self, report: EdgeReport, samples: Samples, edges: Edges) -> None:
         """After an update: learn or adapt the profiles across the outline (:meth:`AppearanceEdges.learn`)."""

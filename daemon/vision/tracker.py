@@ -79,6 +79,13 @@ class ShapeSpace:
     def contour(self, X: ArrayLike) -> Contour:
         return Contour(self.control_points(X))
 
+    def homography(self, X: ArrayLike) -> FloatArray:
+        """The plane map (3x3, homogeneous) that takes the template's control points to those of
+        state ``X``: here the affine ``x -> c0 + t + A (x - c0)``."""
+        A, t = affine_of(X)
+        moved = self.centroid + t
+        return np.vstack([np.column_stack([A, moved - A @ self.centroid]), [0.0, 0.0, 1.0]])
+
     dim = N_SHAPE
     """Length of the shape state ``X``."""
 
@@ -128,6 +135,17 @@ class ProjectiveShapeSpace(ShapeSpace):
         if np.any(denom <= 0.1):
             raise ValueError("projective state folds the contour over its horizon")
         return self.centroid + t + (self.offsets @ A.T) / denom[:, None]
+
+    def homography(self, X: ArrayLike) -> FloatArray:
+        """The homography that takes the template's control points to those of state ``X``:
+        ``c0 + t + A g / (1 + h . g / rho)`` with ``g = x - c0`` is ``(M x + c0 + t - M c0) / (h . x / rho
+        + 1 - h . c0 / rho)``, ``M = A + (c0 + t) h^T / rho``."""
+        x = np.asarray(X, dtype=float)
+        A, t = affine_of(x[:N_SHAPE])
+        h = x[N_SHAPE:] / self.rms_radius
+        moved = self.centroid + t
+        M = A + np.outer(moved, h)
+        return np.vstack([np.column_stack([M, moved - M @ self.centroid]), [h[0], h[1], 1.0 - h @ self.centroid]])
 
     def point_jacobian(self, X: ArrayLike) -> FloatArray:
         """``dQ_i / dX`` (N, 2, 8): how each control point moves with the state, at state ``X``."""
@@ -329,6 +347,12 @@ class AffineTracker:
         """``(A, t)``: the current contour is ``template.transformed(A, t)`` (about the template centroid),
         but for the perspective terms of a projective tracker."""
         return affine_of(self._x[:N_SHAPE])
+
+    @property
+    def homography(self) -> FloatArray:
+        """The homography from the template to the current contour, exact at the control points
+        (:meth:`ShapeSpace.homography`): where the print's alignment starts."""
+        return self.space.homography(self._x[: self._n])
 
     @property
     def perspective(self) -> FloatArray | None:

@@ -231,7 +231,7 @@ def _sample(image: NDArray[np.float32], pixels: FloatArray, H: FloatArray) -> Fl
     ran out, where the 1 mm of a goal 0.98 m away is 0.023 px. The same weights as the edge
     search's :func:`drivers.edges.bilinear`, which clips every position and marks those outside;
     here they are checked once, all inside or None, and read by flat index: 60 to 70 us for 1000
-    pixels against 90 to 100 through ``bilinear``, and an alignment samples 8 times a cycle. The
+    pixels against 90 to 100 through ``bilinear``, and an alignment samples 6 or 7 times a cycle. The
     pixels homogeneous by rows, mapped by one product and checked by their least and greatest
     coordinates, took 0.6 of the time of mapping them as (N, 2) and comparing each pixel."""
     mapped = _inside(image, pixels, H)

@@ -73,4 +73,3 @@ class AppearanceEdges:
             self._profiles = ProfileCorrespondence(image, updated, self.edge, self.taught)
         else:
             self._profiles.adapt(image, searched, edges)
-

@@ -268,6 +268,11 @@ class EstimatorConfig:
     plane (a pure rotation only shows ``Wz``), and what they would teach is below the noise. A
     measurement whose normalised innovation squared exceeds the ``gate_probability`` quantile of
     chi-square with 4 degrees of freedom is rejected as a tracker glitch.
+
+    ``mount_error_std_deg`` is the prior std (degrees, about each camera axis) of the rotation
+    between the camera mount the controller believes and the real one, which the filter estimates
+    with the plane (:class:`PlaneEstimator`); 0 leaves it out. ``mount_drift_deg`` (degrees per
+    sqrt(s)) is its process noise: the mount does not move, but the model is first order in it.
     """
 
     invariant_noise: float = 0.03
@@ -278,6 +283,8 @@ class EstimatorConfig:
     max_slant_deg: float = 75.0
     min_translation_rate: float = 0.01
     gate_probability: float = 0.9999
+    mount_error_std_deg: float = 3.0
+    mount_drift_deg: float = 0.05
 
 
 NOISE_INTERVAL = 0.1
@@ -339,6 +346,19 @@ class PlaneEstimator:
     linear, ``invariants = H(V) theta + (0, -2 Wz, 0, 0)`` by (6) to (8): the update is then the exact
     Kalman update, not a linearisation about a possibly poor estimate, so a 40 % wrong start costs
     less than with an EKF on ``(p, q, d)``. Estimate and covariance are reported in ``(p, q, d)``.
+
+    The twist comes from the joints through the camera mount the controller believes. A mount
+    rotated by ``delta`` (a small rotation vector) from it makes the camera really move by
+    ``V + delta x V`` (and ``W + delta x W``): a lateral translation then also moves the camera along
+    its axis. The filter estimates ``delta`` with the plane (:attr:`mount_error`), as the invariants
+    over-determine the plane: under a translation ``Vx`` alone the divergence and the first
+    deformation are both ``p Vx / d`` by (6) and (8), and ``delta`` makes them differ (by ``-2
+    delta_y Vx / d``). Fitting the plane alone to them, the printed sweep, its mount believed 5
+    degrees off, ended with the depth 15 to 31 percent off on 6 of 29 pairs (4.3 percent in the
+    median), and its far goal's loop took 11.2 s to hold on a depth 22 percent off; with the mount
+    in the state, 1 pair (2.8 percent in the median), and the far goal held in 5.9 s, 2 percent off.
+    The measurement is then bilinear in ``theta`` and ``delta``: the update is linearised about the
+    mount's estimate (exact again where :attr:`EstimatorConfig.mount_error_std_deg` is 0).
     """
 
     def __init__(
@@ -352,7 +372,13 @@ class PlaneEstimator:
         std = np.array([0.5, 0.5, 0.3 * x[2]]) if initial_std is None else np.asarray(initial_std, dtype=float)
         J = _theta_jacobian(x)
         self._theta = np.array([x[0], x[1], 1.0]) / x[2]
-        self._P = J @ np.diag(std**2) @ J.T
+        self._delta = np.zeros(3)
+        mount_std = np.radians(self.config.mount_error_std_deg)
+        self._with_mount = mount_std > 0.0
+        P_theta = J @ np.diag(std**2) @ J.T
+        self._P = np.block([[P_theta, np.zeros((3, 3))], [np.zeros((3, 3)), mount_std**2 * np.eye(3)]]) \
+            if self._with_mount else P_theta
+        """The covariance of ``theta``, and of ``delta`` after it where the mount is estimated."""
         self._gate = float(chi2.ppf(self.config.gate_probability, df=4))
         self._clamp()
 
@@ -364,14 +390,37 @@ class PlaneEstimator:
     def covariance(self) -> FloatArray:
         """(3, 3) covariance of ``(p, q, d)``, to first order."""
         J_inv = np.linalg.inv(_theta_jacobian(self.estimate.as_array()))
-        return J_inv @ self._P @ J_inv.T
+        return J_inv @ self._P[:3, :3] @ J_inv.T
+
+    @property
+    def mount_error(self) -> FloatArray:
+        """The rotation (vector, rad, camera frame) from the believed camera mount to the real one,
+        as estimated: the camera really moves by ``V + delta x V`` when the joints say ``V``. Zeros
+        where :attr:`EstimatorConfig.mount_error_std_deg` is 0."""
+        return self._delta.copy()
+
+    def _real(self, V: FloatArray, W: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The twist the camera really makes when the believed mount says ``(V, W)``."""
+        return V + np.cross(self._delta, V), W + np.cross(self._delta, W)
 
     def predict(self, V: ArrayLike, W: ArrayLike, dt: float) -> PlaneEstimate:
-        """Propagate over ``dt`` s under the constant camera twist ``(V, W)`` (m/s, rad/s, camera frame)."""
-        self._theta, Phi = _theta_flow(self._theta, np.asarray(V, dtype=float), np.asarray(W, dtype=float), dt)
+        """Propagate over ``dt`` s under the constant camera twist ``(V, W)`` (m/s, rad/s, camera
+        frame, through the believed mount)."""
+        V_b, W_b = np.asarray(V, dtype=float), np.asarray(W, dtype=float)
+        V_c, W_c = self._real(V_b, W_b)
+        theta, Phi = _theta_flow(self._theta, V_c, W_c, dt)
         c = self.config
+        self._theta = theta
         J = _theta_jacobian(self.estimate.as_array())
         Q = J @ np.diag([c.slant_rate_noise**2, c.slant_rate_noise**2, c.depth_rate_noise**2]) @ J.T * dt
+        if self._with_mount:
+            # theta's rate under the real twist is S (m x W + (m . V) m), m = S theta: its derivative
+            # in delta (V' = V - [V]x delta, W' = W - [W]x delta), over dt, to first order
+            m = _SIGN * theta
+            D = -dt * np.diag(_SIGN) @ (np.outer(m, m) @ skew(V_b) + skew(m) @ skew(W_b))
+            Phi = np.block([[Phi, D], [np.zeros((3, 3)), np.eye(3)]])
+            drift = np.radians(c.mount_drift_deg) ** 2 * dt * np.eye(3)
+            Q = np.block([[Q, np.zeros((3, 3))], [np.zeros((3, 3)), drift]])
         self._P = Phi @ self._P @ Phi.T + Q
         self._clamp()
         return self.estimate
@@ -393,16 +442,23 @@ class PlaneEstimator:
         :class:`EstimatorConfig`). Returns whether the measurement was
         used: not when the translation is too small to inform, nor when the gate rejects it.
         """
-        V_c = np.asarray(V, dtype=float)
-        W_c = np.asarray(W, dtype=float)
-        if np.linalg.norm(V_c) * self._theta[2] < self.config.min_translation_rate:
+        V_b = np.asarray(V, dtype=float)
+        W_b = np.asarray(W, dtype=float)
+        if np.linalg.norm(V_b) * self._theta[2] < self.config.min_translation_rate:
             return False
+        V_c, W_c = self._real(V_b, W_b)
         H_V = _invariant_rows(V_c)
         if interval > 0:
             theta_m, Phi = _theta_flow(self._theta, V_c, W_c, -0.5 * interval)
         else:
             theta_m, Phi = self._theta, np.eye(3)
         H = H_V @ Phi
+        if self._with_mount:
+            # the invariants' derivative in delta: through V' (H(V') theta is linear in V') and Wz'
+            G = np.column_stack([_invariant_rows(axis) @ theta_m for axis in np.eye(3)])
+            B = -G @ skew(V_b)
+            B[1] += 2.0 * skew(W_b)[2]
+            H = np.hstack([H, B])
         if R is None:
             sigma = self.config.invariant_noise * (NOISE_INTERVAL / interval if interval > 0 else 1.0)
             R_m = np.eye(4) * sigma**2
@@ -414,8 +470,11 @@ class PlaneEstimator:
         if innovation @ np.linalg.solve(S, innovation) > self._gate:
             return False
         K = np.linalg.solve(S, H @ self._P).T
-        I_KH = np.eye(3) - K @ H
-        self._theta = self._theta + K @ innovation
+        I_KH = np.eye(len(self._P)) - K @ H
+        step = K @ innovation
+        self._theta = self._theta + step[:3]
+        if self._with_mount:
+            self._delta = self._delta + step[3:]
         self._P = I_KH @ self._P @ I_KH.T + K @ R_m @ K.T
         self._clamp()
         return True

@@ -252,20 +252,30 @@ def fixating_twist(cTo: np.ndarray, V: np.ndarray, Wz: float, dt: float = DT) ->
 
 START_POSE = (35.0, 30.0, 0.7, 20.0)
 WRONG_BY = np.array([1.4, 0.6, 1.4])  # initial guess: p and d 40 % high, q 40 % low
+PLANE_ONLY = EstimatorConfig(mount_error_std_deg=0.0)
+"""The filter of the plane alone: the camera mount taken as exact."""
 
 
-def run_filter(seed: int, pixel_noise: float, size: float = 0.1, dt: float = DT,
-               measured_noise: bool = True) -> list[tuple[float, float, float, bool, float]]:
+def run_filter(seed: int, pixel_noise: float, size: float = 0.1, dt: float = DT, measured_noise: bool = True,
+               config: EstimatorConfig = PLANE_ONLY, mount: np.ndarray | None = None,
+               estimator: list[PlaneEstimator] | None = None) -> list[tuple[float, float, float, bool, float]]:
     """Fly the planned path at one frame every ``dt`` s; per frame ``(t, orientation error deg,
     depth error, update used, z-score)``. Each update is told the invariants' covariance computed
     from the outline and the noise (``measured_noise``), or left to the filter's default.
+    ``mount`` (a rotation vector, rad) turns the twist the camera really makes from the one the
+    filter is told, as a camera mount that far from the believed one does; ``estimator``, if
+    given, receives the filter.
 
     The z-score is the largest ``|error| / std`` of ``p, q, d``: how consistent the filter's covariance is.
     """
     rng = np.random.default_rng(seed)
     cTo = ps.object_pose(*START_POSE)
     P_o = ps.blob(N_POINTS, size)
-    est = PlaneEstimator(PlaneEstimate.from_array(ps.plane_of(cTo) * WRONG_BY))
+    est = PlaneEstimator(PlaneEstimate.from_array(ps.plane_of(cTo) * WRONG_BY), config=config)
+    if estimator is not None:
+        estimator.append(est)
+    real = np.eye(3) if mount is None else expm(np.array([[0.0, -mount[2], mount[1]], [mount[2], 0.0, -mount[0]],
+                                                          [-mount[1], mount[0], 0.0]]))
 
     def record(t: float, used: bool) -> tuple[float, float, float, bool, float]:
         truth, e = plane(cTo), est.estimate
@@ -277,7 +287,7 @@ def run_filter(seed: int, pixel_noise: float, size: float = 0.1, dt: float = DT,
     for k in range(int(round(SEGMENTS[-1][1] / dt))):
         V, Wz = planned_twist((k + 0.5) * dt)
         W = fixating_twist(cTo, V, Wz, dt)
-        cTo = ps.move_camera(cTo, V, W, dt)
+        cTo = ps.move_camera(cTo, real @ V, real @ W, dt)
         x = ps.image(cTo, P_o) + rng.normal(size=(N_POINTS, 2)) * pixel_noise
         A, _ = ps.affine_lstsq(x_prev, x)
         R = invariant_covariance(x_prev, np.sqrt(2.0) * pixel_noise, dt) + np.eye(4) * 1e-4 if measured_noise else None
@@ -326,6 +336,45 @@ def test_filter_converges_from_a_40_percent_wrong_guess(pixel_noise: float, max_
     assert worst_z < 3.0
 
 
+def _mount_errors(n: int, degrees: float = 5.0) -> list[np.ndarray]:
+    """``n`` rotations of ``degrees`` about axes drawn from a fixed seed (rotation vectors, rad)."""
+    axes = np.random.default_rng(100).normal(size=(n, 3))
+    return [np.radians(degrees) * a / np.linalg.norm(a) for a in axes]
+
+
+def test_the_filter_finds_the_mount_error_and_the_plane_despite_it() -> None:
+    """The camera mount 5 degrees from the believed one (the twist the camera makes is the told one
+    turned by it): the plane alone absorbs it into the plane, the default filter finds the mount
+    and keeps the plane."""
+    mounts = _mount_errors(6)
+    alone, both, found = [], [], []
+    for seed, mount in enumerate(mounts):
+        alone.append(run_filter(seed, 0.05, mount=mount)[-1])
+        estimators: list[PlaneEstimator] = []
+        both.append(run_filter(seed, 0.05, config=EstimatorConfig(), mount=mount, estimator=estimators)[-1])
+        found.append(np.degrees(np.linalg.norm(estimators[0].mount_error - mount)))
+    depth_alone = np.abs([r[2] for r in alone])
+    depth_both = np.abs([r[2] for r in both])
+    print(f"\nmount 5 deg off, 0.05 px: depth error median / worst, plane alone {100 * np.median(depth_alone):.1f}"
+          f" / {100 * depth_alone.max():.1f} %, with the mount {100 * np.median(depth_both):.1f} /"
+          f" {100 * depth_both.max():.1f} %; orientation {np.median([r[1] for r in alone]):.2f} /"
+          f" {np.median([r[1] for r in both]):.2f} deg; mount found to {np.median(found):.2f} deg (median)")
+    assert np.median(depth_alone) > 0.05  # what there is to correct
+    assert np.median(depth_both) < 0.5 * np.median(depth_alone) and depth_both.max() < 0.6 * depth_alone.max()
+    assert np.median([r[1] for r in both]) < np.median([r[1] for r in alone])
+    assert np.median(found) < 2.5
+
+
+def test_estimating_a_mount_that_is_right_costs_little() -> None:
+    """The mount exact, the default filter estimates it anyway: its three more unknowns leave the
+    plane a little less sure than the plane alone (0.07 % of depth) after the same 8 s."""
+    runs = [run_filter(seed, 0.05, config=EstimatorConfig())[-1] for seed in range(4)]
+    print(f"\nmount exact, 0.05 px, mount estimated: orientation {max(r[1] for r in runs):.2f} deg,"
+          f" depth {100 * max(abs(r[2]) for r in runs):.2f} % at worst")
+    assert max(r[1] for r in runs) < 1.5
+    assert max(abs(r[2]) for r in runs) < 0.025
+
+
 def test_filter_without_noise_converges_to_the_truth() -> None:
     run = run_filter(0, pixel_noise=0.0, size=0.01)
     print(
@@ -349,11 +398,12 @@ def test_prediction_alone_follows_the_exact_motion() -> None:
 
 
 def test_one_exact_update_with_a_vague_prior_lands_on_the_truth() -> None:
-    """The measurement is linear in (p/d, q/d, 1/d): with Vz and a lateral V, one update is enough."""
+    """The measurement is linear in (p/d, q/d, 1/d): with Vz and a lateral V, one update is enough
+    for the plane alone (with the mount too, six unknowns, it is not)."""
     truth = PlaneEstimate.from_slant_tilt(40.0, 200.0, 0.45)
     V = np.array([0.03, -0.02, 0.04])
     W = np.r_[fixation_rates(V, truth.d), 0.1]
-    est = PlaneEstimator(PlaneEstimate(0.0, 0.0, 0.9), initial_std=(3.0, 3.0, 2.0))
+    est = PlaneEstimator(PlaneEstimate(0.0, 0.0, 0.9), initial_std=(3.0, 3.0, 2.0), config=PLANE_ONLY)
     assert est.update(invariants_from_twist(V, W, *truth.as_array()), V, W, R=np.eye(4) * 1e-14)
     assert_allclose(est.estimate.as_array(), truth.as_array(), rtol=1e-6, atol=1e-6)
     assert np.all(np.sqrt(np.diag(est.covariance)) < 1e-4)

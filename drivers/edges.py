@@ -87,19 +87,26 @@ def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
     xc = np.minimum(np.maximum(x, 0), w - 1)
     yc = np.minimum(np.maximum(y, 0), h - 1)
     inside = (xc == x) & (yc == y)
-    x0 = np.minimum(xc.astype(np.intp), w - 2)  # non-negative: truncation is the floor
-    y0 = np.minimum(yc.astype(np.intp), h - 2)
-    fx = xc - x0
-    fy = yc - y0
+    return np.where(inside, bilinear_inside(img, xc, yc), np.nan)
+
+
+def bilinear_inside(image: NDArray, x: NDArray, y: NDArray) -> NDArray:
+    """Bilinear samples of a 2-D image at positions ``x, y`` known to lie within it
+    (``0 <= x <= w - 1``, ``0 <= y <= h - 1``): :func:`bilinear`'s weights, without its checks, for
+    callers that check once for all their positions."""
+    h, w = image.shape
+    x0 = np.minimum(x.astype(np.intp), w - 2)  # non-negative: truncation is the floor
+    y0 = np.minimum(y.astype(np.intp), h - 2)
+    fx = x - x0
+    fy = y - y0
     gx = 1 - fx
     # read by flat index, each weight once: two-index reads and 1 - fx twice were a third of the time
-    flat = img.reshape(-1)
+    flat = image.reshape(-1)
     i = y0 * w + x0
     top = flat[i] * gx + flat[i + 1] * fx
     i += w
     bottom = flat[i] * gx + flat[i + 1] * fx
-    out = top * (1 - fy) + bottom * fy
-    return np.where(inside, out, np.nan)
+    return top * (1 - fy) + bottom * fy
 
 
 def search_edges(image: NDArray, points: ArrayLike, normals: ArrayLike, params: EdgeSearch = EdgeSearch()) -> Edges:

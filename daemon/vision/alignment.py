@@ -22,6 +22,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from drivers.edges import bilinear_inside
+
 FloatArray = NDArray[np.float64]
 
 COARSE_SIGMA = 1.5
@@ -230,22 +232,12 @@ def _sample(image: NDArray[np.float32], pixels: FloatArray, H: FloatArray) -> Fl
     objective a staircase: the fine iterations hopped 0.01 to 0.04 px between its steps until they
     ran out, where the 1 mm of a goal 0.98 m away is 0.023 px. The same weights as the edge
     search's :func:`drivers.edges.bilinear`, which clips every position and marks those outside;
-    here they are checked once, all inside or None, and read by flat index: 60 to 70 us for 1000
-    pixels against 90 to 100 through ``bilinear``, and an alignment samples 6 or 7 times a cycle. The
-    pixels homogeneous by rows, mapped by one product and checked by their least and greatest
-    coordinates, took 0.6 of the time of mapping them as (N, 2) and comparing each pixel."""
+    here they are checked once, all inside or None, then read by
+    :func:`drivers.edges.bilinear_inside`: 60 to 70 us for 1000 pixels against 90 to 100 through
+    ``bilinear``, and an alignment samples 6 or 7 times a cycle. The pixels homogeneous by rows,
+    mapped by one product and checked by their least and greatest coordinates, took 0.6 of the time
+    of mapping them as (N, 2) and comparing each pixel."""
     mapped = _inside(image, pixels, H)
     if mapped is None:
         return None
-    x, y = mapped
-    hgt, wid = image.shape
-    x0 = np.minimum(x.astype(np.intp), wid - 2)  # non-negative here: truncation is the floor
-    y0 = np.minimum(y.astype(np.intp), hgt - 2)
-    fx, fy = x - x0, y - y0
-    gx = 1.0 - fx
-    flat = image.reshape(-1)
-    i = y0 * wid + x0
-    top = flat[i] * gx + flat[i + 1] * fx
-    i += wid
-    bottom = flat[i] * gx + flat[i + 1] * fx
-    return top * (1.0 - fy) + bottom * fy
+    return bilinear_inside(image, *mapped)

@@ -60,7 +60,8 @@ from daemon.activities import TEACH_FRAMES
 from daemon.settings import controller_config
 from daemon.vision.appearance_edges import AppearanceEdges
 from daemon.vision.profiles import taught_profiles
-from daemon.vision.silhouette import teach_fit
+from daemon.vision.corners import corners_of, polygon_contour
+from daemon.vision.silhouette import outline_on_edges, silhouettes, teach_fit
 from daemon.vision.tracker import AffineTracker, ProjectiveShapeSpace, ShapeSpace, TrackerConfig
 from drivers.edges import search_edges
 from protocol.config import load
@@ -226,9 +227,13 @@ def contourservo(config: TrackerConfig, n_control: int, by_appearance: bool = Fa
     the print and the profiles taught on frame 0)."""
 
     def run(seq: Clip) -> Track:
-        outline0 = seq.outline_px(0)
-        space = (ProjectiveShapeSpace if config.projective else ShapeSpace)(
-            fit_control_points(sample_polygon(outline0, 40 * len(outline0)), n_control), config.n_samples)
+        dense = sample_polygon(seq.outline_px(0), 40 * len(seq.outline))
+        # The teach step's kind of spline, with corners if it finds them on the taught view's
+        # silhouette, placed on the true outline.
+        _, found = outline_on_edges(silhouettes(seq.taught)[0], seq.taught, n_control)
+        corners = None if found is None else corners_of(dense, n_control)
+        first = fit_control_points(dense, n_control) if corners is None else polygon_contour(corners, n_control)
+        space = (ProjectiveShapeSpace if config.projective else ShapeSpace)(first, config.n_samples)
         template, appearance = teach_fit(space, seq.taught, config.edge, by_print=by_appearance)  # the teach step's
         tracker = AffineTracker(template, config)
         chooser = AppearanceEdges(template, appearance, taught_profiles(

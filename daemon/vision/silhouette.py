@@ -21,6 +21,7 @@ from drivers.edges import EdgeSearch, bilinear, search_edges
 from protocol.contour import Contour, basis_matrix, fit_control_points, signed_area
 
 from .appearance import FIND_SCALES, Appearance
+from .corners import corners_of, corners_of_curve, polygon_contour, sides_on_edges
 from .correspondence import ranked_matches, rotation_angle
 from .tracker import ProjectiveShapeSpace, ShapeSpace, affine_of, information, state_of
 
@@ -400,10 +401,25 @@ def init_contours(
     caller that takes the first that works locks no other on. ``ValueError`` (at the first) if
     there is none."""
     for outline in silhouettes(image, centre=centre, box=box, background_model=background_model):
-        contour = fit_control_points(outline, n_control)
-        if contour.orientation() < 0:
-            contour = contour.reversed()
-        yield lock_on(contour, image, iterations=iterations, edge=edge)
+        smooth, polygon = outline_on_edges(outline, image, n_control, iterations=iterations, edge=edge)
+        yield smooth if polygon is None else polygon_contour(polygon, n_control)
+
+
+def outline_on_edges(outline: ArrayLike, image: NDArray, n_control: int, *, iterations: int = 5,
+                     edge: EdgeSearch = REFINE_EDGES) -> tuple[Contour, FloatArray | None]:
+    """A silhouette's ``outline`` (M, 2) on the image's edges: the smooth spline of ``n_control``
+    points locked on (:func:`lock_on`), clockwise on screen, and, if the object is a polygon of at
+    most ``n_control / 2`` corners, its corners with the sides on the edges
+    (:mod:`daemon.vision.corners`: found on the outline, or on the smooth spline where the outline
+    is too ragged), else None."""
+    contour = fit_control_points(outline, n_control)
+    if contour.orientation() < 0:
+        contour = contour.reversed()
+    smooth = lock_on(contour, image, iterations=iterations, edge=edge)
+    corners = corners_of(outline, n_control)
+    if corners is None:
+        corners = corners_of_curve(smooth)
+    return smooth, None if corners is None else sides_on_edges(corners, image, edge)
 
 
 def fit_template(
@@ -565,18 +581,28 @@ def _grown(box: Box, slack: float) -> Box:
     return (x0 - dx, y0 - dy, x1 + dx, y1 + dy)
 
 
+def _spread_evenly(contour: Contour) -> Contour:
+    """The same curve fitted by a spline of as many control points spread evenly along it."""
+    return fit_control_points(contour.points(8 * contour.n), contour.n)
+
+
 def _register_on(silhouette: Contour, template: Contour, image: NDArray, space: ShapeSpace,
                  perspective: ProjectiveShapeSpace | None, n_candidates: int, edge: EdgeSearch,
                  tie_tolerance: float) -> Contour:
     """:func:`register_template` from one silhouette's contour (see there)."""
     area = abs(signed_area(silhouette.points(8 * template.n)))
-    candidates = ranked_matches(template, silhouette)[:n_candidates]
+    # Matched as splines spread evenly along their curves: a polygon's control points bunch at its
+    # corners, in numbers per side that differ from view to view.
+    evenly_template, evenly_silhouette = _spread_evenly(template), _spread_evenly(silhouette)
+    candidates = ranked_matches(evenly_template, evenly_silhouette)[:n_candidates]
     if not candidates:
         raise ValueError("the silhouette is no orientation-preserving affine image of the template")
     final = space if perspective is None else perspective
     fits = []
     for match in candidates:
-        X, cost = fit_template(space, state_of(match.fit.A, match.fit.dst_centroid - space.centroid), image, edge=edge)
+        A = match.fit.A  # maps the evenly spread template about its centroid; the state is about the template's
+        t = match.fit.dst_centroid - space.centroid + A @ (space.centroid - evenly_template.centroid())
+        X, cost = fit_template(space, state_of(A, t), image, edge=edge)
         if perspective is not None:
             try:
                 X, cost = fit_template(perspective, np.concatenate([X, np.zeros(perspective.dim - space.dim)]), image,

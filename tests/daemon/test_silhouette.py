@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from numpy.testing import assert_allclose
 
 from daemon.vision import find_silhouette, fit_affine, init_contour, register_template, rotation_angle
 from daemon.vision import silhouette as silhouette_module
+from daemon.vision.tracker import ShapeSpace
 from protocol.contour import Contour, fit_control_points, signed_area
 from tests.synthetic import (
     DARK,
@@ -167,15 +169,32 @@ def test_projective_registration_places_the_template_in_a_view_with_perspective(
 
 def test_a_fit_collapsed_onto_one_edge_is_not_taken_for_the_object(monkeypatch: pytest.MonkeyPatch) -> None:
     """A view recorded from the sweep's pair 2 (the L 0.68 m away at slant 49, supersampled 3 x 3,
-    with its taught template): one of the candidate fits collapses onto a straight edge, where it
-    costs 0.002 px^2 against the right fit's 0.65, and without the area check it wins."""
+    with its taught template): one of the candidate fits once collapsed onto a straight edge, where
+    it cost 0.002 px^2 against the right fit's 0.65, and without the area check it won. Matched as
+    splines spread evenly along the curves, no candidate collapses on this view any more; the check
+    stays, and the first candidate's fit made to collapse (to a hundredth of the area, at no cost)
+    is refused by it."""
     recorded = np.load(Path(__file__).parent / "data" / "collapsing_view.npz")
     template = Contour(recorded["template"])
     silhouette = abs(signed_area(init_contour(recorded["image"], template.n).points(160)))
     placed = register_template(template, recorded["image"])
     assert abs(signed_area(placed.points(160))) == pytest.approx(silhouette, rel=0.02)
+
+    fit, calls = silhouette_module.fit_template, []
+
+    def first_collapses(space: ShapeSpace, X: np.ndarray, image: np.ndarray, **kwargs: Any) -> tuple[np.ndarray, float]:
+        calls.append(space.dim)
+        fitted, cost = fit(space, X, image, **kwargs)
+        if len(calls) > 1:
+            return fitted, cost
+        return np.concatenate([fitted[:2], [-0.9, 0.0, 0.0, -0.9]]), 0.0  # A = 0.1 I about the centroid
+
+    monkeypatch.setattr(silhouette_module, "fit_template", first_collapses)
+    assert abs(signed_area(register_template(template, recorded["image"]).points(160))) == pytest.approx(
+        silhouette, rel=0.02)
+    calls.clear()
     monkeypatch.setattr(silhouette_module, "AREA_RATIO", np.inf)
-    assert abs(signed_area(register_template(template, recorded["image"]).points(160))) < 0.01 * silhouette
+    assert abs(signed_area(register_template(template, recorded["image"]).points(160))) < 0.02 * silhouette
 
 
 def test_an_outline_is_checked_before_it_is_taught() -> None:

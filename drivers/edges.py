@@ -72,7 +72,13 @@ class Edges:
 
 
 def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
-    """Bilinear samples of a 2-D image at ``(..., 2)`` pixel positions; NaN outside the image.
+    """Bilinear samples of a 2-D image at ``(..., 2)`` pixel positions; NaN outside the image
+    (:func:`bilinear_xy`)."""
+    return bilinear_xy(image, xy[..., 0], xy[..., 1])
+
+
+def bilinear_xy(image: NDArray, x: FloatArray, y: FloatArray) -> FloatArray:
+    """Bilinear samples of a 2-D image at the positions ``x, y`` (of one shape); NaN outside the image.
 
     Pixel ``(i, j)`` (row, column) has its centre at ``x = j, y = i``. The four neighbours are
     read in the image's own type and weighed in double precision: converting the whole 256 x 256
@@ -80,8 +86,6 @@ def bilinear(image: NDArray, xy: FloatArray) -> FloatArray:
     """
     img = np.asarray(image)
     h, w = img.shape
-    x = xy[..., 0]
-    y = xy[..., 1]
     # clipped by np.minimum and np.maximum (np.clip's dispatch cost as much), inside where that left
     # them as they were (NaN equals nothing): four comparisons of strided views took a fifth of the time
     xc = np.minimum(np.maximum(x, 0), w - 1)
@@ -109,6 +113,13 @@ def bilinear_inside(image: NDArray, x: NDArray, y: NDArray) -> NDArray:
     return top * (1 - fy) + bottom * fy
 
 
+def along_normals(points: FloatArray, normals: FloatArray, steps: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The positions ``points + s normals`` (both ``(K, 2)``) for each ``s`` of ``steps`` (``S``), as
+    their x and their y (``(K, S)`` each): built as ``(K, S, 2)``, numpy's broadcasts ran 2-element
+    inner loops, and the 80 samples' 29 positions took 41 us against 13."""
+    return points[:, :1] + steps * normals[:, :1], points[:, 1:] + steps * normals[:, 1:]
+
+
 def search_edges(image: NDArray, points: ArrayLike, normals: ArrayLike, params: EdgeSearch = EdgeSearch()) -> Edges:
     """Find the nearest strong gradient maximum along each normal within ``+-R`` pixels (see the module
     docstring).
@@ -127,8 +138,7 @@ def search_edges(image: NDArray, points: ArrayLike, normals: ArrayLike, params: 
         raise ValueError(f"points {P.shape} and normals {Nrm.shape} differ in shape")
     R = params.search_range
     steps = np.arange(-R - 1, R + 2, dtype=float)  # 2R+3 profile samples
-    xy = P[:, None, :] + steps[None, :, None] * Nrm[:, None, :]
-    profile = bilinear(img, xy)  # (K, 2R+3)
+    profile = bilinear_xy(img, *along_normals(P, Nrm, steps))  # (K, 2R+3)
     deriv = 0.5 * (profile[:, 2:] - profile[:, :-2])  # (K, 2R+1) at offsets -R..R
     if params.polarity is Polarity.DARK_INSIDE:
         score = deriv

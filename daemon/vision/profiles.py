@@ -27,7 +27,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.edges import EdgeSearch, Edges, bilinear, search_edges
+from drivers.edges import EdgeSearch, Edges, along_normals, bilinear_xy, search_edges
 from protocol.contour import Samples
 
 FloatArray = NDArray[np.float64]
@@ -67,7 +67,7 @@ class ProfileCorrespondence:
         R = edge.search_range
         K = len(samples.points)
         steps = np.arange(-R - HALF - 1, R + HALF + 2, dtype=float)
-        line = bilinear(image, samples.points[:, None, :] + steps[None, :, None] * samples.normals[:, None, :])
+        line = bilinear_xy(image, *along_normals(samples.points, samples.normals, steps))
         # gradient maxima at offsets -R..R (index i of ``deriv`` is offset i - R)
         deriv = np.abs(0.5 * (line[:, HALF + 2:HALF + 3 + 2 * R] - line[:, HALF:HALF + 1 + 2 * R]))
         deriv = np.where(np.isfinite(deriv), deriv, -np.inf)
@@ -135,7 +135,7 @@ def _match(centred: FloatArray, spread: FloatArray, reference: tuple[FloatArray,
 
 def _profiles(image: NDArray, samples: Samples, offsets: FloatArray) -> FloatArray:
     """The greys at ``-HALF..HALF`` px along each normal around ``points + offsets * normals``, read
-    in the frame's own type (:func:`bilinear`: a copy of the frame as floats took a seventh of this)."""
+    in the frame's own type (:func:`drivers.edges.bilinear_xy`: a copy of the frame as floats took a seventh of this)."""
     steps = np.arange(-HALF, HALF + 1, dtype=float)
     centres = samples.points + offsets[:, None] * samples.normals
-    return bilinear(image, centres[:, None, :] + steps[None, :, None] * samples.normals[:, None, :])
+    return bilinear_xy(image, *along_normals(centres, samples.normals, steps))

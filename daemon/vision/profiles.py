@@ -73,11 +73,12 @@ class ProfileCorrespondence:
         deriv = np.where(np.isfinite(deriv), deriv, -np.inf)
         inner = deriv[:, 1:-1]
         peaks = (inner >= deriv[:, :-2]) & (inner > deriv[:, 2:]) & (inner >= edge.threshold)
-        width = 2 * HALF + 1
-        windows = np.lib.stride_tricks.sliding_window_view(line[:, 1:-1], width, axis=1)  # offsets -R..R
-        centred = windows - windows.mean(axis=2, keepdims=True)
-        spread = np.sqrt(np.mean(centred**2, axis=2))
-        score = _match(centred, spread, _centred(self.reference))
+        # the window about each offset -R..R, by its pixel (K, 2 HALF + 1, 2 R + 1): with the offsets
+        # innermost, numpy's reductions and broadcasts over the 7 pixels run 21-element loops, not 7
+        windows = np.lib.stride_tricks.sliding_window_view(line[:, 1:-1], 2 * R + 1, axis=1)
+        centred = windows - windows.mean(axis=1, keepdims=True)
+        spread = np.sqrt(np.mean(centred**2, axis=1))
+        score = _match(centred, spread, self._reference_centred())
         if self._taught_centred is not None:
             score = np.maximum(score, _match(centred, spread, self._taught_centred))
         score = np.where(peaks, score[:, 1:-1], -np.inf)  # at the maxima, offsets -R+1..R-1
@@ -98,6 +99,13 @@ class ProfileCorrespondence:
                      strength=np.where(keep, gradient.strength, np.where(found, peak, 0.0)),
                      confidence=np.where(keep, gradient.confidence, np.nan_to_num(confidence)),
                      found=np.where(keep, gradient.found, found))
+
+    def _reference_centred(self) -> tuple[FloatArray, FloatArray]:
+        """:func:`_centred` of the adapted reference by plain means, a quarter of the NaN-skipping
+        ones' time: its usable rows are finite (:meth:`adapt` keeps them so), and an unusable
+        sample's edge is the gradient's whatever its score."""
+        ref = self.reference - self.reference.mean(axis=1, keepdims=True)
+        return ref, np.sqrt(np.mean(ref**2, axis=1))
 
     def adapt(self, image: NDArray, samples: Samples, matched: Edges) -> None:
         """Fold the profiles seen at this frame's matched edges into the reference, where the match
@@ -123,11 +131,12 @@ def _centred(reference: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 def _match(centred: FloatArray, spread: FloatArray, reference: tuple[FloatArray, FloatArray]) -> FloatArray:
-    """Normalized cross-correlation (K, offsets) of the image's windows with each sample's
-    reference (:func:`_centred`), -inf where the contrast test fails or a profile is missing."""
+    """Normalized cross-correlation (K, offsets) of the image's windows (``centred``: (K, pixels,
+    offsets), and their ``spread``) with each sample's reference (:func:`_centred`), -inf where the
+    contrast test fails or a profile is missing."""
     ref, ref_spread = reference
     with np.errstate(invalid="ignore", divide="ignore"):
-        score = np.einsum("kow,kw->ko", centred, ref) / (centred.shape[2] * spread * ref_spread[:, None])
+        score = np.einsum("kwo,kw->ko", centred, ref) / (centred.shape[1] * spread * ref_spread[:, None])
         ratio = spread / ref_spread[:, None]
     good = np.isfinite(score) & (ratio >= CONTRAST_RANGE[0]) & (ratio <= CONTRAST_RANGE[1])
     return np.where(good, score, -np.inf)
@@ -135,7 +144,8 @@ def _match(centred: FloatArray, spread: FloatArray, reference: tuple[FloatArray,
 
 def _profiles(image: NDArray, samples: Samples, offsets: FloatArray) -> FloatArray:
     """The greys at ``-HALF..HALF`` px along each normal around ``points + offsets * normals``, read
-    in the frame's own type (:func:`drivers.edges.bilinear_xy`: a copy of the frame as floats took a seventh of this)."""
+    in the frame's own type (:func:`drivers.edges.bilinear_xy`: a copy of the frame as floats took
+    a seventh of this)."""
     steps = np.arange(-HALF, HALF + 1, dtype=float)
     centres = samples.points + offsets[:, None] * samples.normals
     return bilinear_xy(image, *along_normals(centres, samples.normals, steps))

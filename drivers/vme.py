@@ -398,6 +398,10 @@ class VmeFrameGrabber(FrameGrabber):
                        + self.line.reply_margin)
             while (got := await self.line.receive(min(attempt, until))) is not None:
                 packet, size, t = got
+                # Rows still coming, or an earlier request's reply still going out before this one's:
+                # late only once the line has been quiet for the margin. Asked again while the board
+                # still sent, each request queued behind the last and was given up before its turn.
+                attempt = max(attempt, t + self.line.reply_margin)
                 if packet.seq != seq:
                     self.line.stats.stale += 1
                     continue

@@ -2,7 +2,8 @@
 
 :func:`init_contour` thresholds the image (Otsu), takes the blob containing (or nearest to) the
 centre, fits ``N`` control points to its outline and lets them lock onto the edges with a few
-free-form steps along the normals. Its numbering is arbitrary, so two such contours of one object
+free-form steps along the normals; an outline that is a polygon's keeps its corners instead, its
+sides fitted to the edges (:mod:`daemon.vision.corners`). Its numbering is arbitrary, so two such contours of one object
 are not homologous. :func:`register_template` places a template's own contour on a new view instead:
 matched to the silhouette for a first affine guess, then fitted to the image edges in the template's
 affine shape space, so that the result is an exact affine image of the template and ``A_T`` between

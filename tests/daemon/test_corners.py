@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from daemon.vision import init_contour
+from daemon.vision import init_contour, register_template
 from daemon.vision.corners import CORNER_PX, corners_of, polygon_contour
 from protocol.contour import Contour, fit_control_points
 from daemon.vision.silhouette import silhouettes
@@ -76,3 +76,17 @@ def test_the_silhouette_of_a_rendered_polygon_is_taken_with_its_corners() -> Non
           f"{smooth.mean():.3f} px mean")
     assert error.mean() < 0.05 and error.max() < 0.2  # the smooth spline from the image: 0.18 and 1.1
     assert smooth.mean() > 5 * error.mean()
+
+
+def test_a_template_with_corners_is_registered_on_another_view_with_them() -> None:
+    """Taught with its corners on one view, the L is found on a view under a homography (its
+    control points matched to the silhouette's spread evenly along both curves): the contour lies
+    on the true L of that view, corners and all."""
+    L = L_SHAPE * 1.3 + [88.0, 80.0]
+    template = init_contour(render([(L, DARK)], rng=np.random.default_rng(3)), 20)
+    H = np.array([[0.9, 0.25, 10.0], [-0.15, 1.0, 30.0], [6e-4, -4e-4, 1.0]])
+    seen = cv2.perspectiveTransform(L[None], H)[0]
+    placed = register_template(template, render([(seen, DARK)], rng=np.random.default_rng(4)), projective=True)
+    error = segment_distance(placed.points(2000), seen)
+    print(f"registered: {error.mean():.3f} px mean, {error.max():.3f} worst")
+    assert error.mean() < 0.1 and error.max() < 0.4

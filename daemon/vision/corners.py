@@ -186,8 +186,10 @@ def sides_on_edges(V: ArrayLike, image: NDArray, edge: EdgeSearch, iterations: i
             if np.count_nonzero(np.isfinite(offsets)) < SIDE_SAMPLES // 2:
                 return None
             keep = np.abs(offsets - np.nanmedian(offsets)) <= 1.0
+            if np.count_nonzero(keep) < SIDE_SAMPLES // 2:
+                return None
             line = _straight_line(at[keep] + offsets[keep, None] * outward, u)
-            if line is None or np.count_nonzero(keep) < SIDE_SAMPLES // 2:
+            if line is None:
                 return None
             lines.append(line)
         corners = _intersections(np.array([c for c, _ in lines]), np.array([d for _, d in lines]))

@@ -13,6 +13,25 @@ from daemon.control.duration import DurationLimits
 from daemon.controller import ControllerConfig
 from protocol.config import DaemonConfig
 
+GAIN_REFERENCE_PERIOD = 0.1
+"""The loop period (s, 10 Hz) the ``[servo]`` gains are given for."""
+
+LOOP_LAG = 1.0 / 30.0
+"""What the loop's feedback lags by besides its period (s): the tracker's filter and the arm's
+response. The gains go as one over the period plus this (:func:`gain_factor`), chosen by
+measurement: at 30 Hz and 0.5 m/s the sweep held 28 of 29 within 1 degree and 1 mm in 3.5 s
+(median) at the 10 Hz gains, 28 in 3.0 s at 1.73 times them, 29 in 2.9 s at 2 (this lag), 28 in
+2.9 s at 2.5 and at 3 (the same share of the error a cycle as at 10 Hz: a run held 1.5 mm off)."""
+
+
+def gain_factor(period: float) -> float:
+    """The factor on the ``[servo]`` gains at a loop ``period`` (s): 1 at 10 Hz, 2 at 30 Hz, 0.57
+    at 5 Hz. A faster loop sees its error sooner and may correct it faster; a pure share of the
+    error a cycle (gain times period) would make it 3 at 30 Hz, but the rest of the loop's lag
+    (:data:`LOOP_LAG`) does not shrink with the period."""
+    return (GAIN_REFERENCE_PERIOD + LOOP_LAG) / (period + LOOP_LAG)
+
+
 FOLLOW_FRACTION = 0.5
 """The share of the edge search's range a contour point may move in one cycle along the plan; the
 rest is the margin for the tracker's prediction error."""
@@ -20,14 +39,16 @@ rest is the margin for the tracker's prediction error."""
 
 def controller_config(config: DaemonConfig) -> ControllerConfig:
     """The per-cycle controller's configuration: the rate, the tracker's samples and shape space,
-    the servo's gains and the camera speed limits; what the file does not say stays as tuned in
+    the servo's gains (the file's, for a 10 Hz loop, times :func:`gain_factor` of the rate's period)
+    and the camera speed limits; what the file does not say stays as tuned in
     :class:`~daemon.controller.ControllerConfig`."""
     base = ControllerConfig()
     tracker = replace(base.tracker, n_samples=config.vision.samples, projective=config.vision.tracker == "projective")
-    servo = replace(base.servo, servo_gain=config.servo.gain, centroid_gain=config.servo.centroid_gain,
-                    perspective_gain=config.servo.perspective_gain, settle_gain=config.servo.settle_gain,
-                    settle_perspective_gain=config.servo.settle_perspective_gain,
-                    settle_centroid_gain=config.servo.settle_centroid_gain,
+    k, gains = gain_factor(config.period), config.servo
+    servo = replace(base.servo, servo_gain=k * gains.gain, centroid_gain=k * gains.centroid_gain,
+                    perspective_gain=k * gains.perspective_gain, settle_gain=k * gains.settle_gain,
+                    settle_perspective_gain=k * gains.settle_perspective_gain,
+                    settle_centroid_gain=k * gains.settle_centroid_gain,
                     max_linear_speed=config.limits.max_linear_speed, max_angular_speed=config.limits.max_angular_speed)
     rates = replace(base.rates, period=config.period)
     return replace(base, period=config.period, tracker=tracker, servo=servo, rates=rates,

@@ -94,8 +94,11 @@ class Servo(_Section):
     ``settle_gain``, ``settle_perspective_gain`` and ``settle_centroid_gain`` replace the three
     once the plan has ended, to remove its following error as fast as the loop allows (at the
     plan's gains, that took 1.7 s median on the simulated sweep; raised throughout the plan, the
-    feedback fights a fast plan at the speed limits). Each gain times the period must stay under
-    1 (the centroid's times the camera's focal length over 500 px)."""
+    feedback fights a fast plan at the speed limits). The gains are those of a 10 Hz loop: at
+    another rate the daemon runs them times ``daemon.settings.gain_factor`` (twice at 30 Hz,
+    where the sweep at 0.5 m/s held 29 of 29 in 2.9 s against 28 in 3.5 s at these; 0.57 times
+    at 5 Hz), since a faster loop sees its error sooner; each gain as run, times the period, must
+    stay under 1 (the centroid's times the camera's focal length over 500 px)."""
 
     gain: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
     centroid_gain: Annotated[float, Field(ge=0.0, le=20.0)] = 6.0

@@ -32,6 +32,20 @@ def test_without_a_file_a_scenario_runs_contourds_defaults() -> None:
     assert position_settings(config, duration=8.0).duration == 8.0
 
 
+def test_the_servo_gains_are_the_files_at_10_hz_and_twice_them_at_30(tmp_path: Path) -> None:
+    path = tmp_path / "gains.toml"
+    path.write_text("[servo]\ngain = 3\ncentroid_gain = 5\nperspective_gain = 1.5\n"
+                    "settle_gain = 7\nsettle_perspective_gain = 2.5\nsettle_centroid_gain = 9\n")
+    expected = {"servo_gain": 3.0, "centroid_gain": 5.0, "perspective_gain": 1.5, "settle_gain": 7.0,
+                "settle_perspective_gain": 2.5, "settle_centroid_gain": 9.0}
+    for rate, factor in ((10.0, 1.0), (30.0, 2.0), (5.0, 4.0 / 7.0)):
+        servo = controller_config(load(path, rate_hz=rate)).servo
+        assert {key: getattr(servo, key) for key in expected} == pytest.approx(
+            {key: factor * value for key, value in expected.items()}, rel=1e-12), rate
+    servo = controller_config(load(path)).servo  # 10 Hz: the file's numbers as written
+    assert all(getattr(servo, key) == value for key, value in expected.items())
+
+
 def test_every_verb_has_the_handler_of_its_request_model() -> None:
     assert HANDLERS.keys() == REQUESTS.keys()
 

@@ -21,7 +21,9 @@ LOOP_LAG = 1.0 / 30.0
 response. The gains go as one over the period plus this (:func:`gain_factor`), chosen by
 measurement: at 30 Hz and 0.5 m/s the sweep held 28 of 29 within 1 degree and 1 mm in 3.5 s
 (median) at the 10 Hz gains, 28 in 3.0 s at 1.73 times them, 29 in 2.9 s at 2 (this lag), 28 in
-2.9 s at 2.5 and at 3 (the same share of the error a cycle as at 10 Hz: a run held 1.5 mm off)."""
+2.9 s at 2.5 and at 3 (the same share of the error a cycle as at 10 Hz: a run held 1.5 mm off).
+Its cost: at 30 Hz and the default 0.25 m/s, 27 of 29 where the 10 Hz gains held 29, two goals
+near frontal held 1.1 and 1.2 mm off (``docs/simulation.md``, "Time to hold")."""
 
 
 def gain_factor(period: float) -> float:

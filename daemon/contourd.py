@@ -43,7 +43,7 @@ from daemon.live import LiveServer
 from daemon.notify import Notifier
 from daemon.recording import Recorder
 from daemon.service import CycleView, Outputs, Service
-from daemon.settings import controller_config
+from daemon.settings import controller_config, gain_factor
 from daemon.templates import TemplateStore
 from daemon.view_sink import ViewSink
 from drivers.base import Arm, Driver, FrameGrabber, bring_up
@@ -220,7 +220,8 @@ async def serve(config: DaemonConfig, args: argparse.Namespace) -> int:
             _say_where(config)
             stop = _signals(asyncio.get_running_loop(), daemon.service, notifier, args)
             notifier.ready(f"{config.robot_id}: idle, {config.frame_grabber.backend}/{config.arm.backend}")
-            log.info("ready", extra={"fields": {"event": "ready", "robot": config.robot_id}})
+            log.info("ready: the loop at %g Hz, the [servo] gains (a 10 Hz loop's) times %.2f", config.rate_hz,
+                     gain_factor(config.period), extra={"fields": {"event": "ready", "robot": config.robot_id}})
             try:
                 await daemon.service.run()
             finally:

@@ -86,6 +86,9 @@ def _merged(V: FloatArray) -> FloatArray:
     while len(V) > 3:
         sides = np.roll(V, -1, axis=0) - V
         lengths = np.linalg.norm(sides, axis=1)
+        if not lengths.all():  # a corner put where its neighbours meet may land on the next vertex
+            V = V[lengths > 0]
+            continue
         i = int(np.argmin(lengths))
         if lengths[i] < MIN_SIDE_PX:
             j = (i + 1) % len(V)

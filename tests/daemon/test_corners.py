@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 import pytest
 
 from daemon.vision import init_contour, register_template
-from daemon.vision.corners import CORNER_PX, corners_of, polygon_contour
+from daemon.vision.corners import CORNER_PX, _merged, corners_of, polygon_contour
 from protocol.contour import Contour, fit_control_points
 from daemon.vision.silhouette import silhouettes
 from tests.synthetic import DARK, arrow_polygon, blob_polygon, disc_polygon, render, segment_distance
@@ -90,3 +92,13 @@ def test_a_template_with_corners_is_registered_on_another_view_with_them() -> No
     error = segment_distance(placed.points(2000), seen)
     print(f"registered: {error.mean():.3f} px mean, {error.max():.3f} worst")
     assert error.mean() < 0.1 and error.max() < 0.4
+
+
+def test_vertices_that_coincide_are_merged_without_dividing_by_zero() -> None:
+    """A corner put where its neighbours' lines meet can land on the next vertex (seen on the outline
+    of a textured view): three coincident vertices once divided 0 by 0."""
+    square = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        merged = _merged(square.copy())
+    assert np.array_equal(merged, square[[0, 1, 4, 5]])

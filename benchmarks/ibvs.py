@@ -77,8 +77,7 @@ INSTALL = "the IBVS benchmark needs the optional extra: pip install -e '.[ibvs]'
 
 def intrinsics() -> Intrinsics:
     """The simulated camera's, as the sweep's world has it."""
-    config = WorldConfig()
-    return Intrinsics.from_fov(config.image_width, config.image_height, config.fov_y_deg)
+    return WorldConfig().intrinsics
 
 
 def toolbox_camera(intr: Intrinsics) -> Any:

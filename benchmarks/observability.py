@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from protocol.frames import Intrinsics, inv_transform, project
+from protocol.frames import inv_transform, project
 from sim.sweep import SWEEP_SEED, TARGET, sweep_pairs
 from sim.targets import make_target
 from sim.world import WorldConfig
@@ -45,6 +45,8 @@ FloatArray = NDArray[np.float64]
 POINTS_PER_SIDE = 10
 STEP = 1e-6
 """The pose parameters' step (m, rad) of the central differences."""
+
+INTRINSICS = WorldConfig().intrinsics
 
 
 @dataclass(frozen=True)
@@ -68,14 +70,11 @@ def outline_points() -> FloatArray:
 def image_jacobian(oTc: FloatArray, points: FloatArray) -> FloatArray:
     """d(pixels)/d(pose) (2M, 6) at the camera pose ``oTc``: the camera moved by (t, rotation
     vector) in its own frame."""
-    world = WorldConfig()
-    intr = Intrinsics.from_fov(world.image_width, world.image_height, world.fov_y_deg)
-
     def pixels(delta: FloatArray) -> FloatArray:
         moved = np.eye(4)
         moved[:3, :3] = Rotation.from_rotvec(delta[3:]).as_matrix()
         moved[:3, 3] = delta[:3]
-        return project((points @ inv_transform(oTc @ moved).T)[:, :3], intr).ravel()
+        return project((points @ inv_transform(oTc @ moved).T)[:, :3], INTRINSICS).ravel()
 
     return np.column_stack([(pixels(STEP * e) - pixels(-STEP * e)) / (2 * STEP) for e in np.eye(6)])
 

@@ -66,7 +66,7 @@ from daemon.vision.tracker import AffineTracker, ProjectiveShapeSpace, ShapeSpac
 from drivers.edges import search_edges
 from protocol.config import load
 from protocol.contour import fit_control_points, signed_area
-from protocol.frames import Intrinsics, inv_transform, project, rot_x, rot_z, transform
+from protocol.frames import inv_transform, project, rot_x, rot_z, transform
 from sim.scene import Plane, SceneConfig, cover_plane, distractors, draw_plane, load_texture
 from sim.targets import THICKNESS, make_target
 from sim.world import WorldConfig
@@ -74,7 +74,7 @@ from sim.world import WorldConfig
 FloatArray = NDArray[np.float64]
 Frame = NDArray[np.uint8]
 
-INTRINSICS = Intrinsics.from_fov(WorldConfig.image_width, WorldConfig.image_height, WorldConfig.fov_y_deg)
+INTRINSICS = WorldConfig().intrinsics
 NOISE_SIGMA = WorldConfig.noise_sigma
 TABLE_GREY, FACE_GREY = 205.0, 29.0
 """The plain simulated world's greys: its table top and its dark target's face, as its renderer lights them."""

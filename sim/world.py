@@ -166,6 +166,11 @@ class WorldConfig:
         if not 1 <= self.supersample <= MAX_SUPERSAMPLE:
             raise ValueError(f"supersample must be within 1..{MAX_SUPERSAMPLE}")
 
+    @property
+    def intrinsics(self) -> Intrinsics:
+        """The camera's pinhole: the image's size and its vertical field of view."""
+        return Intrinsics.from_fov(self.image_width, self.image_height, self.fov_y_deg)
+
 
 class UnreachableError(RuntimeError):
     """No joint configuration puts the camera at the asked pose (out of reach, limits, collision)."""
@@ -277,7 +282,7 @@ class World:
 
     def __init__(self, config: WorldConfig = WorldConfig()) -> None:
         self.config = config
-        self.intrinsics = Intrinsics.from_fov(config.image_width, config.image_height, config.fov_y_deg)
+        self.intrinsics = config.intrinsics
         self.fTc: FloatArray = np.asarray(config.fTc, dtype=float)
         self.target = make_target(config.target)
         self.light_gain = config.light_gain  # may be changed between frames for a lighting change

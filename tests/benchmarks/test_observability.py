@@ -11,13 +11,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from benchmarks.observability import image_jacobian, main, outline_points, sensitivity
-from protocol.frames import Intrinsics, inv_transform, project
+from benchmarks.observability import INTRINSICS, image_jacobian, main, outline_points, sensitivity
+from protocol.frames import inv_transform, project
 from protocol.views import ViewSpec
 from sim.sweep import sweep_pairs
-from sim.world import WorldConfig
-
-INTRINSICS = Intrinsics.from_fov(WorldConfig.image_width, WorldConfig.image_height, WorldConfig.fov_y_deg)
 
 
 def pixels(oTc: np.ndarray) -> np.ndarray:

@@ -184,8 +184,7 @@ def sides_on_edges(V: ArrayLike, image: NDArray, edge: EdgeSearch, iterations: i
             u = side / np.linalg.norm(side)
             outward = np.array([u[1], -u[0]])  # clockwise on screen (y down): the side's right
             at = a + np.linspace(SIDE_MARGIN, 1.0 - SIDE_MARGIN, SIDE_SAMPLES)[:, None] * side
-            found = search_edges(image, at, np.tile(outward, (SIDE_SAMPLES, 1)), edge)
-            offsets = np.where(found.found & np.isfinite(found.offsets), found.offsets, np.nan)
+            offsets = search_edges(image, at, np.tile(outward, (SIDE_SAMPLES, 1)), edge).offsets  # NaN: no edge
             if np.count_nonzero(np.isfinite(offsets)) < SIDE_SAMPLES // 2:
                 return None
             keep = np.abs(offsets - np.nanmedian(offsets)) <= 1.0

@@ -708,11 +708,18 @@ class Position(_Servoing):
 
     def _judge(self, n: int, tolerance: float) -> Settle:
         """:func:`settle_verdict` on the last ``n`` cycles; a window longer than the shortest is
-        judged by its mean contour too, if the camera has stayed still along its axis over it."""
-        recent, points = list(self._recent)[-n:], list(self._points)[-n:]
+        judged by its mean contour too, if the camera has stayed still along its axis over it. A
+        window over which the camera has turned about the object by :data:`STILL_TURN_DEG` or more
+        has not arrived, whatever its shape error says."""
+        recent, points, cameras = list(self._recent)[-n:], list(self._points)[-n:], list(self._camera)[-n:]
         mm = self.settings.tolerance_mm
-        still = n > self.settle_cycles and mm is not None and still_along_axis(list(self._camera)[-n:], mm)
-        return settle_verdict(recent, points, tolerance, self.controller.goal.control_points if still else None)
+        still = n > self.settle_cycles and mm is not None and still_along_axis(cameras, mm)
+        verdict = settle_verdict(recent, points, tolerance, self.controller.goal.control_points if still else None)
+        estimator = self.controller.estimator
+        if estimator is None:
+            return verdict
+        turning = turn_about_object(cameras, estimator.estimate.d)
+        return replace(verdict, arrived=verdict.arrived and turning < STILL_TURN_DEG, turning=turning)
 
 
 def still_along_axis(cameras: list[FloatArray], tolerance_mm: float) -> bool:
@@ -727,6 +734,29 @@ def still_along_axis(cameras: list[FloatArray], tolerance_mm: float) -> bool:
     along = (track[:, 1] - track[:, 1].mean(axis=0)) @ track[-1, 0] * 1e3
     return max(float(np.sqrt(np.mean(along**2))), abs(float(along[-1]))) < STILL_SHARE * tolerance_mm
 
+
+def turn_about_object(cameras: list[FloatArray], distance: float) -> float:
+    """How far (degrees) the camera has turned over a window about the point ``distance`` m ahead
+    of it on its axis: its largest travel across its axis from where it is now, over that distance.
+    ``cameras`` are its axis and position (rows of a (2, 3), m) each cycle.
+
+    Near a frontal goal such a turn, with the fixation keeping the object centred, changes the
+    outline only by its perspective (about 0.1 px a degree: ``benchmarks/observability.py``), so
+    a shape error under the tolerance does not say the turn has ended. At 30 Hz the sweep's pair 17
+    (19 degrees from frontal) swung 1.4 degrees through its goal after the plan, its shape error
+    under 0.1 px throughout, and was taken for held 1.13 degrees and 1.11 mm off, turning 0.36
+    degrees a window (0.3 s); waiting until the turn is under :data:`STILL_TURN_DEG` it holds
+    0.6 s later, 0.26 degrees and 0.33 mm off."""
+    track = np.asarray(cameras, dtype=float)
+    axis = track[-1, 0]
+    moved = track[:, 1] - track[-1, 1]
+    across = moved - np.outer(moved @ axis, axis)
+    return float(np.degrees(np.max(np.linalg.norm(across, axis=1)) / distance)) if distance > 0.0 else float("inf")
+
+
+STILL_TURN_DEG = 0.25
+"""The turn about the object (degrees, :func:`turn_about_object`) under which a settle window may
+have arrived: a quarter of the degree the sweep judges the pose by."""
 
 STILL_SHARE = 0.5
 """The share of ``[task] tolerance_mm`` the camera may move along its axis over a settle window
@@ -824,6 +854,9 @@ class Settle:
     held: float | None = None
     """The window's mean contour's RMS distance from the goal (px), where it was judged by it
     (None elsewhere): the offset with the jitter averaged out, not subtracted."""
+    turning: float | None = None
+    """How far the camera has turned about the object over the window (degrees,
+    :func:`turn_about_object`), where the plane's distance is estimated (None elsewhere)."""
 
     @property
     def offset(self) -> float:

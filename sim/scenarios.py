@@ -273,7 +273,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
                 plan["settle"] = {"mean_px": verdict.mean, "jitter_px": verdict.jitter,
                                   "systematic_px": verdict.systematic, "arrived": verdict.arrived,
                                   "held_px": verdict.held, "tolerance_px": verdict.tolerance,
-                                  "cycles": verdict.cycles}
+                                  "cycles": verdict.cycles, "turning_deg": verdict.turning}
             if state.invariants_planned is not None:
                 trace.record(state, rig.oTc(), oTc_taught)
                 if hook is not None:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from daemon.activities import (settle_gains, settle_tolerance, settle_verdict, settle_window,
-                               still_along_axis)
+                               still_along_axis, turn_about_object)
 from protocol.contour import Contour
 from tests import perspective as ps
 
@@ -181,6 +181,30 @@ def test_a_camera_moving_along_its_axis_is_not_still_and_one_turning_about_the_o
     assert not still_along_axis(camera_track([0.6 * (-1) ** k for k in range(n)], [0.0] * n), 1.0)
     assert not still_along_axis(camera_track([0.0] * (n - 1) + [0.63], [0.0] * n), 1.0)
     assert still_along_axis(camera_track([0.6 * (-1) ** k for k in range(n)], [0.0] * n), 2.0)
+
+
+def orbit(angles_deg: list[float], distance: float) -> list[np.ndarray]:
+    """A camera looking at a point ``distance`` m away, turned about it (about the x axis through
+    it) by ``angles_deg`` cycle by cycle: its axis and position (rows, m)."""
+    point = np.array([0.1, -0.2, 0.0])
+    cameras = []
+    for a in np.radians(angles_deg):
+        axis = np.array([0.0, np.sin(a), -np.cos(a)])  # looking down at the point, tilted by a
+        cameras.append(np.vstack([axis, point - distance * axis]))
+    return cameras
+
+
+def test_the_turn_about_the_object_is_the_largest_angle_turned_from_where_the_camera_is_now() -> None:
+    """Turned about the fixated point by 0.3 degrees and back by 0.1, the camera is 0.2 degrees at
+    most from where it is now (``sin`` of it across the axis, over the distance); moved along its
+    axis alone it has not turned at all; a wrong distance scales the reading by its inverse."""
+    swing = [0.0, 0.1, 0.2, 0.3, 0.25, 0.2]
+    assert turn_about_object(orbit(swing, 0.5), 0.5) == pytest.approx(np.degrees(np.sin(np.radians(0.2))), rel=1e-9)
+    assert turn_about_object(orbit(swing, 0.5), 1.0) == pytest.approx(0.5 * np.degrees(np.sin(np.radians(0.2))),
+                                                                      rel=1e-9)
+    still = orbit([10.0] * 6, 0.5)
+    along = [np.vstack([c[0], c[1] + 1e-3 * k * c[0]]) for k, c in enumerate(still)]
+    assert turn_about_object(along, 0.5) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_the_tolerance_of_a_far_goal_is_the_shape_error_a_millimetre_makes_there() -> None:

@@ -38,7 +38,7 @@ from daemon.control.goals import affine_goal, template_for_view
 from daemon.control.hand_eye import HandEyeMeasurement, corrected_hand_eye
 from daemon.controller import VisualController
 from daemon.errors import Refused
-from daemon.settings import controller_config
+from daemon.settings import controller_config, quick_calibration_speed
 from daemon.templates import Template
 from daemon.vision.silhouette import Box, half_turn_symmetric
 from drivers.base import JointState
@@ -199,13 +199,13 @@ class Sequencer:
     def quick_calibrate_step(self) -> Activity:
         """The calibration before positioning to a taught template: one fixating translation back
         along the camera's diagonal (:data:`~daemon.activities.DIAGONAL_LEG`), 4.5 cm at
-        ``quick_calibration_speed``, the positioning planning from where it ends; the paper's three
-        axes follow only when that leg does not tell the plane (a divergence that implies no depth, a
-        fit pinned at a bound): the loop's integral feedback reaches the template with the estimate 40
+        :func:`~daemon.settings.quick_calibration_speed`, the positioning planning from where it
+        ends; the paper's three axes follow only when that leg does not tell the plane (a divergence
+        that implies no depth, a fit pinned at a bound): the loop's integral feedback reaches the template with the estimate 40
         percent off, and the plane is estimated on line during the approach."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
-                         task.quick_calibration_speed, legs=DIAGONAL_LEG, fallback=AXIS_LEGS)
+                         quick_calibration_speed(self.service.config), legs=DIAGONAL_LEG, fallback=AXIS_LEGS)
 
     def position_step(self, settings: PositionSettings) -> StepFactory:
         return lambda: Position(self.service.clock.now(), self.locked_controller(), settings)

@@ -220,7 +220,8 @@ async def serve(config: DaemonConfig, args: argparse.Namespace) -> int:
             _say_where(config)
             stop = _signals(asyncio.get_running_loop(), daemon.service, notifier, args)
             notifier.ready(f"{config.robot_id}: idle, {config.frame_grabber.backend}/{config.arm.backend}")
-            log.info("ready: the loop at %g Hz, the [servo] gains (a 10 Hz loop's) times %.2f", config.rate_hz,
+            log.info("ready: the loop at %g Hz, the [servo] gains and the calibration leg's speed (a 10 Hz "
+                     "loop's) times %.2f", config.rate_hz,
                      gain_factor(config.period), extra={"fields": {"event": "ready", "robot": config.robot_id}})
             try:
                 await daemon.service.run()

@@ -22,8 +22,10 @@ response. The gains go as one over the period plus this (:func:`gain_factor`), c
 measurement: at 30 Hz and 0.5 m/s the sweep held 28 of 29 within 1 degree and 1 mm in 3.5 s
 (median) at the 10 Hz gains, 28 in 3.0 s at 1.73 times them, 29 in 2.9 s at 2 (this lag), 28 in
 2.9 s at 2.5 and at 3 (the same share of the error a cycle as at 10 Hz: a run held 1.5 mm off).
-Its cost: at 30 Hz and the default 0.25 m/s, 27 of 29 where the 10 Hz gains held 29, two goals
-near frontal held 1.1 and 1.2 mm off (``docs/simulation.md``, "Time to hold")."""
+At 30 Hz and the default 0.25 m/s it held 27 of 29 where the 10 Hz gains held 29: two goals near
+frontal swung through the goal, turning about the object, and were taken for held 1.1 and 1.2 mm
+off; the settle criterion now waits for the turn to end (:func:`daemon.activities.turn_about_object`)
+and they hold (``docs/simulation.md``, "Time to hold")."""
 
 
 def gain_factor(period: float) -> float:
@@ -32,6 +34,17 @@ def gain_factor(period: float) -> float:
     error a cycle (gain times period) would make it 3 at 30 Hz, but the rest of the loop's lag
     (:data:`LOOP_LAG`) does not shrink with the period."""
     return (GAIN_REFERENCE_PERIOD + LOOP_LAG) / (period + LOOP_LAG)
+
+
+def quick_calibration_speed(config: DaemonConfig) -> float:
+    """The speed (m/s) of the calibration leg before a positioning: ``[task]
+    quick_calibration_speed``, a 10 Hz loop's like the ``[servo]`` gains, times :func:`gain_factor`
+    (0.2 m/s at 30 Hz by default), and never above the safety gate's camera speed. The leg must last
+    enough cycles to tell the plane (at 10 Hz, 0.15 m/s told it worse than 0.1: ``[task]``'s
+    docstring); at 30 Hz and 0.2 m/s it lasts 7 cycles, where the 10 Hz one lasts 4.5. At 30 Hz the
+    sweep held 29 of 29 within 1 degree and 1 mm in 3.0 s (median) at 0.5 m/s, 3.1 s with the leg at
+    0.1 m/s, and 29 in 4.0 s at 0.25 m/s (4.2 s)."""
+    return min(gain_factor(config.period) * config.task.quick_calibration_speed, config.limits.max_linear_speed)
 
 
 FOLLOW_FRACTION = 0.5

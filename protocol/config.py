@@ -131,8 +131,10 @@ class Task(_Section):
     ``calibration_speed`` (m/s) where the plane estimate is what a task relies on (view goals,
     ``calibrate``, ``track``); before positioning to a taught template, 4.5 cm back along the
     camera's diagonal at ``quick_calibration_speed``, the axes following only if that does not tell
-    (faster legs tell the plane worse: one leg towards the object at 0.15 m/s left the sweep's worst
-    depth 48 percent off, against 20 at 0.1 m/s). ``goal_distance`` and ``goal_max_slant_deg`` bound
+    (faster legs tell the plane worse: at 10 Hz one leg towards the object at 0.15 m/s left the
+    sweep's worst depth 48 percent off, against 20 at 0.1 m/s). That speed is a 10 Hz loop's, as the
+    ``[servo]`` gains are: at another rate the daemon runs it times the gains' factor (twice at 30
+    Hz, where the leg then lasts more cycles than at 10 Hz), within ``[limits] max_linear_speed``. ``goal_distance`` and ``goal_max_slant_deg`` bound
     the view SPECs a positioning request may ask for. ``law`` is the plan's time law: ``"profiled"``
     goes along the path as fast as the limits allow wherever it is (as fast as the costliest point
     of it allows, the others slow the plan down as a whole: ``"trapezoid"``, which cruises between

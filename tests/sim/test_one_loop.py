@@ -14,7 +14,7 @@ import pytest
 from daemon.activities import PositionSettings
 from daemon.commands import HANDLERS
 from daemon.controller import ControllerConfig
-from daemon.settings import controller_config, duration_limits, position_settings
+from daemon.settings import controller_config, duration_limits, position_settings, quick_calibration_speed
 from protocol.config import load
 from protocol.messages import REQUESTS
 from sim.__main__ import main as sim_main
@@ -44,6 +44,16 @@ def test_the_servo_gains_are_the_files_at_10_hz_and_twice_them_at_30(tmp_path: P
             {key: factor * value for key, value in expected.items()}, rel=1e-12), rate
     servo = controller_config(load(path)).servo  # 10 Hz: the file's numbers as written
     assert all(getattr(servo, key) == value for key, value in expected.items())
+
+
+def test_the_calibration_leg_before_positioning_speeds_up_with_the_loop_within_the_gate(tmp_path: Path) -> None:
+    """0.1 m/s at 10 Hz as the default says, twice it at 30 Hz like the gains, and never faster than
+    the safety gate lets the camera go."""
+    assert quick_calibration_speed(load(None)) == 0.1
+    assert quick_calibration_speed(load(None, rate_hz=30.0)) == pytest.approx(0.2, rel=1e-12)
+    path = tmp_path / "slow.toml"
+    path.write_text("[limits]\nmax_linear_speed = 0.15\n")
+    assert quick_calibration_speed(load(path, rate_hz=30.0)) == 0.15
 
 
 def test_every_verb_has_the_handler_of_its_request_model() -> None:

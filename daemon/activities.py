@@ -756,7 +756,8 @@ def turn_about_object(cameras: list[FloatArray], distance: float) -> float:
 
 STILL_TURN_DEG = 0.25
 """The turn about the object (degrees, :func:`turn_about_object`) under which a settle window may
-have arrived: a quarter of the degree the sweep judges the pose by."""
+have arrived: a quarter of the degree the sweep judges the pose by. Half a degree still held the
+30 Hz sweep's pair 17 1.13 degrees off."""
 
 STILL_SHARE = 0.5
 """The share of ``[task] tolerance_mm`` the camera may move along its axis over a settle window

@@ -201,8 +201,9 @@ class Sequencer:
         along the camera's diagonal (:data:`~daemon.activities.DIAGONAL_LEG`), 4.5 cm at
         :func:`~daemon.settings.quick_calibration_speed`, the positioning planning from where it
         ends; the paper's three axes follow only when that leg does not tell the plane (a divergence
-        that implies no depth, a fit pinned at a bound): the loop's integral feedback reaches the template with the estimate 40
-        percent off, and the plane is estimated on line during the approach."""
+        that implies no depth, a fit pinned at a bound): the loop's integral feedback reaches the
+        template with the estimate 40 percent off, and the plane is estimated on line during the
+        approach."""
         task = self.service.config.task
         return Calibrate(self.service.clock.now(), self.locked_controller(), self.service.executor, task.d_guess,
                          quick_calibration_speed(self.service.config), legs=DIAGONAL_LEG, fallback=AXIS_LEGS)

@@ -255,6 +255,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         trace = Trace()
 
         plan: dict[str, Any] = {}
+        positions: list[Position] = []  # the positioning step, to read its last verdict once it has ended
 
         def on_event(e: m.Event) -> None:
             if e.kind == "transition" and e.phase is Phase.POSITIONING and not trace.recording:
@@ -268,12 +269,7 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
                 plan["plan_duration_s"] = activity.plan.duration
                 plan["plan_duration_limit"] = activity.duration.binding if activity.duration else "given"
                 plan["plan_duration_bounds_s"] = activity.duration.bounds if activity.duration else {}
-            if isinstance(activity, Position) and activity.settle is not None:  # the last window judged
-                verdict = activity.settle
-                plan["settle"] = {"mean_px": verdict.mean, "jitter_px": verdict.jitter,
-                                  "systematic_px": verdict.systematic, "arrived": verdict.arrived,
-                                  "held_px": verdict.held, "tolerance_px": verdict.tolerance,
-                                  "cycles": verdict.cycles, "turning_deg": verdict.turning}
+                positions.append(activity)
             if state.invariants_planned is not None:
                 trace.record(state, rig.oTc(), oTc_taught)
                 if hook is not None:
@@ -305,6 +301,12 @@ async def run_position(scenario: PositionScenario, watch: Callable[[ServiceRig],
         failure = failure or await _step(rig, "position", {"goal": "goal"}, _chain_cycles(config))
         if trace.recording:
             trace.finish(rig)
+        if positions and positions[-1].settle is not None:  # the last window judged: the one that arrived, if any
+            verdict = positions[-1].settle
+            plan["settle"] = {"mean_px": verdict.mean, "jitter_px": verdict.jitter,
+                              "systematic_px": verdict.systematic, "arrived": verdict.arrived,
+                              "held_px": verdict.held, "tolerance_px": verdict.tolerance,
+                              "cycles": verdict.cycles, "turning_deg": verdict.turning}
         held = [i for i in range(since, len(rig.events))
                 if rig.events[i].kind == "transition" and rig.events[i].phase is Phase.HOLDING]
         started = [i for i in range(since, len(rig.events)) if rig.events[i].kind == "transition"]

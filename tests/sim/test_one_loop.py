@@ -70,6 +70,9 @@ def test_a_config_file_with_slow_joints_holds_in_the_scenario_and_in_contourd(
     print({k: report[k] for k in ("reason", "final_error", "max_joint_speed_rad_s", "events", "time_to_hold_s")})
     assert status == 0 and report["converged"], report["reason"]
     assert report["final_error"]["orientation_deg"] < 1.0 and report["final_error"]["distance_mm"] < 1.0
+    settle = report["settle"]  # the window that ended the positioning, not the one before it
+    offset = min(settle["systematic_px"], settle["held_px"] if settle["held_px"] is not None else float("inf"))
+    assert settle["arrived"] and offset < settle["tolerance_px"] and settle["turning_deg"] < 0.25
     assert report["phases"] == ["idle", "teaching", "idle", "moving", "idle", "initializing", "calibrating",
                                 "positioning", "holding"]
     limit = report["joint_speed_limit_rad_s"]

@@ -702,8 +702,7 @@ class Position(_Servoing):
                 return Step(qdot=out.qdot, out=out, done=True, reason="converged")
         if t >= self._ended + self.settings.settle_timeout:
             return Step(qdot=out.qdot, out=out, done=True, converged=False,
-                        reason=f"timeout: shape error {out.shape_error_px:.2f} px after {t:.0f} s "
-                               f"(tolerance {tolerance:.3f} px)")
+                        reason=timeout_reason(out.shape_error_px, t, tolerance, self.settle))
         return Step(qdot=out.qdot, out=out)
 
     def _judge(self, n: int, tolerance: float) -> Settle:
@@ -720,6 +719,15 @@ class Position(_Servoing):
             return verdict
         turning = turn_about_object(cameras, estimator.estimate.d)
         return replace(verdict, arrived=verdict.arrived and turning < STILL_TURN_DEG, turning=turning)
+
+
+def timeout_reason(shape_error_px: float, t: float, tolerance: float, settle: Settle | None) -> str:
+    """Why a positioning gave up at ``t`` s: the shape error against the tolerance (px), and the
+    camera's turn about the object where that is what kept the last window from arriving."""
+    reason = f"timeout: shape error {shape_error_px:.2f} px after {t:.0f} s (tolerance {tolerance:.3f} px)"
+    if settle is not None and settle.turning is not None and settle.turning >= STILL_TURN_DEG:
+        reason += f", the camera still turning about the object ({settle.turning:.2f} degrees over the last window)"
+    return reason
 
 
 def still_along_axis(cameras: list[FloatArray], tolerance_mm: float) -> bool:

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 import pytest
 
-from daemon.activities import (settle_gains, settle_tolerance, settle_verdict, settle_window,
-                               still_along_axis, turn_about_object)
+from daemon.activities import (Settle, settle_gains, settle_tolerance, settle_verdict, settle_window,
+                               still_along_axis, timeout_reason, turn_about_object)
 from protocol.contour import Contour
 from tests import perspective as ps
 
@@ -205,6 +207,17 @@ def test_the_turn_about_the_object_is_the_largest_angle_turned_from_where_the_ca
     still = orbit([10.0] * 6, 0.5)
     along = [np.vstack([c[0], c[1] + 1e-3 * k * c[0]]) for k, c in enumerate(still)]
     assert turn_about_object(along, 0.5) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_timeout_says_when_the_camera_was_still_turning_about_the_object() -> None:
+    """A run whose last window was under the tolerance but turning is told apart from one that never
+    came near: the user then knows the loop was moving, not stuck."""
+    turning = Settle(0.05, 0.01, 0.04, False, 0.1, 5, turning=0.4)
+    assert timeout_reason(0.05, 42.0, 0.1, turning) == (
+        "timeout: shape error 0.05 px after 42 s (tolerance 0.100 px), "
+        "the camera still turning about the object (0.40 degrees over the last window)")
+    for settle in (replace(turning, turning=0.1), replace(turning, turning=None), None):
+        assert timeout_reason(0.05, 42.0, 0.1, settle) == "timeout: shape error 0.05 px after 42 s (tolerance 0.100 px)"
 
 
 def test_the_tolerance_of_a_far_goal_is_the_shape_error_a_millimetre_makes_there() -> None:

@@ -134,8 +134,9 @@ class Task(_Section):
     (faster legs tell the plane worse: at 10 Hz one leg towards the object at 0.15 m/s left the
     sweep's worst depth 48 percent off, against 20 at 0.1 m/s). That speed is a 10 Hz loop's, as the
     ``[servo]`` gains are: at another rate the daemon runs it times the gains' factor (twice at 30
-    Hz, where the leg then lasts more cycles than at 10 Hz), within ``[limits] max_linear_speed``. ``goal_distance`` and ``goal_max_slant_deg`` bound
-    the view SPECs a positioning request may ask for. ``law`` is the plan's time law: ``"profiled"``
+    Hz, where the leg then lasts more cycles than at 10 Hz), within ``[limits] max_linear_speed``.
+    ``goal_distance`` and ``goal_max_slant_deg`` bound the view SPECs a positioning request may ask
+    for. ``law`` is the plan's time law: ``"profiled"``
     goes along the path as fast as the limits allow wherever it is (as fast as the costliest point
     of it allows, the others slow the plan down as a whole: ``"trapezoid"``, which cruises between
     two smooth blends, ``"quintic"``, or the paper's ``"cubic"``); over the sweep the worst time to

@@ -559,6 +559,10 @@ class CanArm(Arm):
             if state == 0:  # boot-up: expected during configure, a reboot behind our back otherwise
                 drive.booted = True
                 drive.nmt_state = 0
+                # OPERATIONAL heard before the boot-up is from before the reset: a reset after a fault
+                # reconnects to drives still OPERATIONAL, and took that for the start it waits for,
+                # then found the node PRE-OPERATIONAL (127) once it checked the drives
+                drive.operational_seen = False
                 self._lock.notify_all()
             else:
                 drive.nmt_state = state

@@ -17,7 +17,7 @@ import pytest
 
 from drivers import registry
 from drivers.base import LifecycleState
-from drivers.can import CanArm, DriveFaultError
+from drivers.can import CanArm, DriveFaultError, _Drive
 from drivers.clock import VirtualClock
 from drivers.errors import DriverConfigError, DriverTimeoutError
 from protocol import cia402
@@ -164,6 +164,17 @@ def test_a_drive_fault_is_an_error_and_reconfiguring_resets_it_once_the_cause_is
             await arm.aclose()
 
     asyncio.run(main())
+
+
+def test_an_operational_heartbeat_from_before_the_boot_up_is_not_the_start_configure_waits_for() -> None:
+    """Reconnecting after a fault, the host hears the drives still OPERATIONAL before its reset
+    makes them boot; that must not count as the OPERATIONAL it then waits for (a reset in the
+    daemon's drive-fault test once went on, and found node 1 PRE-OPERATIONAL)."""
+    arm = CanArm(clock=VirtualClock(), interface="virtual", channel=f"test-can-{next(_channels)}")
+    drive = _Drive(1, None)  # type: ignore[arg-type]  # the heartbeat consumer's record of node 1; no bus needed
+    for state, seen in ((5, True), (0, False), (127, False), (5, True)):  # before the reset, boot-up, started
+        arm._on_heartbeat(drive, state)
+        assert drive.operational_seen is seen, state
 
 
 def test_bus_off_is_noticed_and_the_arm_recovers_when_the_bus_is_back() -> None:

@@ -306,12 +306,21 @@ class VisualController:
         tell the goal from its mirror image. "Clearly": its component along the current gradient is
         below minus half of it, since ``f`` is only a rough guess and a goal on the same side at a
         smaller slant must not be taken for one across.
+
+        ``h`` is measured along the goal template's axes, ``(p, q)`` along the current image's: the
+        two differ by the rotation of the contour's affine part ``A`` (the camera's roll from the
+        goal's), so ``h`` is turned by it first. Without the turn, the second sweep set's pair 7,
+        rolled 53 degrees from its goal, read the goal on the same side when it lay across, and the
+        servo ran to the mirror image (pair 25 likewise, into a singularity); with it that set holds 29
+        of 29 at 10 Hz, against 27.
         """
         if self.estimator is None:
             return False
         g = np.array([self.estimator.estimate.p, self.estimator.estimate.q])
         k = self._perspective_radius() / self.config.servo.f_guess
-        g_goal = g - np.asarray(h_initial, dtype=float) / k
+        A, _ = self.tracker.affine
+        u, _, vt = np.linalg.svd(A)
+        g_goal = g - (u @ vt) @ np.asarray(h_initial, dtype=float) / k
         return bool(g @ g_goal < -0.5 * (g @ g))
 
     def plan_step(self, plan: Plan, initial: Contour, h_initial: FloatArray, t: float) -> PlanPoint:

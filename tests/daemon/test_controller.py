@@ -13,6 +13,8 @@ from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.control.planner import make_plan
 from daemon.controller import ControllerConfig, VisualController
 from protocol.contour import Contour, fit_control_points
+from protocol.frames import Intrinsics, inv_transform
+from protocol.views import ViewSpec
 from tests.synthetic import arrow_polygon
 
 T = 20.0
@@ -64,6 +66,61 @@ def test_a_plan_on_the_same_side_keeps_the_usual_weight() -> None:
     assert not controller.begin_plan(h)
     plan = make_plan("decomposed", np.eye(2), T)
     assert all(controller.plan_step(plan, controller.template, h, t).perspective_weight is None for t in (0.0, 10.0, T))
+
+
+def plane_homography(view: ViewSpec, intr: Intrinsics) -> np.ndarray:
+    """Full perspective: the homography from the target plane's ``(x, y)`` (m) to ``view``'s pixels."""
+    cTo = inv_transform(view.oTc())
+    K = np.array([[intr.f, 0.0, intr.cx], [0.0, intr.f, intr.cy], [0.0, 0.0, 1.0]])
+    return K @ np.column_stack([cTo[:3, 0], cTo[:3, 1], cTo[:3, 3]])
+
+
+def project_through(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``points`` (N, 2) mapped by the homography ``H``."""
+    x = np.column_stack([points, np.ones(len(points))]) @ H.T
+    return x[:, :2] / x[:, 2:]
+
+
+def true_plane(view: ViewSpec) -> PlaneEstimate:
+    """The target plane in ``view``'s camera frame, ``Z = p X + q Y + d``."""
+    cTo = inv_transform(view.oTc())
+    n, t = cTo[:3, 2], cTo[:3, 3]
+    return PlaneEstimate(float(-n[0] / n[2]), float(-n[1] / n[2]), float(n @ t / n[2]))
+
+
+def test_a_goal_across_the_normal_is_found_at_any_roll_of_the_camera_from_it() -> None:
+    """The goal is across the object's normal when the camera's lean from the normal points the other
+    way, read in the target's frame: ``tan(slant_goal) cos(tilt_goal - tilt_now) < 0``, "clearly" below
+    minus half ``tan(slant_now)``. Views of a flat L projected in full perspective through the sim's
+    pinhole (f = 309 px against the default guess of 500), the goal's as the template, the current
+    one locked on through the homography between them, the plane known: every goal clearly across
+    is found so, and none on the same side is, with the camera rolled up to 60 degrees from the goal
+    (sweep pair 7 of the second set, rolled 53 degrees, had been read on the same side and run to
+    the goal's mirror image)."""
+    intr = Intrinsics.from_fov(256, 256, 45.0)
+    default = ControllerConfig()
+    config = replace(default, tracker=replace(default.tracker, projective=True))
+    kinematics = ArmKinematics(default_urdf_path())
+    ell = np.array([[0.0, 0.0], [0.12, 0.0], [0.12, 0.04], [0.04, 0.04], [0.04, 0.16], [0.0, 0.16]]) - [0.04, 0.06]
+    rng = np.random.default_rng(1)
+    clearly_across = same_side = 0
+    for _ in range(120):
+        tilt = rng.uniform(0.0, 360.0)
+        now = ViewSpec(d=rng.uniform(0.4, 1.0), slant=rng.uniform(10, 50), tilt=tilt, roll=rng.uniform(-60, 60))
+        goal = ViewSpec(d=rng.uniform(0.4, 1.0), slant=rng.uniform(10, 50), tilt=(tilt + rng.uniform(-180, 180)) % 360)
+        lean = np.tan(np.radians(goal.slant)) * np.cos(np.radians(goal.tilt - now.tilt)) / np.tan(np.radians(now.slant))
+        if -0.5 <= lean < 0.0:
+            continue  # across, but not clearly: either reading is allowed
+        template = fit_control_points(project_through(plane_homography(goal, intr), ell), 20)
+        H = plane_homography(now, intr) @ np.linalg.inv(plane_homography(goal, intr))
+        controller = VisualController(template, kinematics, np.eye(4), config)
+        controller.lock_on(Contour(project_through(H, template.control_points)), np.zeros(6), 0.0)
+        controller.set_plane(true_plane(now))
+        crosses = controller.crosses_normal(controller.tracker.perspective)
+        assert crosses == (lean < -0.5), (now, goal, lean)
+        clearly_across += lean < -0.5
+        same_side += lean >= 0.0
+    assert clearly_across > 25 and same_side > 40  # both kinds were drawn
 
 
 def test_the_plan_points_settle_once_the_plan_has_ended() -> None:

@@ -255,7 +255,10 @@ def test_a_drive_fault_stops_the_arm_in_the_cycle_and_reset_recovers_once_it_is_
             drives.tell(cause)
             log.wait(lambda s: s.states[-1]["phase"] == "fault", 5.0)
             before, first = _fault_cycle(log)
-            assert before["phase"] == "moving" and max(map(abs, before["commanded_velocities"])) > 0.05
+            # the cycle before commanded motion: a lost heartbeat is seen LOADED_HEARTBEAT_TIMEOUT (2 s)
+            # after the cause, in the move's exponential tail (gain 1.5/s, 0.048 to 0.06 rad/s there;
+            # CI twice met 0.048 against the 0.05 that _moving asks for at the move's start)
+            assert before["phase"] == "moving" and max(map(abs, before["commanded_velocities"])) > 0.01
             assert first["commanded_velocities"] == [0.0] * 6  # the fault's cycle commands zero
             fault = next(e for e in log.events if e["kind"] == "fault")
             print("fault:", fault["message"])

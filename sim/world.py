@@ -61,7 +61,11 @@ SUPERSAMPLE = 2  # the default of WorldConfig.supersample
 MAX_SUPERSAMPLE = 8
 FACE_PROBE_HEIGHT = 0.05  # m above the top face, looking straight down, to measure its grey
 EXPOSURE = 0.01  # s: the default of WorldConfig.exposure
-BLUR_STEP_PX = 0.1  # px the target's image may move between two samples of an exposure
+BLUR_STEP_PX = 0.25
+"""px the target's image may move between two samples of an exposure. Against a reference sampled
+every 0.02 px, frames of the printed scene moving along the sweep's first pair differ by 0.04 to 0.05
+grey levels on average (2 at most, the rounding) at 0.25 px, 0.02 at 0.1 px, well under the sensor's
+noise of 2 to 4; 0.25 px halves the cost of a moving textured frame (20 to 9 ms, 33 to 17)."""
 MAX_EXPOSURE_SAMPLES = 16
 
 IK_POSITION_TOL = 1e-3  # m, camera position

@@ -8,9 +8,9 @@ joints move at constant rates towards the goal's configuration over ``--seconds`
 of ``--rate``; each cycle steps the physics by the period and renders the frame (the exposure's
 motion blur included), then as many with the arm at rest. Printed: the moving frame's and the
 physics step's wall time (median, worst), the world's speed while moving (the period over the median
-cycle) in times real time, and the still frame's time (one image an exposure, not one per 0.1 px of
-motion). The scenarios report the whole
-run's speed, the daemon's compute and the teaching included, as ``realtime_factor``.
+cycle) in times real time, and the still frame's time (one image an exposure, where a moving frame
+has one per :data:`sim.world.BLUR_STEP_PX` of motion). The scenarios report the whole run's speed,
+the daemon's compute and the teaching included, as ``realtime_factor``.
 """
 
 from __future__ import annotations

@@ -617,12 +617,12 @@ class Position(_Servoing):
         self.settings = settings
         self.initial = controller.tracker.contour
         h = controller.tracker.perspective
-        controller.begin_plan(h)
         self.h_initial = np.zeros(2) if h is None else h
         controller.goal = controller.template if goal is None else goal
         self.duration: Duration | None = None
         """The limits' bounds on the plan's T, when they chose it."""
         try:
+            controller.begin_plan(h)
             A_T = affine_in_the_large(self.initial, controller.goal)
             unit = make_plan(settings.plan, A_T, 1.0, LINEAR)  # refuses an A_T no smooth path reaches
             T, law = settings.duration, settings.law

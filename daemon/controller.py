@@ -21,7 +21,7 @@ from daemon.control.duration import DemandProfile
 from daemon.control.estimator import EstimatorConfig, PlaneEstimate, PlaneEstimator, interval_invariants
 from daemon.control.geometry import motion_matrix_from_twist, plane_rates
 from daemon.control.kinematics import ArmKinematics
-from daemon.control.planner import LINEAR, Plan
+from daemon.control.planner import LINEAR, Plan, polar_2x2, rotation_2d
 from daemon.control.rmrc import RateControlConfig, RateInfo, ResolvedRateController, damped_pinv
 from daemon.control.servo import PerspectiveTarget, ServoConfig, ServoLaw
 from daemon.vision.affine import fit_affine
@@ -308,8 +308,9 @@ class VisualController:
         smaller slant must not be taken for one across.
 
         ``h`` is measured along the goal template's axes, ``(p, q)`` along the current image's: the
-        two differ by the rotation of the contour's affine part ``A`` (the camera's roll from the
-        goal's), so ``h`` is turned by it first. Without the turn, the second sweep set's pair 7,
+        two differ by the rotation of the contour's affine part ``A`` (its polar decomposition: the
+        camera's roll from the goal's), so ``h`` is turned by it first; a mirrored ``A`` (``det A <=
+        0``) has no such rotation and no plan (``ValueError``). Without the turn, the second sweep set's pair 7,
         rolled 53 degrees from its goal, read the goal on the same side when it lay across, and the
         servo ran to the mirror image (pair 25 likewise, into a singularity); with it that set holds 29
         of 29 at 10 Hz, against 27.
@@ -318,9 +319,8 @@ class VisualController:
             return False
         g = np.array([self.estimator.estimate.p, self.estimator.estimate.q])
         k = self._perspective_radius() / self.config.servo.f_guess
-        A, _ = self.tracker.affine
-        u, _, vt = np.linalg.svd(A)
-        g_goal = g - (u @ vt) @ np.asarray(h_initial, dtype=float) / k
+        theta, _ = polar_2x2(self.tracker.affine[0])
+        g_goal = g - rotation_2d(theta) @ np.asarray(h_initial, dtype=float) / k
         return bool(g @ g_goal < -0.5 * (g @ g))
 
     def plan_step(self, plan: Plan, initial: Contour, h_initial: FloatArray, t: float) -> PlanPoint:

@@ -13,7 +13,7 @@ from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.control.planner import make_plan
 from daemon.controller import ControllerConfig, VisualController
 from protocol.contour import Contour, fit_control_points
-from protocol.frames import Intrinsics, inv_transform
+from protocol.frames import Intrinsics, inv_transform, plane_from_normal
 from protocol.views import ViewSpec
 from tests.synthetic import arrow_polygon
 
@@ -84,8 +84,7 @@ def project_through(H: np.ndarray, points: np.ndarray) -> np.ndarray:
 def true_plane(view: ViewSpec) -> PlaneEstimate:
     """The target plane in ``view``'s camera frame, ``Z = p X + q Y + d``."""
     cTo = inv_transform(view.oTc())
-    n, t = cTo[:3, 2], cTo[:3, 3]
-    return PlaneEstimate(float(-n[0] / n[2]), float(-n[1] / n[2]), float(n @ t / n[2]))
+    return PlaneEstimate(*plane_from_normal(cTo[:3, 2], cTo[:3, 3]))
 
 
 def test_a_goal_across_the_normal_is_found_at_any_roll_of_the_camera_from_it() -> None:

@@ -14,8 +14,9 @@ applies, in order:
    frame, m) in the next cycle is stopped (motion back in is allowed);
 6. singularity: when the smallest singular value of the camera Jacobian is below ``singular_stop``
    (where the damped inverse of (14) can no longer steer the camera), the command is stopped,
-   unless it raises that value by :data:`ESCAPE_FRACTION` of the stop within the cycle (motion
-   out of the singularity is allowed; a null motion of aligned joints is not).
+   unless it raises that value by :data:`ESCAPE_FRACTION` of the stop within
+   :data:`ESCAPE_HORIZON_S` (motion out of the singularity is allowed; a null motion of aligned
+   joints is not).
 
 Each limit reports a short name and a message; the daemon publishes an event when the set of
 limits in force changes, so a hit is said once, not every cycle.
@@ -40,7 +41,14 @@ mapped through the Jacobian and back: rounding, not a hit."""
 
 ESCAPE_FRACTION = 0.1
 """A command near a singularity passes if it lifts the smallest singular value by this fraction of
-``singular_stop`` in one cycle: a move out, not the numerical change of a motion along the singular axes."""
+``singular_stop`` within :data:`ESCAPE_HORIZON_S`: a move out, not the numerical change of a motion along the singular axes."""
+
+ESCAPE_HORIZON_S = 0.1
+"""How far ahead (s, at least a cycle) the gate looks for a command's way out of a singularity: the
+10 Hz loop's cycle, for which the rule was made. Judged over one cycle of a faster loop, a motion
+through the singular band is held inside it: the 30 Hz sweep's pair 21 of the second set
+(``--pairs-seed 7``) stopped at 0.0028, the servo still commanding the way through that the
+10 Hz loop had taken (0.0083 to 0.0149 in a cycle, 0.0002 between), and the task ended there."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,8 +101,9 @@ class SafetyGuard:
             cmd, twist = cmd * scale, twist * scale
             hits["camera_speed"] = f"camera at {v:.3f} m/s, {w:.3f} rad/s, scaled by {scale:.2f}"
         sigma_min = float(np.linalg.svd(J, compute_uv=False)[-1])
+        horizon = max(self.period, ESCAPE_HORIZON_S)
         escaping = sigma_min < L.singular_stop and \
-            self._sigma_min(q + cmd * self.period) >= sigma_min + ESCAPE_FRACTION * L.singular_stop
+            self._sigma_min(q + cmd * horizon) >= sigma_min + ESCAPE_FRACTION * L.singular_stop
         if sigma_min < L.singular_stop and not escaping:
             return Verdict(zero, hits | {"singularity": f"smallest singular value {sigma_min:.4f} below "
                                                         f"{L.singular_stop}"})

@@ -22,10 +22,10 @@ def kinematics() -> ArmKinematics:
     return ArmKinematics(default_urdf_path())
 
 
-def guard(kinematics: ArmKinematics, **limits: object) -> SafetyGuard:
+def guard(kinematics: ArmKinematics, period: float = PERIOD, **limits: object) -> SafetyGuard:
     caps = ArmCapabilities(6, kinematics.velocity_limits, kinematics.lower_limits, kinematics.upper_limits,
                            feedback_rate=100.0, command_timeout=0.5)
-    return SafetyGuard(Limits(**limits), kinematics, HAND_EYE, caps, PERIOD)
+    return SafetyGuard(Limits(**limits), kinematics, HAND_EYE, caps, period)
 
 
 def camera_velocity(kinematics: ArmKinematics, q: np.ndarray, qdot: np.ndarray, h: float = 1e-6) -> tuple[float, float]:
@@ -83,16 +83,26 @@ def test_the_workspace_box_stops_leaving_and_allows_returning(kinematics: ArmKin
     assert "workspace" not in g.check(Q, down * 0.5).hits
 
 
-def test_near_a_singularity_the_command_stops(kinematics: ArmKinematics) -> None:
-    def sigma_min(q: np.ndarray) -> float:
-        return float(np.linalg.svd(kinematics.camera_jacobian(q, HAND_EYE), compute_uv=False)[-1])
+def _sigma_min(kinematics: ArmKinematics, q: np.ndarray) -> float:
+    return float(np.linalg.svd(kinematics.camera_jacobian(q, HAND_EYE), compute_uv=False)[-1])
 
-    candidates = []  # the wrist aligns (joints 4 and 6 on one axis) somewhere along joint 5
+
+def _aligned_wrist(kinematics: ArmKinematics) -> np.ndarray:
+    """Q with joint 5 where the wrist aligns (joints 4 and 6 on one axis): the smallest singular value."""
+    candidates = []
     for v in np.linspace(kinematics.lower_limits[4], kinematics.upper_limits[4], 721):
         q = Q.copy()
         q[4] = v
-        candidates.append((sigma_min(q), q))
-    sigma, q = min(candidates, key=lambda c: c[0])
+        candidates.append((_sigma_min(kinematics, q), q))
+    return min(candidates, key=lambda c: c[0])[1]
+
+
+def test_near_a_singularity_the_command_stops(kinematics: ArmKinematics) -> None:
+    def sigma_min(q: np.ndarray) -> float:
+        return _sigma_min(kinematics, q)
+
+    q = _aligned_wrist(kinematics)
+    sigma = sigma_min(q)
     assert sigma < 0.005
     verdict = guard(kinematics).check(q, np.array([0, 0, 0, 0.1, 0, -0.1]))
     assert "singularity" in verdict.hits and not np.any(verdict.qdot)
@@ -101,6 +111,26 @@ def test_near_a_singularity_the_command_stops(kinematics: ArmKinematics) -> None
     assert sigma_min(q + away * PERIOD) > sigma
     verdict = guard(kinematics).check(q, away)
     assert "singularity" not in verdict.hits and np.any(verdict.qdot)
+
+
+@pytest.mark.parametrize("rate_hz", [10.0, 30.0])
+def test_a_way_through_a_singularity_passes_at_any_rate(kinematics: ArmKinematics, rate_hz: float) -> None:
+    """A command still heading into the singular band, that takes the arm out past it within 0.1 s,
+    passes whatever the loop's rate; judged over one 30 Hz cycle it was held inside the band."""
+    exact = _aligned_wrist(kinematics)
+    speed = 0.3  # rad/s on joint 5: 0.03 rad in 0.1 s, 0.01 in a 30 Hz cycle
+    g = guard(kinematics, period=1.0 / rate_hz)
+    stop = g.limits.singular_stop
+    side = np.array([0, 0, 0, 0, 1.0, 0])
+    q = next(exact - side * offset for offset in np.linspace(0.001, 0.05, 500)
+             if _sigma_min(kinematics, exact - side * offset) >= 0.5 * stop)  # in the band, short of its middle
+    assert _sigma_min(kinematics, q) < stop
+    through = side * speed
+    assert _sigma_min(kinematics, q + through / 30.0) < _sigma_min(kinematics, q) + 0.1 * stop  # a 30 Hz cycle ahead: no way out yet
+    assert _sigma_min(kinematics, q + through * 0.1) > _sigma_min(kinematics, q) + 0.1 * stop  # 0.1 s ahead: out
+    verdict = g.check(q, through)
+    assert "singularity" not in verdict.hits and np.allclose(verdict.qdot, through)
+    assert "singularity" in g.check(q, np.array([0, 0, 0, 0.1, 0, -0.1])).hits  # a null motion is still held
 
 
 def test_nonsense_becomes_zero(kinematics: ArmKinematics) -> None:

@@ -659,10 +659,12 @@ class Position(_Servoing):
         """The settle criterion's verdict on the last window, once the plan has ended."""
 
     def tolerance(self) -> float:
-        """The settle tolerance (px) now: :func:`settle_tolerance` of the goal at the plane's estimated depth."""
+        """The settle tolerance (px) now: :func:`settle_tolerance` of the goal at the plane's estimated
+        depth, for :data:`HELD_MM_SHARE` of ``tolerance_mm``."""
         estimator = self.controller.estimator
+        mm = self.settings.tolerance_mm
         return settle_tolerance(self.controller.goal, None if estimator is None else estimator.estimate.d,
-                                self.settings.tolerance_px, self.settings.tolerance_mm)
+                                self.settings.tolerance_px, None if mm is None else HELD_MM_SHARE * mm)
 
     def describe(self) -> str:
         T = self.plan.duration
@@ -761,6 +763,14 @@ def turn_about_object(cameras: list[FloatArray], distance: float) -> float:
     across = moved - np.outer(moved @ axis, axis)
     return float(np.degrees(np.max(np.linalg.norm(across, axis=1)) / distance)) if distance > 0.0 else float("inf")
 
+
+HELD_MM_SHARE = 0.8
+"""The share of ``[task] tolerance_mm`` whose shape error (:func:`settle_tolerance`) a positioning
+settles under. The shape error reads the distance error 5 to 6 percent low (the conversion is the
+first order of a pure change of distance; the rest of the pose's error, the estimated depth and
+the contour's own offset share the same pixels): at 30 Hz three runs of the second set held while
+still coming in, at 0.86 to 0.98 of the whole tolerance, were 0.90, 1.01 and 1.04 mm off. This
+leaves a tenth beyond that; at 0.9 the second set's worst held 0.95 mm off."""
 
 STILL_TURN_DEG = 0.25
 """The turn about the object (degrees, :func:`turn_about_object`) under which a settle window may

@@ -296,6 +296,9 @@ class World:
         self._carry = 0.0  # substeps owed to the physics by earlier step() calls
         self._face_grey: float | None = None  # measured when first needed after the target moved
         self._planes: list[Plane] | None = None  # the scene's table and distractors, laid once the target is placed
+        self._still: tuple[bytes, NDArray[np.float32]] | None = None
+        """The last textured scene drawn, by the camera's and the target's poses: an arm at rest sees
+        it again (:meth:`_scene_grey`)."""
         self._lay(config.scene)
         self._closed = False
         self.client: int = p.connect(p.DIRECT)
@@ -486,7 +489,7 @@ class World:
                 load_texture(texture)  # a file that cannot be read is an error now, not in some later frame
         self._lens = Lens.build(*scene.distortion, self.intrinsics) if any(scene.distortion) else None
         self._vignette = vignette(self.intrinsics, scene.vignetting) if scene.vignetting else None
-        self._planes = None
+        self._planes = self._still = None
 
     def set_table_height(self, z_top: float, centre_xy: ArrayLike = (0.0, 0.0)) -> None:
         """Put the table's top face at height ``z_top`` (m, world), centred under ``centre_xy``."""
@@ -582,8 +585,14 @@ class World:
 
     def _scene_grey(self, wTc: FloatArray) -> NDArray[np.float32]:
         """The printed, cluttered scene (before gain and noise): the table, its distractors, then the
-        target's top face, each plane through its homography (:func:`sim.scene.draw_plane`)."""
+        target's top face, each plane through its homography (:func:`sim.scene.draw_plane`). With the
+        camera and the target where they were for the last one (an arm at rest: teaching's frames,
+        a held pose, the loop idle between requests) it is the last one again, at a copy's cost."""
         scene, intr = self.config.scene, self.intrinsics
+        wTo = self.object_pose()
+        key = wTc.tobytes() + wTo.tobytes()
+        if self._still is not None and self._still[0] == key:  # at rest: the same image, before light and noise
+            return self._still[1].copy()
         if self._planes is None:
             wTt = transform(np.eye(3), [0.0, 0.0, self.table_height()])
             if scene.table_texture is not None:
@@ -592,16 +601,17 @@ class World:
             else:
                 table = Plane(wTt, None, grey=self._table_grey)
             radius = float(np.max(np.linalg.norm(self.target.outline_2d, axis=1)))
-            self._planes = [table, *distractors(scene, self.table_height(), self.object_pose(), radius)]
+            self._planes = [table, *distractors(scene, self.table_height(), wTo, radius)]
         cTw = inv_transform(wTc)
         canvas = np.empty((intr.height, intr.width), dtype=np.float32)
         for plane in self._planes:
             draw_plane(canvas, plane, cTw, intr)
-        wTo, outline = self.object_pose(), self.target.outline_2d
+        outline = self.target.outline_2d
         if scene.cover_texture is not None:
             draw_plane(canvas, cover_plane(load_texture(scene.cover_texture), outline, wTo), cTw, intr)
         else:
             draw_plane(canvas, Plane(wTo, outline, grey=self._face()), cTw, intr)
+        self._still = (key, canvas.copy())
         return canvas
 
     def _target_window(self, cTo: FloatArray) -> tuple[int, int, int, int] | None:
@@ -844,7 +854,7 @@ class World:
     def _place(self, wTo: FloatArray) -> None:
         self.set_object_pose(wTo)
         self.set_table_height(wTo[2, 3] - LIFT, wTo[:2, 3])
-        self._planes = None  # the distractors lie around where the target is put down, not where it is moved to
+        self._planes = self._still = None  # the distractors lie around where the target is put down, not where it is moved to
 
     def _placement_score(self, wTo: FloatArray, path: Sequence[FloatArray]) -> tuple[float, list[FloatArray]]:
         """Best score over IK branches of the first pose, and that branch's joint path."""

@@ -137,6 +137,30 @@ def test_a_printed_cluttered_scene_is_deterministic_for_its_seed() -> None:
     assert a.std() > 30  # the photographs at their own contrast, not a uniform grey
 
 
+def test_a_frame_at_rest_is_the_scene_drawn_afresh_and_a_moved_one_is_drawn_again() -> None:
+    """The world keeps its last textured image for an arm at rest; that image must be what a world
+    that never drew this scene draws from the same pose, and a joint's move must draw anew."""
+    scene = SceneConfig(table_texture="gravel", cover_texture="astronaut", clutter=6, seed=3)
+
+    def world() -> World:
+        w = World(WorldConfig(seed=3, target="ell", scene=scene, noise_sigma=0.0))
+        w.place_object_for([camera_view()])
+        w.reset_joints(w.placement_joints[0])
+        return w
+
+    with world() as resting, world() as fresh:
+        first = resting.render()
+        resting.step(0.5)  # the physics runs, the arm stays where it is
+        again = resting.render()
+        assert np.array_equal(again, first) and np.array_equal(again, fresh.render())
+        q = resting.joint_positions()
+        q[5] += 0.01
+        resting.reset_joints(q)
+        fresh.reset_joints(q)
+        moved = resting.render()
+        assert not np.array_equal(moved, first) and np.array_equal(moved, fresh.render())
+
+
 def camera_view() -> np.ndarray:
     from protocol.views import ViewSpec
 

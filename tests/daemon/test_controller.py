@@ -13,8 +13,9 @@ from daemon.control.kinematics import ArmKinematics, default_urdf_path
 from daemon.control.planner import make_plan
 from daemon.controller import ControllerConfig, VisualController
 from protocol.contour import Contour, fit_control_points
-from protocol.frames import Intrinsics, inv_transform, plane_from_normal
+from protocol.frames import Intrinsics, inv_transform
 from protocol.views import ViewSpec
+from tests import perspective as ps
 from tests.synthetic import arrow_polygon
 
 T = 20.0
@@ -81,12 +82,6 @@ def project_through(H: np.ndarray, points: np.ndarray) -> np.ndarray:
     return x[:, :2] / x[:, 2:]
 
 
-def true_plane(view: ViewSpec) -> PlaneEstimate:
-    """The target plane in ``view``'s camera frame, ``Z = p X + q Y + d``."""
-    cTo = inv_transform(view.oTc())
-    return PlaneEstimate(*plane_from_normal(cTo[:3, 2], cTo[:3, 3]))
-
-
 def test_a_goal_across_the_normal_is_found_at_any_roll_of_the_camera_from_it() -> None:
     """The goal is across the object's normal when the camera's lean from the normal points the other
     way, read in the target's frame: ``tan(slant_goal) cos(tilt_goal - tilt_now) < 0``, "clearly" below
@@ -114,7 +109,7 @@ def test_a_goal_across_the_normal_is_found_at_any_roll_of_the_camera_from_it() -
         H = plane_homography(now, intr) @ np.linalg.inv(plane_homography(goal, intr))
         controller = VisualController(template, kinematics, np.eye(4), config)
         controller.lock_on(Contour(project_through(H, template.control_points)), np.zeros(6), 0.0)
-        controller.set_plane(true_plane(now))
+        controller.set_plane(PlaneEstimate(*ps.plane_of(inv_transform(now.oTc()))))
         crosses = controller.crosses_normal(controller.tracker.perspective)
         assert crosses == (lean < -0.5), (now, goal, lean)
         clearly_across += lean < -0.5

@@ -98,17 +98,14 @@ def _aligned_wrist(kinematics: ArmKinematics) -> np.ndarray:
 
 
 def test_near_a_singularity_the_command_stops(kinematics: ArmKinematics) -> None:
-    def sigma_min(q: np.ndarray) -> float:
-        return _sigma_min(kinematics, q)
-
     q = _aligned_wrist(kinematics)
-    sigma = sigma_min(q)
+    sigma = _sigma_min(kinematics, q)
     assert sigma < 0.005
     verdict = guard(kinematics).check(q, np.array([0, 0, 0, 0.1, 0, -0.1]))
     assert "singularity" in verdict.hits and not np.any(verdict.qdot)
     # moving joint 5 off the aligned wrist raises the singular value: let through, or the arm could never leave
     away = np.array([0, 0, 0, 0, 0.3, 0])
-    assert sigma_min(q + away * PERIOD) > sigma
+    assert _sigma_min(kinematics, q + away * PERIOD) > sigma
     verdict = guard(kinematics).check(q, away)
     assert "singularity" not in verdict.hits and np.any(verdict.qdot)
 
@@ -124,10 +121,11 @@ def test_a_way_through_a_singularity_passes_at_any_rate(kinematics: ArmKinematic
     side = np.array([0, 0, 0, 0, 1.0, 0])
     q = next(exact - side * offset for offset in np.linspace(0.001, 0.05, 500)
              if _sigma_min(kinematics, exact - side * offset) >= 0.5 * stop)  # in the band, short of its middle
-    assert _sigma_min(kinematics, q) < stop
+    sigma = _sigma_min(kinematics, q)
+    assert sigma < stop
     through = side * speed
-    assert _sigma_min(kinematics, q + through / 30.0) < _sigma_min(kinematics, q) + 0.1 * stop  # a 30 Hz cycle ahead: no way out yet
-    assert _sigma_min(kinematics, q + through * 0.1) > _sigma_min(kinematics, q) + 0.1 * stop  # 0.1 s ahead: out
+    assert _sigma_min(kinematics, q + through / 30.0) < sigma + 0.1 * stop  # a 30 Hz cycle ahead: no way out yet
+    assert _sigma_min(kinematics, q + through * 0.1) > sigma + 0.1 * stop  # 0.1 s ahead: out
     verdict = g.check(q, through)
     assert "singularity" not in verdict.hits and np.allclose(verdict.qdot, through)
     assert "singularity" in g.check(q, np.array([0, 0, 0, 0.1, 0, -0.1])).hits  # a null motion is still held
